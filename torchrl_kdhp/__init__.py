@@ -1,0 +1,8 @@
+"""torchrl-kdhp: Kernel Dual Heuristic Programming and adaptive critic designs for TorchRL.
+
+Implements Xu, Lian, Zuo & He, "Kernel-Based Approximate Dynamic Programming for Real-Time
+Online Learning Control: An Experimental Study", IEEE TCST 22(1), 2014.
+"""
+from __future__ import annotations
+
+__version__ = "0.1.0"
