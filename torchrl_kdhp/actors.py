@@ -1,0 +1,215 @@
+"""The action network (eq. (8)), batched over independent runs, and its TorchRL policy."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+
+from torchrl_kdhp.nets import BatchedMLP
+
+__all__ = ["MLPActor", "make_actor_policy", "BOUND_MODES"]
+
+BOUND_MODES = ("straight_through", "clamp", "tanh")
+
+
+class _StraightThroughClamp(torch.autograd.Function):
+    """``clamp(x, -bound, bound)`` in the forward pass, the identity in the backward pass."""
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(x: torch.Tensor, bound: float) -> torch.Tensor:
+        return x.clamp(-bound, bound)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        pass
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        return grad, None
+
+    @staticmethod
+    def jvp(ctx, x_tangent: torch.Tensor, bound_tangent):
+        return x_tangent
+
+
+class MLPActor(nn.Module):
+    """The paper's action network u(s), eq. (8): ``in_dim -> hidden sigmoid -> out_dim linear``.
+
+    One independent net per element of ``batch_shape`` (see :class:`~torchrl_kdhp.nets.BatchedMLP`),
+    optionally made odd and bounded:
+
+    - ``odd=True``: ``u(s) = net(s) - net(-s)`` with no output bias, so ``u(0) = 0`` and
+      ``u(-s) = -u(s)`` (a prototype finding: it learns markedly better on the pendulums,
+      whose optimal controller is odd).
+    - ``action_bound``: ``|u| <= action_bound``, applied per ``bound_mode``:
+      ``"straight_through"`` clamps in the forward pass and passes the gradient through
+      unchanged (prototype finding: a plain clamp stalls learning once the actor saturates),
+      ``"clamp"`` is a plain clamp (zero gradient beyond the bound),
+      ``"tanh"`` is ``bound * tanh(net / bound)`` (smooth, never reaches the bound).
+
+    Args:
+        in_dim (int): state size n.
+        out_dim (int): action size m. Defaults to 1.
+        hidden (int): hidden units. Defaults to 5 (the paper).
+        batch_shape (sequence of int): run dimensions ``B``. Defaults to ``()``.
+        activation (str): ``"sigmoid"`` (the paper) or ``"tanh"``.
+        init_range (float): uniform init range. Defaults to 0.5 (the paper).
+        input_scale (sequence of float, optional): states are divided by it (length ``in_dim``).
+        action_bound (float, optional): defaults to 10.0 (m/s^2, DESIGN); ``None`` = unbounded.
+        odd (bool): antisymmetrise the net. Defaults to False (the paper).
+        bound_mode (str): ``"straight_through"`` (default), ``"clamp"`` or ``"tanh"``.
+        dtype, device, generator: as in :class:`~torchrl_kdhp.nets.BatchedMLP`.
+
+    Shapes: ``forward(x (*S, *B, in_dim)) -> u (*S, *B, out_dim)``;
+    ``input_jacobian(x) -> du/dx (*S, *B, out_dim, in_dim)``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_kdhp.actors import MLPActor
+        >>> g = torch.Generator().manual_seed(0)
+        >>> actor = MLPActor(in_dim=4, batch_shape=(8,), odd=True, generator=g)
+        >>> x = torch.randn(8, 4, dtype=torch.float64)
+        >>> actor(x).shape
+        torch.Size([8, 1])
+        >>> bool(torch.all(actor(torch.zeros(8, 4, dtype=torch.float64)) == 0))
+        True
+        >>> actor.input_jacobian(x).shape  # du/dx for eq. (14)
+        torch.Size([8, 1, 4])
+    """
+
+    def __init__(
+        self,
+        *,
+        in_dim: int,
+        out_dim: int = 1,
+        hidden: int = 5,
+        batch_shape: Sequence[int] = (),
+        activation: str = "sigmoid",
+        init_range: float = 0.5,
+        input_scale: Sequence[float] | torch.Tensor | None = None,
+        action_bound: float | None = 10.0,
+        odd: bool = False,
+        bound_mode: str = "straight_through",
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        if action_bound is not None and (
+            isinstance(action_bound, bool)
+            or not isinstance(action_bound, (int, float))
+            or not action_bound > 0
+        ):
+            raise ValueError(f"action_bound must be a number > 0 or None, got {action_bound!r}")
+        if bound_mode not in BOUND_MODES:
+            raise ValueError(f"bound_mode must be one of {list(BOUND_MODES)}, got {bound_mode!r}")
+        self.action_bound = None if action_bound is None else float(action_bound)
+        self.bound_mode = bound_mode
+        self.odd = bool(odd)
+        self.net = BatchedMLP(
+            in_dim=in_dim,
+            out_dim=out_dim,
+            hidden=hidden,
+            batch_shape=batch_shape,
+            activation=activation,
+            init_range=init_range,
+            output_bias=not self.odd,  # an odd net has no constant term
+            input_scale=input_scale,
+            dtype=dtype,
+            device=device,
+            generator=generator,
+        )
+
+    @property
+    def in_dim(self) -> int:
+        return self.net.in_dim
+
+    @property
+    def out_dim(self) -> int:
+        return self.net.out_dim
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.net.batch_shape
+
+    def unbounded(self, x: torch.Tensor) -> torch.Tensor:
+        """The net's output before the action bound, ``(*S, *B, out_dim)``."""
+        if self.odd:
+            return self.net(x) - self.net(-x)
+        return self.net(x)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``u(x)``, eq. (8): ``x (*S, *B, in_dim) -> (*S, *B, out_dim)``."""
+        u = self.unbounded(x)
+        bound = self.action_bound
+        if bound is None:
+            return u
+        if self.bound_mode == "straight_through":
+            return _StraightThroughClamp.apply(u, bound)
+        if self.bound_mode == "clamp":
+            return u.clamp(-bound, bound)
+        return bound * torch.tanh(u / bound)
+
+    def input_jacobian(self, x: torch.Tensor, *, create_graph: bool = False) -> torch.Tensor:
+        """``du/dx (*S, *B, out_dim, in_dim)`` at ``x (*S, *B, in_dim)``, for eq. (14).
+
+        Computed by autograd through :meth:`forward`, so it is the derivative the actor's
+        own backward uses: with ``bound_mode="straight_through"`` it ignores the clamp (the
+        unbounded net's Jacobian), with ``"clamp"`` it is zero where the bound is active.
+        Each output row depends only on its own input row (runs and samples are
+        independent), so the gradient of the summed output is exact; one backward pass per
+        action component.
+
+        Args:
+            x: the states.
+            create_graph: keep the graph, to differentiate the Jacobian further (e.g. with
+                respect to the actor's weights). Defaults to False (a detached result).
+        """
+        with torch.enable_grad():
+            xg = x if x.requires_grad else x.detach().requires_grad_(True)
+            u = self(xg)
+            rows = [
+                torch.autograd.grad(
+                    u[..., j].sum(),
+                    xg,
+                    retain_graph=create_graph or j < self.out_dim - 1,
+                    create_graph=create_graph,
+                )[0]
+                for j in range(self.out_dim)
+            ]
+        return torch.stack(rows, dim=-2)
+
+    def extra_repr(self) -> str:
+        return f"odd={self.odd}, action_bound={self.action_bound}, bound_mode={self.bound_mode!r}"
+
+
+def make_actor_policy(
+    actor: MLPActor, *, in_key: NestedKey = "observation", out_key: NestedKey = "action"
+) -> TensorDictModule:
+    """Wrap an actor as a TensorDict policy for ``env.rollout(...)`` and ``torchrl.collectors.Collector``.
+
+    The policy reads ``in_key (*S, *B, in_dim)`` and writes ``out_key (*S, *B, out_dim)``.
+    Per-run weights pair with the environment's runs by position, so the environment's
+    ``batch_size`` must end with the actor's ``batch_shape`` (typically equal to it; a
+    mismatch raises a ``ValueError`` that names the expected shape). A ``Collector`` calls
+    the policy on tensordicts of the environment's batch size, so it works as long as the
+    environment is a single batched env of ``batch_size == actor.batch_shape``; a
+    ``ParallelEnv``/multi-worker collector that splits the runs would need one actor slice
+    per worker. The actor's dtype must match the environment's observation dtype.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_kdhp.actors import MLPActor, make_actor_policy
+        >>> actor = MLPActor(in_dim=4, batch_shape=(3,), generator=torch.Generator().manual_seed(0))
+        >>> policy = make_actor_policy(actor)
+        >>> td = TensorDict(observation=torch.zeros(3, 4, dtype=torch.float64), batch_size=[3])
+        >>> policy(td)["action"].shape
+        torch.Size([3, 1])
+    """
+    return TensorDictModule(actor, in_keys=[in_key], out_keys=[out_key])

@@ -1,0 +1,165 @@
+"""Batched one-hidden-layer networks: R independent runs as one tensor program.
+
+The paper's action and critic networks (Sec. III, eqs. (8) and (13)) are 3-layer nets:
+inputs -> hidden sigmoid units 1 / (1 + e^-x) -> linear outputs, weights initialised
+uniformly in [-0.5, 0.5]. :class:`BatchedMLP` holds one such net per independent run,
+stacked along leading batch dimensions, so every run has its own weights and all runs
+share one forward and one backward pass.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+__all__ = ["BatchedMLP", "ACTIVATIONS"]
+
+ACTIVATIONS = {"sigmoid": torch.sigmoid, "tanh": torch.tanh}
+
+
+def _check_positive_int(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+    return value
+
+
+def _check_batch_shape(batch_shape) -> torch.Size:
+    try:
+        shape = torch.Size(batch_shape)
+    except TypeError:
+        raise ValueError(f"batch_shape must be a sequence of ints >= 0, got {batch_shape!r}") from None
+    if any(d < 0 for d in shape):
+        raise ValueError(f"batch_shape must be a sequence of ints >= 0, got {batch_shape!r}")
+    return shape
+
+
+def _check_input_scale(input_scale, in_dim: int, dtype, device) -> torch.Tensor | None:
+    if input_scale is None:
+        return None
+    scale = torch.as_tensor(input_scale, dtype=dtype, device=device).detach().clone()
+    if scale.shape != (in_dim,):
+        raise ValueError(
+            f"input_scale must have length in_dim={in_dim}, got shape {tuple(scale.shape)}"
+        )
+    if not bool(torch.all(scale > 0)) or not bool(torch.all(torch.isfinite(scale))):
+        raise ValueError(f"input_scale must be finite and > 0, got {scale.tolist()}")
+    return scale
+
+
+class BatchedMLP(nn.Module):
+    """A one-hidden-layer MLP with independent weights for every element of ``batch_shape``.
+
+    ``y = W2 act(W1 (x / input_scale) + b1) + b2``, evaluated for all runs at once with
+    batched matmuls. Run ``r`` uses only ``W1[r], b1[r], W2[r], b2[r]``.
+
+    Training: the runs are independent, so the gradient of the *summed* loss of all runs
+    with respect to run ``r``'s slice is the gradient of run ``r``'s own loss. Any
+    elementwise optimizer (``torch.optim.SGD``, ``Adam``, ...) on that summed loss therefore
+    updates every run exactly as a separate optimizer would; no special optimizer is
+    needed. Operations that couple elements (``clip_grad_norm_`` over a whole parameter)
+    break this independence.
+
+    Args:
+        in_dim (int): input size.
+        out_dim (int): output size.
+        hidden (int): hidden units. Defaults to 5 (the paper).
+        batch_shape (sequence of int): run dimensions ``B``; one net per element.
+            Defaults to ``()`` (a single net).
+        activation (str): ``"sigmoid"`` (1 / (1 + e^-x), the paper) or ``"tanh"``.
+        init_range (float): weights and biases are drawn uniformly in
+            ``[-init_range, init_range]``. Defaults to 0.5 (the paper).
+        output_bias (bool): whether the output layer has a bias ``b2``. Defaults to True.
+        input_scale (sequence of float, optional): length ``in_dim``, > 0; inputs are divided
+            by it before the first layer. Stored as a buffer.
+        dtype (torch.dtype): defaults to ``torch.float64``.
+        device (torch.device, optional): parameter device.
+        generator (torch.Generator, optional): for seeded initialisation. Parameters are drawn
+            in the order W1, b1, W2, b2.
+
+    Parameters: ``W1 (*B, hidden, in_dim)``, ``b1 (*B, hidden)``, ``W2 (*B, out_dim, hidden)``,
+    ``b2 (*B, out_dim)`` or ``None``.
+
+    Shapes: ``forward(x)`` takes ``x (*S, *B, in_dim)`` with any extra leading dims ``S``
+    (e.g. many test states per run) and returns ``(*S, *B, out_dim)``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_kdhp.nets import BatchedMLP
+        >>> g = torch.Generator().manual_seed(0)
+        >>> net = BatchedMLP(in_dim=4, out_dim=1, batch_shape=(3,), generator=g)
+        >>> net.W1.shape, net.W2.shape
+        (torch.Size([3, 5, 4]), torch.Size([3, 1, 5]))
+        >>> net(torch.zeros(3, 4, dtype=torch.float64)).shape
+        torch.Size([3, 1])
+        >>> net(torch.zeros(10, 3, 4, dtype=torch.float64)).shape  # 10 states for each of the 3 runs
+        torch.Size([10, 3, 1])
+        >>> opt = torch.optim.SGD(net.parameters(), lr=0.3)
+        >>> net(torch.randn(3, 4, dtype=torch.float64)).square().sum().backward()
+        >>> opt.step()  # each run's slice moves by its own gradient
+    """
+
+    def __init__(
+        self,
+        *,
+        in_dim: int,
+        out_dim: int,
+        hidden: int = 5,
+        batch_shape: Sequence[int] = (),
+        activation: str = "sigmoid",
+        init_range: float = 0.5,
+        output_bias: bool = True,
+        input_scale: Sequence[float] | torch.Tensor | None = None,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        self.in_dim = _check_positive_int("in_dim", in_dim)
+        self.out_dim = _check_positive_int("out_dim", out_dim)
+        self.hidden = _check_positive_int("hidden", hidden)
+        self.batch_shape = _check_batch_shape(batch_shape)
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+        self.activation = activation
+        if not isinstance(init_range, (int, float)) or not (0 < init_range < math.inf):
+            raise ValueError(f"init_range must be a finite number > 0, got {init_range!r}")
+        self.init_range = float(init_range)
+        self.register_buffer("input_scale", _check_input_scale(input_scale, in_dim, dtype, device))
+
+        B = self.batch_shape
+
+        def uniform(*shape: int) -> nn.Parameter:
+            w = torch.empty(*B, *shape, dtype=dtype, device=device)
+            w.uniform_(-self.init_range, self.init_range, generator=generator)
+            return nn.Parameter(w)
+
+        self.W1 = uniform(hidden, in_dim)
+        self.b1 = uniform(hidden)
+        self.W2 = uniform(out_dim, hidden)
+        self.b2 = uniform(out_dim) if output_bias else None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x (*S, *B, in_dim) -> (*S, *B, out_dim)``."""
+        nb = len(self.batch_shape)
+        if x.ndim < nb + 1 or x.shape[-1] != self.in_dim or x.shape[x.ndim - nb - 1 : -1] != self.batch_shape:
+            raise ValueError(
+                f"x must have shape (*S, {', '.join(map(str, (*self.batch_shape, self.in_dim)))}) "
+                f"(*S, *batch_shape, in_dim), got {tuple(x.shape)}"
+            )
+        if self.input_scale is not None:
+            x = x / self.input_scale
+        h = torch.matmul(self.W1, x.unsqueeze(-1)).squeeze(-1) + self.b1
+        h = ACTIVATIONS[self.activation](h)
+        y = torch.matmul(self.W2, h.unsqueeze(-1)).squeeze(-1)
+        if self.b2 is not None:
+            y = y + self.b2
+        return y
+
+    def extra_repr(self) -> str:
+        return (
+            f"in_dim={self.in_dim}, out_dim={self.out_dim}, hidden={self.hidden}, "
+            f"batch_shape={tuple(self.batch_shape)}, activation={self.activation!r}, "
+            f"output_bias={self.b2 is not None}, input_scale={self.input_scale is not None}"
+        )
