@@ -1,0 +1,109 @@
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchrl_kdhp.kernels import GaussianKernel, LinearKernel, PolynomialKernel, SigmoidKernel
+
+KERNELS = [
+    LinearKernel(),
+    PolynomialKernel(degree=3),
+    GaussianKernel(sigma=0.7),
+    SigmoidKernel(k=0.5, theta=0.3),
+]
+
+
+def _pointwise(kernel, x, y):
+    """The paper's formula evaluated on one pair of 1-D points, eqs. (30)-(33)."""
+    dot = float(x @ y)
+    if isinstance(kernel, LinearKernel):
+        return dot
+    if isinstance(kernel, PolynomialKernel):
+        return (1.0 + dot) ** kernel.degree
+    if isinstance(kernel, GaussianKernel):
+        return math.exp(-float(((x - y) ** 2).sum()) / (2 * kernel.sigma**2))
+    return math.tanh(kernel.k * dot + kernel.theta)
+
+
+@pytest.mark.parametrize("kernel", KERNELS, ids=lambda k: type(k).__name__)
+def test_gram_matches_pointwise_formula(kernel):
+    g = torch.Generator().manual_seed(0)
+    X = torch.randn(3, 5, 4, generator=g, dtype=torch.float64)
+    Y = torch.randn(3, 6, 4, generator=g, dtype=torch.float64)
+    K = kernel(X, Y)
+    assert K.shape == (3, 5, 6)
+    for b in range(3):
+        for i in range(5):
+            for j in range(6):
+                assert K[b, i, j].item() == pytest.approx(_pointwise(kernel, X[b, i], Y[b, j]), rel=1e-12, abs=1e-12)
+    diag = kernel.diag(X)
+    assert diag.shape == (3, 5)
+    torch.testing.assert_close(diag, torch.diagonal(kernel(X, X), dim1=-2, dim2=-1), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("kernel", KERNELS, ids=lambda k: type(k).__name__)
+def test_broadcast_leading_dims(kernel):
+    g = torch.Generator().manual_seed(1)
+    X = torch.randn(2, 1, 3, 4, generator=g, dtype=torch.float64)
+    Y = torch.randn(5, 7, 4, generator=g, dtype=torch.float64)
+    K = kernel(X, Y)
+    assert K.shape == (2, 5, 3, 7)
+    torch.testing.assert_close(K[1, 4], kernel(X[1, 0], Y[4]))
+
+
+@pytest.mark.parametrize("cls,kw", [(LinearKernel, {}), (PolynomialKernel, {"degree": 2}),
+                                    (GaussianKernel, {"sigma": 1.8}), (SigmoidKernel, {"k": 1.0, "theta": 1.0})])
+def test_scale_divides_inputs(cls, kw):
+    scale = [0.2, 0.2, 0.1, 0.5]
+    g = torch.Generator().manual_seed(2)
+    X = torch.randn(4, 4, generator=g, dtype=torch.float64)
+    Y = torch.randn(6, 4, generator=g, dtype=torch.float64)
+    s = torch.tensor(scale, dtype=torch.float64)
+    scaled, plain = cls(scale=scale, **kw), cls(**kw)
+    torch.testing.assert_close(scaled(X, Y), plain(X / s, Y / s), rtol=1e-13, atol=1e-13)
+    torch.testing.assert_close(scaled.diag(X), plain.diag(X / s), rtol=1e-13, atol=1e-13)
+
+
+def test_scale_is_a_buffer_that_moves_with_dtype():
+    k = GaussianKernel(sigma=1.0, scale=[1.0, 2.0])
+    assert "scale" in dict(k.named_buffers())
+    assert k.to(torch.float32).scale.dtype == torch.float32
+
+
+@pytest.mark.parametrize("kernel", KERNELS, ids=lambda k: type(k).__name__)
+def test_gradcheck_in_inputs(kernel):
+    g = torch.Generator().manual_seed(3)
+    X = torch.randn(2, 3, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    Y = torch.randn(2, 5, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(kernel, (X, Y))
+    assert torch.autograd.gradcheck(kernel.diag, (X,))
+
+
+@pytest.mark.parametrize(
+    "make,match",
+    [
+        (lambda: GaussianKernel(sigma=-1.0), r"kernel\.sigma must be > 0, got -1\.0"),
+        (lambda: GaussianKernel(sigma=0.0), r"kernel\.sigma must be > 0"),
+        (lambda: PolynomialKernel(degree=0), r"kernel\.degree must be a positive int"),
+        (lambda: PolynomialKernel(degree=2.5), r"kernel\.degree must be a positive int"),
+        (lambda: SigmoidKernel(k=0.0), r"kernel\.k must be > 0"),
+        (lambda: SigmoidKernel(theta=float("nan")), r"kernel\.theta must be finite"),
+        (lambda: LinearKernel(scale=[1.0, 0.0]), r"kernel\.scale must be > 0"),
+        (lambda: LinearKernel(scale=[[1.0]]), r"kernel\.scale must be a 1-D"),
+    ],
+)
+def test_invalid_hyperparameters(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_scale_length_mismatch():
+    with pytest.raises(ValueError, match=r"len\(kernel\.scale\) = 2"):
+        LinearKernel(scale=[1.0, 2.0])(torch.zeros(1, 3), torch.zeros(1, 3))
+
+
+def test_config_identifies_kernel():
+    assert GaussianKernel(sigma=0.9, scale=[1.0]).config() == {"type": "GaussianKernel", "sigma": 0.9, "scale": [1.0]}
+    assert PolynomialKernel(degree=2).config() != PolynomialKernel(degree=3).config()

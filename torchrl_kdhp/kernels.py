@@ -1,0 +1,210 @@
+"""Mercer kernels of the paper, eqs. (30)-(33), over batched point sets.
+
+Every kernel maps two batched point sets ``X (*, a, n)`` and ``Y (*, b, n)``
+to their gram matrix ``(*, a, b)`` (leading dims broadcast) and has a cheap
+``diag(X (*, a, n)) -> (*, a)`` for ``k(x, x)``. An optional per-dimension
+``scale`` divides the inputs before the kernel is applied (the pendulum's state
+components differ 10x-100x in magnitude). All kernels are differentiable in
+their inputs.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+__all__ = ["Kernel", "LinearKernel", "PolynomialKernel", "GaussianKernel", "SigmoidKernel"]
+
+
+def _check_positive(name: str, value: float) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"kernel.{name} must be > 0, got {value}")
+    return value
+
+
+class Kernel(nn.Module):
+    """Base class: input scaling, shape handling and the config used in checkpoints.
+
+    Subclasses implement the formula on scaled inputs in ``_gram(X, Y)`` and
+    ``_diag(X)``; hyperparameters are plain floats, the ``scale`` is a buffer so
+    it follows ``.to(dtype=..., device=...)``.
+
+    Args:
+        scale (sequence of float or torch.Tensor, optional): per-dimension input
+            scale of length n, every entry > 0; inputs are divided by it. Stored
+            as a float64 buffer (the library's default precision; ``.to()``
+            converts it). Defaults to ``None`` (no scaling).
+    """
+
+    def __init__(self, *, scale: Sequence[float] | torch.Tensor | None = None) -> None:
+        super().__init__()
+        if scale is not None:
+            scale = torch.as_tensor(scale, dtype=torch.float64).detach().clone()
+            if scale.ndim != 1 or scale.numel() == 0:
+                raise ValueError(
+                    f"kernel.scale must be a 1-D sequence of length n, got shape {tuple(scale.shape)}"
+                )
+            if not bool(torch.all(scale > 0)) or not bool(torch.all(torch.isfinite(scale))):
+                raise ValueError(f"kernel.scale must be > 0 in every entry, got {scale.tolist()}")
+        self.register_buffer("scale", scale)
+
+    def _scaled(self, X: torch.Tensor) -> torch.Tensor:
+        if self.scale is None:
+            return X
+        if X.shape[-1] != self.scale.shape[0]:
+            raise ValueError(
+                f"kernel input last dim must equal len(kernel.scale) = {self.scale.shape[0]}, "
+                f"got {X.shape[-1]}"
+            )
+        return X / self.scale
+
+    def forward(self, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+        """Gram matrix ``k(X (*, a, n), Y (*, b, n)) -> (*, a, b)``."""
+        return self._gram(self._scaled(X), self._scaled(Y))
+
+    def diag(self, X: torch.Tensor) -> torch.Tensor:
+        """``k(x, x)`` for every point: ``X (*, a, n) -> (*, a)``."""
+        return self._diag(self._scaled(X))
+
+    def _gram(self, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _diag(self, X: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _hparams(self) -> dict[str, float | int]:
+        return {}
+
+    def config(self) -> dict:
+        """The kernel's identity (type, hyperparameters, scale) as plain Python values."""
+        scale = None if self.scale is None else self.scale.tolist()
+        return {"type": type(self).__name__, **self._hparams(), "scale": scale}
+
+    def extra_repr(self) -> str:
+        return ", ".join(f"{k}={v}" for k, v in self._hparams().items())
+
+
+class LinearKernel(Kernel):
+    """Linear kernel ``k(x, y) = x . y``, eq. (30).
+
+    Examples:
+        >>> import torch
+        >>> k = LinearKernel(scale=[1.0, 2.0]).to(torch.float32)
+        >>> k(torch.tensor([[1.0, 2.0]]), torch.tensor([[3.0, 4.0], [0.0, 1.0]]))
+        tensor([[5.0000, 0.5000]])
+        >>> k.diag(torch.tensor([[1.0, 2.0]]))
+        tensor([2.])
+    """
+
+    def _gram(self, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+        return X @ Y.mT  # eq. (30)
+
+    def _diag(self, X: torch.Tensor) -> torch.Tensor:
+        return (X * X).sum(-1)
+
+
+class PolynomialKernel(Kernel):
+    """Polynomial kernel ``k(x, y) = (1 + x . y)^d``, eq. (31).
+
+    Args:
+        degree (int): the degree d, a positive integer. Defaults to 2.
+        scale: see :class:`Kernel`.
+
+    Examples:
+        >>> import torch
+        >>> k = PolynomialKernel(degree=2)
+        >>> k(torch.tensor([[1.0, 2.0]]), torch.tensor([[3.0, 4.0]]))
+        tensor([[144.]])
+    """
+
+    def __init__(self, *, degree: int = 2, scale: Sequence[float] | torch.Tensor | None = None) -> None:
+        if isinstance(degree, bool) or not isinstance(degree, int) or degree < 1:
+            raise ValueError(f"kernel.degree must be a positive int, got {degree!r}")
+        super().__init__(scale=scale)
+        self.degree = degree
+
+    def _gram(self, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+        return (1.0 + X @ Y.mT).pow(self.degree)  # eq. (31)
+
+    def _diag(self, X: torch.Tensor) -> torch.Tensor:
+        return (1.0 + (X * X).sum(-1)).pow(self.degree)
+
+    def _hparams(self) -> dict[str, float | int]:
+        return {"degree": self.degree}
+
+
+class GaussianKernel(Kernel):
+    """Gaussian kernel ``k(x, y) = exp(-||x - y||^2 / (2 sigma^2))``, eq. (32).
+
+    Args:
+        sigma (float): the width, > 0. The paper's best is 1.8 (Table I).
+            Defaults to 1.8.
+        scale: see :class:`Kernel`.
+
+    Examples:
+        >>> import torch
+        >>> k = GaussianKernel(sigma=1.0)
+        >>> X = torch.zeros(1, 2)
+        >>> k(X, torch.tensor([[0.0, 0.0], [1.0, 1.0]]))
+        tensor([[1.0000, 0.3679]])
+        >>> k.diag(torch.randn(3, 2))
+        tensor([1., 1., 1.])
+    """
+
+    def __init__(self, *, sigma: float = 1.8, scale: Sequence[float] | torch.Tensor | None = None) -> None:
+        sigma = _check_positive("sigma", sigma)
+        super().__init__(scale=scale)
+        self.sigma = sigma
+
+    def _gram(self, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+        # ||x - y||^2 = |x|^2 + |y|^2 - 2 x.y, clamped at 0 against rounding
+        sq = (X * X).sum(-1).unsqueeze(-1) + (Y * Y).sum(-1).unsqueeze(-2) - 2.0 * (X @ Y.mT)
+        return torch.exp(sq.clamp_min(0.0) * (-0.5 / self.sigma**2))  # eq. (32)
+
+    def _diag(self, X: torch.Tensor) -> torch.Tensor:
+        return torch.ones(X.shape[:-1], dtype=X.dtype, device=X.device)
+
+    def _hparams(self) -> dict[str, float | int]:
+        return {"sigma": self.sigma}
+
+
+class SigmoidKernel(Kernel):
+    """Sigmoid kernel ``k(x, y) = tanh(k x . y + theta)``, eq. (33).
+
+    Not positive definite for every (k, theta); the paper's Table II tries
+    k in {0.5, 1, 2}, theta in {0.5, 1, 1.5, 2}.
+
+    Args:
+        k (float): the slope, > 0. Defaults to 2.0.
+        theta (float): the offset, any finite value. Defaults to 0.5.
+        scale: see :class:`Kernel`.
+
+    Examples:
+        >>> import torch
+        >>> kern = SigmoidKernel(k=1.0, theta=0.0)
+        >>> kern(torch.tensor([[1.0, 0.0]]), torch.tensor([[0.5, 3.0]]))
+        tensor([[0.4621]])
+    """
+
+    def __init__(
+        self, *, k: float = 2.0, theta: float = 0.5, scale: Sequence[float] | torch.Tensor | None = None
+    ) -> None:
+        k = _check_positive("k", k)
+        theta = float(theta)
+        if not math.isfinite(theta):
+            raise ValueError(f"kernel.theta must be finite, got {theta}")
+        super().__init__(scale=scale)
+        self.k = k
+        self.theta = theta
+
+    def _gram(self, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.k * (X @ Y.mT) + self.theta)  # eq. (33)
+
+    def _diag(self, X: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.k * (X * X).sum(-1) + self.theta)
+
+    def _hparams(self) -> dict[str, float | int]:
+        return {"k": self.k, "theta": self.theta}
