@@ -200,7 +200,11 @@ def make_actor_policy(
     the policy on tensordicts of the environment's batch size, so it works as long as the
     environment is a single batched env of ``batch_size == actor.batch_shape``; a
     ``ParallelEnv``/multi-worker collector that splits the runs would need one actor slice
-    per worker. The actor's dtype must match the environment's observation dtype.
+    per worker. The actor's dtype must match the environment's observation dtype. The
+    policy is stateless: pass ``auto_register_policy_transforms=False`` to the ``Collector``
+    to silence torchrl 0.15's ``InitTracker`` ``FutureWarning`` (nothing needs registering).
+    Collectors run the policy under ``no_grad``; :meth:`MLPActor.input_jacobian` still works
+    there (it enables grad locally).
 
     Examples:
         >>> import torch
