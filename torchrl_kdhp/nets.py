@@ -123,7 +123,11 @@ class BatchedMLP(nn.Module):
         if activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
         self.activation = activation
-        if not isinstance(init_range, (int, float)) or not (0 < init_range < math.inf):
+        if (
+            isinstance(init_range, bool)
+            or not isinstance(init_range, (int, float))
+            or not 0 < init_range < math.inf
+        ):
             raise ValueError(f"init_range must be a finite number > 0, got {init_range!r}")
         self.init_range = float(init_range)
         self.register_buffer("input_scale", _check_input_scale(input_scale, in_dim, dtype, device))
