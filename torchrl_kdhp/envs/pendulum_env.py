@@ -1,0 +1,181 @@
+"""PendulumEnv: a TorchRL environment around any :class:`~torchrl_kdhp.plants.PlantModel`, batched over runs."""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data.tensor_specs import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from torchrl_kdhp.plants import PlantModel
+from torchrl_kdhp.plants.model import check_positive
+
+
+class PendulumEnv(EnvBase):
+    """The paper's balancing task on a plant: ``reward = -cost``, failure limits, per-element resets.
+
+    Each of the ``batch_size`` elements is an independent run: it has its own random stream (element
+    ``i`` of an env seeded ``s`` draws exactly what element 0 of a one-element env seeded ``s + i``
+    draws), resets on its own to the plant's initial distribution (uniform in ``[init_low, init_high]``,
+    the paper's Sec. IV-A ranges) and fails on its own. The action is clipped to ``[-action_bound,
+    action_bound]`` (the actuator's saturation) before the plant sees it; gradients flow through
+    :meth:`step`, so model-based learners may differentiate a transition.
+
+    Keys: ``"observation"`` (the full state, ``(*B, n)``), ``"action"`` (``(*B, m)``),
+    ``("next", "reward")`` ``= -c(x_t, u_t)`` (``(*B, 1)``), ``"terminated"`` when a pole leaves
+    ``|theta| <= theta_limit`` or the cart leaves ``|x| <= x_limit``, ``"truncated"`` after
+    ``max_steps`` steps, and ``"step_count"`` (steps since the element's last reset).
+
+    Args:
+        plant (PlantModel): the dynamics; moved to ``dtype`` and ``device``.
+
+    Keyword Args:
+        batch_size (sequence of int): the runs, e.g. ``[R]``. Default ``()``.
+        action_bound (float): ``|u| <= action_bound`` in m/s^2. Default 10.0.
+        theta_limit (float): failure angle for every pole, rad. Default 12 deg.
+        x_limit (float): failure cart position, m. Default 0.5.
+        max_steps (int): truncation (and success) length of a trial. Default 10,000.
+        seed (int | None): seeds element ``i`` with ``seed + i``.
+        dtype (torch.dtype): Default ``torch.float64``.
+        device: Default CPU.
+
+    Examples:
+        >>> from torchrl_kdhp import make_env
+        >>> env = make_env("cartpole", batch_size=[8], seed=0)
+        >>> td = env.rollout(5)
+        >>> td["next", "reward"].shape
+        torch.Size([8, 5, 1])
+    """
+
+    batch_locked = True
+    _supports_set_state = True
+
+    def __init__(
+        self,
+        plant: PlantModel,
+        *,
+        batch_size: Sequence[int] = (),
+        action_bound: float = 10.0,
+        theta_limit: float = math.radians(12.0),
+        x_limit: float = 0.5,
+        max_steps: int = 10_000,
+        seed: int | None = None,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ) -> None:
+        if not isinstance(plant, PlantModel):
+            raise ValueError(f"plant must be a PlantModel, got {type(plant).__name__}")
+        self.action_bound = check_positive("action_bound", action_bound)
+        self.theta_limit = check_positive("theta_limit", theta_limit)
+        self.x_limit = check_positive("x_limit", x_limit)
+        if int(max_steps) != max_steps or max_steps < 1:
+            raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
+        self.max_steps = int(max_steps)
+        device = torch.device("cpu") if device is None else torch.device(device)
+        super().__init__(device=device, batch_size=torch.Size(batch_size))
+        self.plant = plant.to(dtype=dtype, device=device)
+        self.dtype = dtype
+        self._make_specs()
+        B, n = self.batch_size, plant.state_dim
+        self._state = torch.zeros(*B, n, dtype=dtype, device=device)
+        self._step_count = torch.zeros(*B, 1, dtype=torch.int64, device=device)
+        self._generators = [torch.Generator(device=device) for _ in range(max(self.batch_size.numel(), 1))]
+        if seed is not None:
+            self.set_seed(seed)
+
+    def _make_specs(self) -> None:
+        B, n, m, dev, dt = self.batch_size, self.plant.state_dim, self.plant.action_dim, self.device, self.dtype
+        self.observation_spec = Composite(
+            observation=Unbounded(shape=(*B, n), dtype=dt, device=dev),
+            step_count=Unbounded(shape=(*B, 1), dtype=torch.int64, device=dev),
+            shape=B,
+            device=dev,
+        )
+        self.action_spec = Bounded(-self.action_bound, self.action_bound, shape=(*B, m), dtype=dt, device=dev)
+        self.reward_spec = Unbounded(shape=(*B, 1), dtype=dt, device=dev)
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(*B, 1), dtype=torch.bool, device=dev),
+            terminated=Categorical(2, shape=(*B, 1), dtype=torch.bool, device=dev),
+            truncated=Categorical(2, shape=(*B, 1), dtype=torch.bool, device=dev),
+            shape=B,
+            device=dev,
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        seed = 0 if seed is None else int(seed)
+        for i, g in enumerate(self._generators):
+            g.manual_seed(seed + i)
+
+    def failed(self, x: torch.Tensor) -> torch.Tensor:
+        """``True`` where a pole or the cart is beyond its limit: ``x (*batch, n)`` -> ``(*batch,)``."""
+        angles = x[..., list(self.plant.angle_indices)]
+        return (angles.abs() > self.theta_limit).any(-1) | (x[..., self.plant.position_index].abs() > self.x_limit)
+
+    def _draw_initial_states(self, mask: torch.Tensor) -> torch.Tensor:
+        """Fresh states for the masked elements, each from its own generator (a loop over resets only)."""
+        state = self._state.clone()
+        flat = state.view(-1, self.plant.state_dim)
+        for i in mask.reshape(-1).nonzero().flatten().tolist():
+            flat[i] = self.plant.sample_initial_state((), generator=self._generators[i])
+        return state
+
+    def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
+        B = self.batch_size
+        mask = torch.ones(B, dtype=torch.bool, device=self.device)
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict["_reset"].reshape(B)
+        if kwargs.get("set_state") and tensordict is not None and "observation" in tensordict.keys():
+            given = tensordict["observation"].to(self.dtype)
+            if given.shape != self._state.shape:
+                raise ValueError(f"observation must have shape {tuple(self._state.shape)}, got {tuple(given.shape)}")
+            state = torch.where(mask.unsqueeze(-1), given, self._state)
+        else:
+            state = self._draw_initial_states(mask)
+        self._state = state
+        self._step_count = torch.where(mask.unsqueeze(-1), 0, self._step_count)
+        false = torch.zeros(*B, 1, dtype=torch.bool, device=self.device)
+        return TensorDict(
+            observation=state.clone(),
+            step_count=self._step_count.clone(),
+            done=false,
+            terminated=false.clone(),
+            truncated=false.clone(),
+            batch_size=B,
+            device=self.device,
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        x, u = tensordict["observation"], tensordict["action"]
+        expected = (*self.batch_size, self.plant.action_dim)
+        if u.shape != expected:
+            raise ValueError(f"action must have shape {expected}, got {tuple(u.shape)}")
+        u = u.clamp(-self.action_bound, self.action_bound)
+        x_next = self.plant.step(x, u)
+        reward = -self.plant.cost(x, u).unsqueeze(-1)
+        self._step_count = tensordict.get("step_count", self._step_count) + 1
+        terminated = self.failed(x_next).unsqueeze(-1)
+        truncated = (self._step_count >= self.max_steps) & ~terminated
+        self._state = x_next.detach()
+        return TensorDict(
+            observation=x_next,
+            step_count=self._step_count.clone(),
+            reward=reward,
+            done=terminated | truncated,
+            terminated=terminated,
+            truncated=truncated,
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def rng_state(self) -> list[torch.Tensor]:
+        """The per-element generator states, for checkpoints (see :meth:`set_rng_state`)."""
+        return [g.get_state() for g in self._generators]
+
+    def set_rng_state(self, states: Sequence[torch.Tensor]) -> None:
+        """Restore generator states saved by :meth:`rng_state`."""
+        if len(states) != len(self._generators):
+            raise ValueError(f"expected {len(self._generators)} generator states, got {len(states)}")
+        for g, s in zip(self._generators, states):
+            g.set_state(s)
