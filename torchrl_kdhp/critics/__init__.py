@@ -1,0 +1,4 @@
+"""Critics of the adaptive critic designs."""
+from __future__ import annotations
+
+from torchrl_kdhp.critics.kernel import KernelCritic

@@ -1,0 +1,430 @@
+"""Kernel critic of KDHP: ALD-sparsified dictionary (eqs. 9-12) and kernel RLS-TD (eqs. 13-17).
+
+lambda(x) = sum_i alpha_i k(x, x_i) (eq. 7) over a dictionary {x_i} that grows by the
+approximate-linear-dependence test. Everything is batched over ``batch_shape``
+independent learners, each with its own dictionary, preallocated to ``capacity``:
+unfilled slots hold zeros in the dictionary, zero rows in ``alpha``, zero rows and
+columns in ``Kinv``, and a ``p0 * I`` block (zero cross terms) in ``P``. Features are
+exactly zero in unfilled slots, so the updates leave that padding untouched and a new
+element enters with alpha = 0 and P block p0 I.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from torchrl_kdhp.kernels import Kernel
+
+__all__ = ["KernelCritic"]
+
+TD_MODES = ("bootstrap", "lstd")
+
+
+def _positive_int(name: str, value: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"critic.{name} must be a positive int, got {value!r}")
+    return value
+
+
+def _positive_float(name: str, value: float) -> float:
+    value = float(value)
+    if not value > 0 or value == float("inf"):
+        raise ValueError(f"critic.{name} must be > 0, got {value}")
+    return value
+
+
+class KernelCritic(nn.Module):
+    """Batched kernel critic: lambda(x) = sum_i alpha_i k(x, x_i), eq. (7).
+
+    Holds, per learner, a dictionary of at most ``capacity`` points chosen by the
+    ALD test (eqs. 9-12) with the incrementally updated inverse gram matrix, the
+    weights ``alpha`` and the RLS matrix ``P``. Learning is closed-form: one RLS step
+    towards a given target (:meth:`rls_update`) or one RLS-TD step of the DHP
+    equation lambda(x_t) ~ dc/dx_t + gamma D(x_t)^T lambda(x_{t+1}) (eqs. 13-17,
+    :meth:`td_update`). With ``out_dim=1`` and ``D=None`` it is the scalar HDP critic
+    V(x) ~ c + gamma V(x_{t+1}).
+
+    Buffers (``B = batch_shape``, ``d = capacity``, ``m = in_dim``, ``n = out_dim``):
+    ``points (*B, d, m)`` the dictionary, padded; ``count (*B,)`` its fill (long);
+    ``Kinv (*B, d, d)`` the inverse of ``K + ridge I`` over the filled slots;
+    ``alpha (*B, d, n)``; ``P (*B, d, d)`` ("bootstrap") or ``(*B, d n, d n)`` ("lstd").
+
+    Args:
+        kernel (Kernel): a kernel of :mod:`torchrl_kdhp.kernels`; moved to ``dtype``/``device``.
+        in_dim (int): state dimension m.
+        out_dim (int): output dimension n (the costate lambda: n = m; HDP value: 1).
+        capacity (int): the dictionary budget d; when full the dictionary stops growing
+            and learning continues on the existing elements.
+        ald_threshold (float): a sample enters when its ALD residual delta (eq. 12)
+            exceeds it; > 0. Defaults to 1e-3.
+        forgetting (float): the RLS forgetting factor mu of eqs. (15)-(17), in (0, 1].
+            Defaults to 1.0.
+        p0 (float): P0 = p0 I, > 0. Defaults to 1.0.
+        batch_shape (sequence of int): shape of the batch of independent learners.
+            Defaults to ``()``.
+        td_mode (str): ``"bootstrap"`` (RLS regression of lambda(x_t) onto the target
+            computed with the current weights, one d x d P shared by the n outputs) or
+            ``"lstd"`` (exact recursive LSTD of the vector TD equation, unknown
+            vec(alpha) of size d n, features I_n kron k(x)^T, P of size (d n)^2).
+            Defaults to ``"bootstrap"``.
+        ridge (float): added to the gram diagonal for the inverse used by the ALD
+            test, >= 0. Defaults to 1e-8.
+        dtype (torch.dtype): floating dtype of the buffers. Defaults to float64.
+        device (torch.device, optional): device of the buffers.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_kdhp.kernels import GaussianKernel
+        >>> from torchrl_kdhp.critics import KernelCritic
+        >>> critic = KernelCritic(kernel=GaussianKernel(sigma=1.0), in_dim=2, out_dim=2,
+        ...                       capacity=50, batch_shape=(3,))
+        >>> x = torch.randn(3, 2, dtype=torch.float64)
+        >>> critic.add_to_dictionary(x)
+        tensor([True, True, True])
+        >>> critic.size
+        tensor([1, 1, 1])
+        >>> x_next = 0.9 * x
+        >>> td_error = critic.td_update(x, x_next, grad_cost=2 * x, gamma=0.95)
+        >>> critic(x).shape
+        torch.Size([3, 2])
+    """
+
+    def __init__(
+        self,
+        *,
+        kernel: Kernel,
+        in_dim: int,
+        out_dim: int,
+        capacity: int,
+        ald_threshold: float = 1e-3,
+        forgetting: float = 1.0,
+        p0: float = 1.0,
+        batch_shape: Sequence[int] = (),
+        td_mode: str = "bootstrap",
+        ridge: float = 1e-8,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ) -> None:
+        super().__init__()
+        if not isinstance(kernel, Kernel):
+            raise ValueError(f"critic.kernel must be a torchrl_kdhp.kernels.Kernel, got {type(kernel).__name__}")
+        self.in_dim = _positive_int("in_dim", in_dim)
+        self.out_dim = _positive_int("out_dim", out_dim)
+        self.capacity = _positive_int("capacity", capacity)
+        self.ald_threshold = _positive_float("ald_threshold", ald_threshold)
+        self.p0 = _positive_float("p0", p0)
+        forgetting = float(forgetting)
+        if not 0.0 < forgetting <= 1.0:
+            raise ValueError(f"critic.forgetting must be in (0, 1], got {forgetting}")
+        self.forgetting = forgetting
+        ridge = float(ridge)
+        if not 0.0 <= ridge < float("inf"):
+            raise ValueError(f"critic.ridge must be >= 0, got {ridge}")
+        self.ridge = ridge
+        if td_mode not in TD_MODES:
+            raise ValueError(f"critic.td_mode must be one of {TD_MODES}, got {td_mode!r}")
+        self.td_mode = td_mode
+        batch_shape = tuple(batch_shape)
+        if not all(isinstance(b, int) and not isinstance(b, bool) and b >= 0 for b in batch_shape):
+            raise ValueError(f"critic.batch_shape must be a sequence of non-negative ints, got {batch_shape}")
+        self.batch_shape = torch.Size(batch_shape)
+        if kernel.scale is not None and kernel.scale.shape[0] != in_dim:
+            raise ValueError(f"kernel.scale must have length in_dim = {in_dim}, got {kernel.scale.shape[0]}")
+        self.kernel = kernel.to(dtype=dtype, device=device)
+
+        B, d, m, n = self.batch_shape, self.capacity, self.in_dim, self.out_dim
+        N = d if td_mode == "bootstrap" else d * n
+        fkw = {"dtype": dtype, "device": device}
+        self.register_buffer("points", torch.zeros(*B, d, m, **fkw))
+        self.register_buffer("count", torch.zeros(B, dtype=torch.long, device=device))
+        self.register_buffer("Kinv", torch.zeros(*B, d, d, **fkw))
+        self.register_buffer("alpha", torch.zeros(*B, d, n, **fkw))
+        self.register_buffer("P", (p0 * torch.eye(N, **fkw)).expand(*B, N, N).clone())
+        self.register_buffer("_slots", torch.arange(d, device=device), persistent=False)
+        self.register_buffer("_eye_n", torch.eye(n, **fkw), persistent=False)
+
+    # ------------------------------------------------------------------ views
+    @property
+    def size(self) -> torch.Tensor:
+        """Dictionary fill per learner, LongTensor ``(*batch_shape,)``."""
+        return self.count
+
+    @property
+    def dictionary(self) -> torch.Tensor:
+        """The stored points: ``(size, in_dim)`` when ``batch_shape == ()``; otherwise the
+        padded buffer ``(*batch_shape, capacity, in_dim)`` (rows beyond :attr:`size` are 0)."""
+        if len(self.batch_shape) == 0:
+            return self.points[: int(self.count)]
+        return self.points
+
+    # ------------------------------------------------------------- shape checks
+    def _check(self, name: str, t: torch.Tensor, *trailing: int) -> None:
+        expected = (*self.batch_shape, *trailing)
+        if tuple(t.shape) != expected:
+            raise ValueError(f"{name} must have shape {expected} (*batch_shape, ...), got {tuple(t.shape)}")
+
+    def _check_mask(self, mask: torch.Tensor | None) -> None:
+        if mask is not None:
+            self._check("mask", mask)
+            if mask.dtype != torch.bool:
+                raise ValueError(f"mask must be a bool tensor, got {mask.dtype}")
+
+    # ---------------------------------------------------------------- features
+    def _filled(self) -> torch.Tensor:
+        """bool ``(*B, d)``: which slots hold a dictionary element."""
+        return self._slots < self.count.unsqueeze(-1)
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """Kernel features k(x) = [k(x, x_1), ..., k(x, x_d)], exactly 0 in unfilled slots.
+
+        ``x (*B, in_dim) -> (*B, capacity)``.
+        """
+        return self._features(x, self._filled())
+
+    def _features(self, x: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
+        return self.kernel(x.unsqueeze(-2), self.points).squeeze(-2).masked_fill(~filled, 0.0)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """lambda(x) = sum_i alpha_i k(x, x_i), eq. (7); differentiable in x.
+
+        ``x (*S, *batch_shape, in_dim) -> (*S, *batch_shape, out_dim)``; the optional
+        leading sample dims ``S`` broadcast against the learners. Padded slots contribute
+        exactly 0 because their alpha rows are 0.
+        """
+        nb = len(self.batch_shape)
+        if x.ndim < nb + 1 or x.shape[-1] != self.in_dim or tuple(x.shape[x.ndim - 1 - nb : -1]) != self.batch_shape:
+            raise ValueError(
+                f"x must have shape (*S, *batch_shape, in_dim) = (*S, {tuple(self.batch_shape)}, {self.in_dim}), "
+                f"got {tuple(x.shape)}"
+            )
+        return (self.kernel(x.unsqueeze(-2), self.points) @ self.alpha).squeeze(-2)
+
+    # --------------------------------------------------------- ALD, eqs. (9)-(12)
+    def _ald(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        k = self.features(x)  # k_{t-1}(x_t)
+        c = (self.Kinv @ k.unsqueeze(-1)).squeeze(-1)  # eq. (11)
+        delta = self.kernel.diag(x.unsqueeze(-2)).squeeze(-1) - (k * c).sum(-1)  # eq. (12)
+        return delta, k, c
+
+    @torch.no_grad()
+    def ald_residual(self, x: torch.Tensor) -> torch.Tensor:
+        """ALD residual delta (eq. 12) of ``x (*B, in_dim)`` against each dictionary: ``(*B,)``."""
+        self._check("x", x, self.in_dim)
+        return self._ald(x)[0]
+
+    @torch.no_grad()
+    def add_to_dictionary(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """ALD test of one sample per learner (eqs. 9-12, Steps 2-3); adds it where delta > ald_threshold.
+
+        An empty dictionary accepts its first sample; a full one accepts nothing.
+        K^-1 is updated by the Schur complement in O(d^2).
+
+        Args:
+            x (torch.Tensor): ``(*batch_shape, in_dim)``.
+            mask (torch.Tensor, optional): bool ``(*batch_shape,)``; False learners are unchanged.
+
+        Returns:
+            bool ``(*batch_shape,)``: which learners added their sample.
+        """
+        self._check("x", x, self.in_dim)
+        self._check_mask(mask)
+        d = self.capacity
+        delta, _, c = self._ald(x)
+        added = ((delta > self.ald_threshold) | (self.count == 0)) & (self.count < d)
+        if mask is not None:
+            added &= mask
+        # inverse of [[K, k], [k^T, k_tt + ridge]]: K^-1 += v v^T / s, v = c - e_new, s = delta + ridge
+        new_slot = self._slots == self.count.unsqueeze(-1)  # (*B, d)
+        v = c - new_slot.to(c.dtype)
+        v = torch.where(added.unsqueeze(-1), v * (delta + self.ridge).rsqrt().unsqueeze(-1), 0.0)
+        self.Kinv.view(-1, d, d).baddbmm_(v.reshape(-1, d, 1), v.reshape(-1, 1, d))
+        write = (new_slot & added.unsqueeze(-1)).unsqueeze(-1)
+        self.points.copy_(torch.where(write, x.unsqueeze(-2), self.points))
+        self.count += added
+        return added
+
+    @torch.no_grad()
+    def build_dictionary(self, samples: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Offline ALD sparsification over a sample set (the paper's Steps 1-4).
+
+        Args:
+            samples (torch.Tensor): ``(*batch_shape, N, in_dim)``, tested in order.
+            mask (torch.Tensor, optional): bool ``(*batch_shape,)``; False learners are unchanged.
+
+        Returns:
+            LongTensor ``(*batch_shape,)``: how many samples each learner added.
+        """
+        self._check("samples", samples, samples.shape[-2] if samples.ndim >= 2 else -1, self.in_dim)
+        n_added = torch.zeros_like(self.count)
+        for t in range(samples.shape[-2]):
+            n_added += self.add_to_dictionary(samples[..., t, :], mask)
+        return n_added
+
+    # ----------------------------------------------------- RLS / RLS-TD, eqs. (15)-(17)
+    def _forget(self, mask: torch.Tensor | None, filled: torch.Tensor) -> None:
+        """P /= mu on the filled block only, so the unfilled p0 I padding is not inflated."""
+        if self.forgetting == 1.0:
+            return
+        if mask is None:
+            self.P.div_(self.forgetting)
+        else:
+            divisor = torch.ones(self.batch_shape, dtype=self.P.dtype, device=self.P.device)
+            self.P.div_(divisor.masked_fill_(mask, self.forgetting).view(*self.batch_shape, 1, 1))
+        reps = self.P.shape[-1] // self.capacity  # 1 ("bootstrap") or n ("lstd", theta index j d + i)
+        filled = filled.repeat(*(1,) * len(self.batch_shape), reps)
+        self.P.diagonal(dim1=-2, dim2=-1).masked_fill_(~filled, self.p0)
+
+    def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None) -> None:
+        """RLS with one d x d P shared by the n outputs (eqs. 15-17 with D = 0)."""
+        d, n = self.capacity, self.out_dim
+        Pphi = (self.P @ phi.unsqueeze(-1)).squeeze(-1)  # P_t k(x_t)
+        denom = self.forgetting + (phi * Pphi).sum(-1)  # eq. (15) denominator
+        w = Pphi * denom.rsqrt().unsqueeze(-1)  # P k k^T P / denom = w w^T, kept exactly symmetric
+        g = Pphi / denom.unsqueeze(-1)  # eq. (15) gain
+        if mask is not None:
+            w = torch.where(mask.unsqueeze(-1), w, 0.0)
+            g = torch.where(mask.unsqueeze(-1), g, 0.0)
+            err = torch.where(mask.unsqueeze(-1), err, 0.0)
+        self.alpha.view(-1, d, n).baddbmm_(g.reshape(-1, d, 1), err.reshape(-1, 1, n))  # eq. (16)
+        self.P.view(-1, d, d).baddbmm_(w.reshape(-1, d, 1), w.reshape(-1, 1, d), alpha=-1.0)  # eq. (17)
+
+    def _lstd_step(
+        self, phi: torch.Tensor, phi_next: torch.Tensor | None, D: torch.Tensor | None, gamma: float,
+        err: torch.Tensor, mask: torch.Tensor | None,
+    ) -> None:
+        """Exact recursive LSTD of the vector TD equation, rank-n Woodbury update of P = A^-1.
+
+        theta = vec(alpha) (column-major, index j d + i for output j, slot i), features
+        Phi(x) = I_n kron k(x)^T (n x dn), V^T = Phi(x) - gamma D^T Phi(x').
+        """
+        d, n = self.capacity, self.out_dim
+        N = d * n
+        B = self.batch_shape
+        # V^T[l, (j, i)] = delta_lj k_i(x) - gamma D[j, l] k_i(x')
+        Vt = self._eye_n.unsqueeze(-1) * phi.unsqueeze(-2).unsqueeze(-2)
+        if phi_next is not None:
+            Dt = self._eye_n.expand(*B, n, n) if D is None else D.mT
+            Vt = Vt - gamma * Dt.unsqueeze(-1) * phi_next.unsqueeze(-2).unsqueeze(-2)
+        Vt = Vt.reshape(*B, n, N)
+        PU = (self.P.view(*B, N * n, d) @ phi.unsqueeze(-1)).view(*B, N, n)  # P Phi(x)^T
+        S = self.forgetting * self._eye_n + Vt @ PU  # eq. (15) denominator, n x n
+        Gt = torch.linalg.solve(S.mT, PU.mT)  # gain G^T = (P U S^-1)^T, (n, N)
+        if mask is not None:
+            Gt = torch.where(mask.view(*B, 1, 1), Gt, 0.0)
+            Vt = torch.where(mask.view(*B, 1, 1), Vt, 0.0)
+            err = torch.where(mask.unsqueeze(-1), err, 0.0)
+        upd = (err.unsqueeze(-2) @ Gt).view(*B, n, d)  # eq. (16): theta += G err
+        self.alpha.add_(upd.mT)
+        VtP = Vt @ self.P
+        self.P.view(-1, N, N).baddbmm_(Gt.mT.reshape(-1, N, n), VtP.reshape(-1, n, N), alpha=-1.0)  # eq. (17)
+
+    @torch.no_grad()
+    def rls_update(self, x: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """One RLS step of lambda(x) towards ``target`` on the current dictionary.
+
+        Args:
+            x (torch.Tensor): ``(*batch_shape, in_dim)``.
+            target (torch.Tensor): ``(*batch_shape, out_dim)``.
+            mask (torch.Tensor, optional): bool ``(*batch_shape,)``; False learners are unchanged.
+
+        Returns:
+            ``(*batch_shape, out_dim)``: the error target - lambda(x) before the update.
+        """
+        self._check("x", x, self.in_dim)
+        self._check("target", target, self.out_dim)
+        self._check_mask(mask)
+        filled = self._filled()
+        phi = self._features(x, filled)
+        err = target - (phi.unsqueeze(-2) @ self.alpha).squeeze(-2)
+        if self.td_mode == "bootstrap":
+            self._shared_rls_step(phi, err, mask)
+        else:
+            self._lstd_step(phi, None, None, 0.0, err, mask)
+        self._forget(mask, filled)
+        return err
+
+    @torch.no_grad()
+    def td_update(
+        self,
+        x: torch.Tensor,
+        x_next: torch.Tensor,
+        grad_cost: torch.Tensor,
+        D: torch.Tensor | None = None,
+        gamma: float = 0.95,
+        mask: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """One kernel RLS-TD step of lambda(x_t) ~ dc/dx_t + gamma D^T lambda(x_{t+1}), eqs. (13)-(17).
+
+        Args:
+            x (torch.Tensor): x_t, ``(*batch_shape, in_dim)``.
+            x_next (torch.Tensor): x_{t+1}, ``(*batch_shape, in_dim)``.
+            grad_cost (torch.Tensor): the total derivative dc/dx_t, ``(*batch_shape, out_dim)``
+                (the cost itself for an HDP critic with out_dim = 1).
+            D (torch.Tensor, optional): the total derivative dx_{t+1}/dx_t of eq. (14),
+                ``(*batch_shape, out_dim, out_dim)``; None means identity.
+            gamma (float): discount. Defaults to 0.95.
+            mask (torch.Tensor, optional): bool ``(*batch_shape,)``; False learners are unchanged.
+
+        Returns:
+            ``(*batch_shape, out_dim)``: the TD residual grad_cost + gamma D^T lambda(x_{t+1})
+            - lambda(x_t) before the update.
+        """
+        self._check("x", x, self.in_dim)
+        self._check("x_next", x_next, self.in_dim)
+        self._check("grad_cost", grad_cost, self.out_dim)
+        if D is not None:
+            self._check("D", D, self.out_dim, self.out_dim)
+        self._check_mask(mask)
+        filled = self._filled()
+        phi = self._features(x, filled)
+        phi_next = self._features(x_next, filled)
+        lam = (phi.unsqueeze(-2) @ self.alpha).squeeze(-2)
+        lam_next = phi_next.unsqueeze(-2) @ self.alpha  # (*B, 1, n)
+        back = lam_next.squeeze(-2) if D is None else (lam_next @ D).squeeze(-2)  # D^T lambda(x_{t+1})
+        err = grad_cost + gamma * back - lam  # eq. (16) residual
+        if self.td_mode == "bootstrap":
+            self._shared_rls_step(phi, err, mask)
+        else:
+            self._lstd_step(phi, phi_next, D, gamma, err, mask)
+        self._forget(mask, filled)
+        return err
+
+    # ------------------------------------------------------------- checkpoints
+    def _config(self) -> dict:
+        return {
+            "kernel": self.kernel.config(),
+            "in_dim": self.in_dim,
+            "out_dim": self.out_dim,
+            "capacity": self.capacity,
+            "batch_shape": list(self.batch_shape),
+            "td_mode": self.td_mode,
+            "p0": self.p0,
+        }
+
+    def get_extra_state(self) -> dict:
+        return self._config()
+
+    def set_extra_state(self, state: dict) -> None:
+        """The config was checked in :meth:`_load_from_state_dict`; nothing else to restore."""
+
+    def _load_from_state_dict(
+        self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+    ) -> None:
+        theirs = state_dict.get(prefix + "_extra_state")
+        if theirs is not None:
+            ours = self._config()
+            diff = [f"{k}: checkpoint {theirs.get(k)!r}, this critic {v!r}" for k, v in ours.items() if theirs.get(k) != v]
+            if diff:
+                raise ValueError("KernelCritic checkpoint does not match this critic's config; " + "; ".join(diff))
+        super()._load_from_state_dict(
+            state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+        )
+
+    def extra_repr(self) -> str:
+        return (
+            f"in_dim={self.in_dim}, out_dim={self.out_dim}, capacity={self.capacity}, "
+            f"batch_shape={tuple(self.batch_shape)}, td_mode={self.td_mode!r}, "
+            f"ald_threshold={self.ald_threshold}, forgetting={self.forgetting}, p0={self.p0}"
+        )
