@@ -160,9 +160,11 @@ class GaussianKernel(Kernel):
         self.sigma = sigma
 
     def _gram(self, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
-        # ||x - y||^2 = |x|^2 + |y|^2 - 2 x.y, clamped at 0 against rounding
-        sq = (X * X).sum(-1).unsqueeze(-1) + (Y * Y).sum(-1).unsqueeze(-2) - 2.0 * (X @ Y.mT)
-        return torch.exp(sq.clamp_min(0.0) * (-0.5 / self.sigma**2))  # eq. (32)
+        # direct differences (*, a, b, n): exact at coincident points and the fewest ops for the
+        # small a (one or two query points) of the critic's hot path
+        diff = X.unsqueeze(-2) - Y.unsqueeze(-3)
+        sq = (diff * diff).sum(-1)
+        return torch.exp(sq * (-0.5 / self.sigma**2))  # eq. (32)
 
     def _diag(self, X: torch.Tensor) -> torch.Tensor:
         return torch.ones(X.shape[:-1], dtype=X.dtype, device=X.device)

@@ -144,6 +144,7 @@ class KernelCritic(nn.Module):
         self.register_buffer("P", (p0 * torch.eye(N, **fkw)).expand(*B, N, N).clone())
         self.register_buffer("_slots", torch.arange(d, device=device), persistent=False)
         self.register_buffer("_eye_n", torch.eye(n, **fkw), persistent=False)
+        self.register_buffer("_fill", torch.zeros(*B, d, **fkw), persistent=False)
 
     # ------------------------------------------------------------------ views
     @property
@@ -172,19 +173,16 @@ class KernelCritic(nn.Module):
                 raise ValueError(f"mask must be a bool tensor, got {mask.dtype}")
 
     # ---------------------------------------------------------------- features
-    def _filled(self) -> torch.Tensor:
-        """bool ``(*B, d)``: which slots hold a dictionary element."""
-        return self._slots < self.count.unsqueeze(-1)
+    def _refresh_fill(self) -> None:
+        """``_fill (*B, d)``: 1.0 in the slots that hold a dictionary element, 0.0 elsewhere."""
+        self._fill.copy_(self._slots < self.count.unsqueeze(-1))
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """Kernel features k(x) = [k(x, x_1), ..., k(x, x_d)], exactly 0 in unfilled slots.
 
         ``x (*B, in_dim) -> (*B, capacity)``.
         """
-        return self._features(x, self._filled())
-
-    def _features(self, x: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
-        return self.kernel(x.unsqueeze(-2), self.points).squeeze(-2).masked_fill(~filled, 0.0)
+        return self.kernel(x.unsqueeze(-2), self.points).squeeze(-2) * self._fill
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """lambda(x) = sum_i alpha_i k(x, x_i), eq. (7); differentiable in x.
@@ -202,11 +200,12 @@ class KernelCritic(nn.Module):
         return (self.kernel(x.unsqueeze(-2), self.points) @ self.alpha).squeeze(-2)
 
     # --------------------------------------------------------- ALD, eqs. (9)-(12)
-    def _ald(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _ald(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """delta (eq. 12) and the coefficients c = K^-1 k (eq. 11), ``(*B,)`` and ``(*B, d)``."""
         k = self.features(x)  # k_{t-1}(x_t)
         c = (self.Kinv @ k.unsqueeze(-1)).squeeze(-1)  # eq. (11)
         delta = self.kernel.diag(x.unsqueeze(-2)).squeeze(-1) - (k * c).sum(-1)  # eq. (12)
-        return delta, k, c
+        return delta, c
 
     @torch.no_grad()
     def ald_residual(self, x: torch.Tensor) -> torch.Tensor:
@@ -231,10 +230,12 @@ class KernelCritic(nn.Module):
         self._check("x", x, self.in_dim)
         self._check_mask(mask)
         d = self.capacity
-        delta, _, c = self._ald(x)
+        delta, c = self._ald(x)
         added = ((delta > self.ald_threshold) | (self.count == 0)) & (self.count < d)
         if mask is not None:
             added &= mask
+        if not bool(added.any()):
+            return added
         # inverse of [[K, k], [k^T, k_tt + ridge]]: K^-1 += v v^T / s, v = c - e_new, s = delta + ridge
         new_slot = self._slots == self.count.unsqueeze(-1)  # (*B, d)
         v = c - new_slot.to(c.dtype)
@@ -243,6 +244,7 @@ class KernelCritic(nn.Module):
         write = (new_slot & added.unsqueeze(-1)).unsqueeze(-1)
         self.points.copy_(torch.where(write, x.unsqueeze(-2), self.points))
         self.count += added
+        self._refresh_fill()
         return added
 
     @torch.no_grad()
@@ -263,7 +265,7 @@ class KernelCritic(nn.Module):
         return n_added
 
     # ----------------------------------------------------- RLS / RLS-TD, eqs. (15)-(17)
-    def _forget(self, mask: torch.Tensor | None, filled: torch.Tensor) -> None:
+    def _forget(self, mask: torch.Tensor | None) -> None:
         """P /= mu on the filled block only, so the unfilled p0 I padding is not inflated."""
         if self.forgetting == 1.0:
             return
@@ -273,8 +275,8 @@ class KernelCritic(nn.Module):
             divisor = torch.ones(self.batch_shape, dtype=self.P.dtype, device=self.P.device)
             self.P.div_(divisor.masked_fill_(mask, self.forgetting).view(*self.batch_shape, 1, 1))
         reps = self.P.shape[-1] // self.capacity  # 1 ("bootstrap") or n ("lstd", theta index j d + i)
-        filled = filled.repeat(*(1,) * len(self.batch_shape), reps)
-        self.P.diagonal(dim1=-2, dim2=-1).masked_fill_(~filled, self.p0)
+        empty = (self._fill == 0).repeat(*(1,) * len(self.batch_shape), reps)
+        self.P.diagonal(dim1=-2, dim2=-1).masked_fill_(empty, self.p0)
 
     def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None) -> None:
         """RLS with one d x d P shared by the n outputs (eqs. 15-17 with D = 0)."""
@@ -324,6 +326,9 @@ class KernelCritic(nn.Module):
     def rls_update(self, x: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """One RLS step of lambda(x) towards ``target`` on the current dictionary.
 
+        In "lstd" mode the same step runs on the (d n)^2 P (block diagonal I_n kron P
+        while only this method is used), so both modes give the same weights.
+
         Args:
             x (torch.Tensor): ``(*batch_shape, in_dim)``.
             target (torch.Tensor): ``(*batch_shape, out_dim)``.
@@ -335,14 +340,13 @@ class KernelCritic(nn.Module):
         self._check("x", x, self.in_dim)
         self._check("target", target, self.out_dim)
         self._check_mask(mask)
-        filled = self._filled()
-        phi = self._features(x, filled)
+        phi = self.features(x)
         err = target - (phi.unsqueeze(-2) @ self.alpha).squeeze(-2)
         if self.td_mode == "bootstrap":
             self._shared_rls_step(phi, err, mask)
         else:
             self._lstd_step(phi, None, None, 0.0, err, mask)
-        self._forget(mask, filled)
+        self._forget(mask)
         return err
 
     @torch.no_grad()
@@ -377,9 +381,8 @@ class KernelCritic(nn.Module):
         if D is not None:
             self._check("D", D, self.out_dim, self.out_dim)
         self._check_mask(mask)
-        filled = self._filled()
-        phi = self._features(x, filled)
-        phi_next = self._features(x_next, filled)
+        both = self.kernel(torch.stack((x, x_next), -2), self.points) * self._fill.unsqueeze(-2)
+        phi, phi_next = both.unbind(-2)
         lam = (phi.unsqueeze(-2) @ self.alpha).squeeze(-2)
         lam_next = phi_next.unsqueeze(-2) @ self.alpha  # (*B, 1, n)
         back = lam_next.squeeze(-2) if D is None else (lam_next @ D).squeeze(-2)  # D^T lambda(x_{t+1})
@@ -388,7 +391,7 @@ class KernelCritic(nn.Module):
             self._shared_rls_step(phi, err, mask)
         else:
             self._lstd_step(phi, phi_next, D, gamma, err, mask)
-        self._forget(mask, filled)
+        self._forget(mask)
         return err
 
     # ------------------------------------------------------------- checkpoints
@@ -421,6 +424,7 @@ class KernelCritic(nn.Module):
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
         )
+        self._refresh_fill()
 
     def extra_repr(self) -> str:
         return (
