@@ -1,6 +1,8 @@
 """The action network (eq. (8)), batched over independent runs, and its TorchRL policy."""
 from __future__ import annotations
 
+import copy
+
 from collections.abc import Sequence
 
 import torch
@@ -136,6 +138,12 @@ class MLPActor(nn.Module):
     @property
     def batch_shape(self) -> torch.Size:
         return self.net.batch_shape
+
+    def select_runs(self, index: torch.Tensor) -> MLPActor:
+        """A new actor holding copies of the runs ``index`` (e.g. to test finished runs frozen)."""
+        new = copy.copy(self)
+        new._modules = {"net": self.net.select_runs(index)}
+        return new
 
     def unbounded(self, x: torch.Tensor) -> torch.Tensor:
         """The net's output before the action bound, ``(*S, *B, out_dim)``."""

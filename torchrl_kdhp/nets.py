@@ -8,6 +8,7 @@ share one forward and one backward pass.
 """
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 
@@ -75,8 +76,10 @@ class BatchedMLP(nn.Module):
             by it before the first layer. Stored as a buffer.
         dtype (torch.dtype): defaults to ``torch.float64``.
         device (torch.device, optional): parameter device.
-        generator (torch.Generator, optional): for seeded initialisation. Parameters are drawn
-            in the order W1, b1, W2, b2.
+        generator (torch.Generator or sequence of them, optional): for seeded initialisation.
+            Parameters are drawn in the order W1, b1, W2, b2. A sequence gives one generator per
+            run (1-D ``batch_shape``): run ``r`` then draws exactly what an unbatched net built
+            with ``generator[r]`` draws, so batched and one-by-one runs start equal.
 
     Parameters: ``W1 (*B, hidden, in_dim)``, ``b1 (*B, hidden)``, ``W2 (*B, out_dim, hidden)``,
     ``b2 (*B, out_dim)`` or ``None``.
@@ -113,7 +116,7 @@ class BatchedMLP(nn.Module):
         input_scale: Sequence[float] | torch.Tensor | None = None,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | Sequence[torch.Generator] | None = None,
     ) -> None:
         super().__init__()
         self.in_dim = _check_positive_int("in_dim", in_dim)
@@ -134,15 +137,41 @@ class BatchedMLP(nn.Module):
 
         B = self.batch_shape
 
+        per_run = isinstance(generator, Sequence)
+        if per_run and (len(B) != 1 or len(generator) != B[0]):
+            raise ValueError(
+                f"generator as a sequence needs one generator per run and a 1-D batch_shape, "
+                f"got {len(generator)} generators for batch_shape {tuple(B)}"
+            )
+
         def uniform(*shape: int) -> nn.Parameter:
-            w = torch.empty(*B, *shape, dtype=dtype, device=device)
-            w.uniform_(-self.init_range, self.init_range, generator=generator)
+            if per_run:  # run r draws exactly what an unbatched net with generator[r] draws
+                w = torch.stack([self._uniform(shape, dtype, device, g) for g in generator])
+            else:
+                w = self._uniform((*B, *shape), dtype, device, generator)
             return nn.Parameter(w)
 
         self.W1 = uniform(hidden, in_dim)
         self.b1 = uniform(hidden)
         self.W2 = uniform(out_dim, hidden)
         self.b2 = uniform(out_dim) if output_bias else None
+
+    def select_runs(self, index: torch.Tensor) -> BatchedMLP:
+        """A new net holding copies of the runs ``index`` (1-D ``batch_shape``): ``batch_shape == (len(index),)``."""
+        if len(self.batch_shape) != 1:
+            raise ValueError(f"select_runs needs a 1-D batch_shape, got {tuple(self.batch_shape)}")
+        new = copy.copy(self)
+        new._parameters = {
+            k: None if p is None else nn.Parameter(p.detach()[index].clone(), requires_grad=p.requires_grad)
+            for k, p in self._parameters.items()
+        }
+        new._buffers = dict(self._buffers)
+        new.batch_shape = torch.Size([len(index)])
+        return new
+
+    def _uniform(self, shape, dtype, device, generator) -> torch.Tensor:
+        w = torch.empty(*shape, dtype=dtype, device=device)
+        return w.uniform_(-self.init_range, self.init_range, generator=generator)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x (*S, *B, in_dim) -> (*S, *B, out_dim)``."""

@@ -2,3 +2,4 @@
 from __future__ import annotations
 
 from torchrl_kdhp.critics.kernel import KernelCritic
+from torchrl_kdhp.critics.mlp import MLPCritic

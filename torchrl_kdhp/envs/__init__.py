@@ -4,6 +4,7 @@ from __future__ import annotations
 from torchrl_kdhp.envs.pendulum_env import PendulumEnv
 from torchrl_kdhp.plants import PLANTS, make_plant
 
+ENV_NAMES = tuple(PLANTS)
 ENV_ARGS = ("batch_size", "action_bound", "theta_limit", "x_limit", "max_steps", "seed", "dtype", "device")
 
 
@@ -19,10 +20,10 @@ def make_env(name: str, batch_size: list[int] | tuple[int, ...] = (), seed: int 
         >>> env.reset()["observation"].shape
         torch.Size([4, 6])
     """
-    if name not in PLANTS:
-        raise ValueError(f"env name must be one of {sorted(PLANTS)}, got {name!r}")
+    if name not in ENV_NAMES:
+        raise ValueError(f"env name must be one of {list(ENV_NAMES)}, got {name!r}")
     env_kwargs = {k: overrides.pop(k) for k in list(overrides) if k in ENV_ARGS}
     return PendulumEnv(make_plant(name, **overrides), batch_size=batch_size, seed=seed, **env_kwargs)
 
 
-__all__ = ["PendulumEnv", "make_env"]
+__all__ = ["ENV_NAMES", "PendulumEnv", "make_env"]

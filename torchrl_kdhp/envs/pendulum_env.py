@@ -105,8 +105,14 @@ class PendulumEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         seed = 0 if seed is None else int(seed)
-        for i, g in enumerate(self._generators):
-            g.manual_seed(seed + i)
+        self.seed_elements([seed + i for i in range(len(self._generators))])
+
+    def seed_elements(self, seeds: Sequence[int]) -> None:
+        """Seed each batch element's generator on its own (e.g. the runs ``[3, 7, 9]`` of an experiment)."""
+        if len(seeds) != len(self._generators):
+            raise ValueError(f"seeds must have one entry per batch element ({len(self._generators)}), got {len(seeds)}")
+        for g, s in zip(self._generators, seeds):
+            g.manual_seed(int(s))
 
     def failed(self, x: torch.Tensor) -> torch.Tensor:
         """``True`` where a pole or the cart is beyond its limit: ``x (*batch, n)`` -> ``(*batch,)``."""

@@ -43,6 +43,7 @@ class CartPole(PlantModel):
     action_dim = 1
     angle_indices = (2,)
     position_index = 0
+    velocity_index = 1
 
     def __init__(
         self,

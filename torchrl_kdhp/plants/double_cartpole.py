@@ -50,6 +50,7 @@ class DoubleCartPole(PlantModel):
     action_dim = 1
     angle_indices = (1, 2)
     position_index = 0
+    velocity_index = 3
 
     def __init__(self, *, dt: float = 0.02) -> None:
         # The paper gives no initial distribution for the double link; we use the single link's ranges.

@@ -26,7 +26,7 @@ class PlantModel(nn.Module):
         dt (float): control period in seconds.
         state_dim (int): ``n``; action_dim (int): ``m``.
         angle_indices (tuple[int, ...]): state components that are pole angles (rad, 0 = upright).
-        position_index (int): state component that is the cart position (m).
+        position_index (int): state component that is the cart position (m); velocity_index: its velocity.
         init_low, init_high (Tensor): bounds of the paper's uniform initial-state distribution, ``(n,)``.
         Q (Tensor): ``(n, n)`` and R (Tensor) ``(m, m)``: ``c(x, u) = x^T Q x + u^T R u``.
     """
@@ -35,6 +35,7 @@ class PlantModel(nn.Module):
     action_dim: int
     angle_indices: tuple[int, ...]
     position_index: int
+    velocity_index: int
 
     def __init__(
         self,

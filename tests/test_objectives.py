@@ -1,0 +1,135 @@
+"""DHPLoss and KDHPLoss against independent autograd computations of eqs. (13), (14) and (19)."""
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+
+from torchrl_kdhp import make_plant
+from torchrl_kdhp.actors import MLPActor
+from torchrl_kdhp.critics import KernelCritic, MLPCritic
+from torchrl_kdhp.kernels import GaussianKernel
+from torchrl_kdhp.objectives import DHPLoss, KDHPLoss
+
+F64 = torch.float64
+R = 5
+
+
+class QuadraticCostate(nn.Module):
+    """lambda(x) = dV/dx for V(x) = x^T P x: the exact costate of a known quadratic value."""
+
+    def __init__(self, P: torch.Tensor) -> None:
+        super().__init__()
+        self.register_buffer("P", P)
+
+    def value(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x @ self.P) * x).sum(-1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return 2 * x @ self.P
+
+
+def transition(plant, actor, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    x = 0.05 * torch.randn(R, plant.state_dim, generator=gen, dtype=F64)
+    with torch.no_grad():
+        u = actor(x)
+    x_next = plant(x, u)
+    return TensorDict({"observation": x, "action": u, "next": {"observation": x_next}}, batch_size=[R])
+
+
+def make_actor(n, **kw):
+    return MLPActor(in_dim=n, batch_shape=(R,), generator=torch.Generator().manual_seed(1), **kw)
+
+
+@pytest.mark.parametrize("name", ["cartpole", "double_cartpole"])
+def test_actor_gradient_is_eq19(name):
+    plant = make_plant(name)
+    n = plant.state_dim
+    actor = make_actor(n, odd=True, input_scale=[0.2] * n)
+    A = torch.randn(n, n, generator=torch.Generator().manual_seed(2), dtype=F64)
+    critic = QuadraticCostate(A @ A.T + torch.eye(n, dtype=F64))
+    loss = DHPLoss(actor, critic, plant, gamma=0.95)
+    td = transition(plant, actor)
+    grads = torch.autograd.grad(loss(td)["loss_actor"], list(actor.parameters()))
+    # independent: d/dtheta of sum_r [c(x, u) + gamma V(f(x, u))] with u = u_theta(x)
+    x = td["observation"]
+    u = actor(x)
+    J = plant.cost(x, u) + 0.95 * critic.value(plant(x, u))
+    expected = torch.autograd.grad(J.sum(), list(actor.parameters()))
+    for g, e in zip(grads, expected):
+        torch.testing.assert_close(g, e, rtol=1e-9, atol=1e-12)
+
+
+def test_total_derivative_and_cost_gradient_are_eq14():
+    plant = make_plant("cartpole")
+    actor = make_actor(4, odd=False)
+    loss = DHPLoss(actor, MLPCritic(in_dim=4, batch_shape=(R,)), plant)
+    td = transition(plant, actor, seed=3)
+    terms = loss.transition_terms(td)
+    x = td["observation"]
+    for r in range(R):
+        closed = lambda xr: plant(xr.unsqueeze(0).expand(R, 4), actor(xr.unsqueeze(0).expand(R, 4)))[r]
+        D = torch.autograd.functional.jacobian(closed, x[r])
+        torch.testing.assert_close(terms.D[r], D, rtol=1e-9, atol=1e-12)
+        cost = lambda xr: plant.cost(xr.unsqueeze(0).expand(R, 4), actor(xr.unsqueeze(0).expand(R, 4)))[r]
+        torch.testing.assert_close(terms.grad_cost[r], torch.autograd.functional.jacobian(cost, x[r]))
+
+
+def test_dhp_critic_loss_targets_eq13():
+    plant = make_plant("cartpole")
+    actor, critic = make_actor(4), MLPCritic(in_dim=4, batch_shape=(R,), generator=torch.Generator().manual_seed(4))
+    loss = DHPLoss(actor, critic, plant, gamma=0.9)
+    td = transition(plant, actor, seed=5)
+    out = loss(td)
+    terms = loss.transition_terms(td)
+    with torch.no_grad():
+        target = terms.grad_cost + 0.9 * torch.einsum("ri,rij->rj", critic(td["next", "observation"]), terms.D)
+        expected = 0.5 * (critic(td["observation"]) - target).pow(2).sum()
+    torch.testing.assert_close(out["loss_critic"].detach(), expected)
+
+
+def test_masked_runs_get_no_gradient_and_kdhp_leaves_their_critic():
+    plant = make_plant("cartpole")
+    actor = make_actor(4, odd=True)
+    critic = KernelCritic(kernel=GaussianKernel(sigma=1.8), in_dim=4, out_dim=4, capacity=20, batch_shape=(R,))
+    loss = KDHPLoss(actor, critic, plant)
+    td = transition(plant, actor)
+    mask = torch.tensor([True, False, True, False, True])
+    td["learn_mask"] = mask
+    before = {k: v.clone() for k, v in critic.state_dict().items() if isinstance(v, torch.Tensor)}
+    loss.update_critic(td)
+    after = critic.state_dict()
+    for k, v in before.items():
+        if v.shape[:1] == (R,):
+            assert torch.equal(after[k][~mask], v[~mask]), k
+    assert critic.size.tolist() == [1, 0, 1, 0, 1]
+    loss(td)["loss_actor"].backward()
+    for p in actor.parameters():
+        assert (p.grad[~mask] == 0).all() and (p.grad[mask] != 0).any()
+
+
+def test_kdhp_critic_step_is_the_kernel_td_update():
+    plant = make_plant("cartpole")
+    actor = make_actor(4, odd=True)
+    make = lambda: KernelCritic(kernel=GaussianKernel(sigma=1.8), in_dim=4, out_dim=4, capacity=20, batch_shape=(R,))
+    critic, reference = make(), make()
+    loss = KDHPLoss(actor, critic, plant, gamma=0.95)
+    td = transition(plant, actor, seed=6)
+    loss.update_critic(td)
+    terms = loss.transition_terms(td)
+    reference.add_to_dictionary(td["observation"])
+    reference.td_update(td["observation"], td["next", "observation"], terms.grad_cost, terms.D, gamma=0.95)
+    torch.testing.assert_close(critic.alpha, reference.alpha, rtol=0, atol=0)
+
+
+def test_bad_loss_arguments():
+    plant = make_plant("cartpole")
+    critic = MLPCritic(in_dim=4, batch_shape=(R,))
+    with pytest.raises(ValueError, match="gamma must be in"):
+        DHPLoss(make_actor(4), critic, plant, gamma=0.0)
+    with pytest.raises(ValueError, match="actor must map 6 states"):
+        DHPLoss(make_actor(4), critic, make_plant("double_cartpole"))
+    with pytest.raises(ValueError, match="critic_network must be a KernelCritic"):
+        KDHPLoss(make_actor(4), critic, plant)

@@ -1,0 +1,138 @@
+"""The online protocol and the experiment: learning, batching, frozen finished runs, records, config checks."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_module
+
+import torchrl_kdhp.training.experiment as experiment
+from torchrl_kdhp.training import ResultsFile, run_experiment, run_protocol
+from torchrl_kdhp.training.agents import build_agent, build_env
+from torchrl_kdhp.training.config import validate
+
+
+def config(*overrides: str):
+    with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+        return compose(config_name="config", overrides=["progress=false", *overrides])
+
+
+def test_kdhp_learns_to_balance_within_the_trial_budget(tmp_path):
+    # a shortened success criterion (2,000 steps balanced) keeps the test quick; the learning is the same
+    cfg = config("runs=2", "seed=1000", "env.max_steps=2000", "max_trials=60", "checkpoint=false")
+    summary = run_experiment(cfg, tmp_path)
+    assert summary["success_rate"] == 1.0
+    records = ResultsFile(tmp_path / "results.jsonl").read()
+    assert all(r["balanced"] == 1.0 and r["J"] < 2 * r["J_lqr"] for r in records)
+
+
+@pytest.mark.parametrize("algo", ["kdhp", "dhp"])
+def test_batched_runs_equal_sequential_runs(algo):
+    cfg = config(f"algo={algo}", "env.max_steps=150")
+    seeds = [7, 8, 9]
+
+    def learn(run_seeds):
+        env = build_env(cfg, run_seeds)
+        agent = build_agent(cfg, env, run_seeds)
+        state = run_protocol(env, agent.policy, agent.learner, max_trials=50, max_total_steps=400)
+        return state, [p.detach().clone() for p in agent.actor.parameters()]
+
+    batched, params = learn(seeds)
+    for r, s in enumerate(seeds):
+        alone, alone_params = learn([s])
+        assert batched.trial_lengths[r] == alone.trial_lengths[0]
+        for p, q in zip(params, alone_params):
+            torch.testing.assert_close(p[r : r + 1], q, rtol=1e-9, atol=1e-12)
+
+
+def test_finished_runs_stop_learning():
+    cfg = config("env.max_steps=100")
+    env = build_env(cfg, [0, 1, 2, 3])
+    agent = build_agent(cfg, env, [0, 1, 2, 3])
+    snapshots = {}
+
+    def on_finished(idx, state):
+        for i in idx.tolist():
+            snapshots[i] = ([p.detach()[i].clone() for p in agent.actor.parameters()], agent.critic.alpha[i].clone())
+
+    state = run_protocol(env, agent.policy, agent.learner, max_trials=200, max_total_steps=1500, on_finished=on_finished)
+    assert state.finished.all() and len(snapshots) == 4
+    for i, (params, alpha) in snapshots.items():
+        for p, q in zip(agent.actor.parameters(), params):
+            assert torch.equal(p.detach()[i], q)
+        assert torch.equal(agent.critic.alpha[i], alpha)
+
+
+def test_interrupted_experiment_keeps_finished_runs_and_resumes(tmp_path, monkeypatch):
+    cfg = config("runs=4", "env.max_steps=100", "eval.balance_steps=300", "eval.states=3")
+    real = experiment.run_protocol
+
+    def interrupted(*args, on_step=None, **kwargs):
+        def step(t, metrics, state):
+            on_step(t, metrics, state)
+            if 0 < int(state.finished.sum()) < 4:
+                raise KeyboardInterrupt
+
+        return real(*args, on_step=step, **kwargs)
+
+    monkeypatch.setattr(experiment, "run_protocol", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment(cfg, tmp_path)
+    first = ResultsFile(tmp_path / "results.jsonl").read()
+    assert 0 < len(first) < 4
+    for r in first:
+        assert r["trials"] == len(r["trial_lengths"]) and r["steps"] == sum(r["trial_lengths"])
+        assert all(r[k] is not None for k in ("J", "J_lqr", "dict_size", "wall_s"))
+    monkeypatch.setattr(experiment, "run_protocol", real)
+    run_experiment(cfg, tmp_path)
+    runs = [r["run"] for r in ResultsFile(tmp_path / "results.jsonl").read()]
+    assert sorted(runs) == [0, 1, 2, 3]
+    assert (tmp_path / "summary.md").exists()
+    assert any((tmp_path / "checkpoints").iterdir())
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("gamma=1.5", "gamma"),
+        ("runs=0", "runs"),
+        ("algo.actor_lr=-1", "algo.actor_lr"),
+        ("kernel.sigma=0", "kernel.sigma"),
+        ("algo.critic.forgetting=1.2", "algo.critic.forgetting"),
+        ("algo.critic.td_mode=exact", "algo.critic.td_mode"),
+        ("env.theta_limit_deg=-3", "env.theta_limit_deg"),
+        ("eval.balance_steps=10", "eval.balance_steps"),
+    ],
+)
+def test_bad_config_is_rejected_before_training(tmp_path, override, key):
+    cfg = config(override)
+    with pytest.raises(ValueError, match=f"config key {key} must be"):
+        run_experiment(cfg, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+def test_dhp_and_double_link_configs_are_valid():
+    for overrides in (["algo=dhp"], ["algo=lqr"], ["env=double_cartpole"], ["algo=kdhp_paper", "kernel=sigmoid"]):
+        validate(config(*overrides))
+
+
+def test_cli_runs_from_any_directory_and_sweeps(tmp_path):
+    common = ["runs=1", "env.max_steps=100", "max_trials=3", "eval.balance_steps=300", "eval.states=2", "progress=false"]
+    run_dir = tmp_path / "run"
+    subprocess.run(
+        [sys.executable, "-m", "torchrl_kdhp.cli", "algo=lqr", *common, f"hydra.run.dir={run_dir}"],
+        cwd=tmp_path, check=True, capture_output=True,
+    )  # fmt: skip
+    record = json.loads((run_dir / "results.jsonl").read_text().splitlines()[0])
+    assert record["success"] and record["trials"] == 1
+    sweep_dir = tmp_path / "sweep"
+    subprocess.run(
+        [sys.executable, "-m", "torchrl_kdhp.cli", "-m", "kernel.sigma=1.2,1.8", *common, f"hydra.sweep.dir={sweep_dir}"],
+        cwd=tmp_path, check=True, capture_output=True,
+    )  # fmt: skip
+    summaries = sorted(Path(sweep_dir).glob("*/summary.md"))
+    assert len(summaries) == 2

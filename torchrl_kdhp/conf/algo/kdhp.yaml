@@ -1,0 +1,19 @@
+# KDHP, our default: the settings that learn (see README "KDHP: our settings and the paper's").
+name: kdhp
+actor_lr: 30.0              # SGD on the actor, one step per control period
+actor:
+  hidden: 5
+  activation: sigmoid
+  init_range: 0.5
+  odd: true                 # u(s) = net(s) - net(-s): u(0) = 0
+  bound_mode: straight_through
+  scale_inputs: true        # divide states by env.actor_scale
+critic:
+  capacity: 300             # dictionary budget per run; when full it stops growing
+  ald_threshold: 0.01
+  forgetting: 1.0
+  p0: 1.0
+  td_mode: bootstrap        # bootstrap | lstd
+  scale_inputs: true        # divide states by env.kernel_scale before the kernel
+  dictionary: online        # online (ALD on every x_t) | prebuilt (the paper's Step 1, from sampled states)
+  prebuilt_samples: 2000    # for `prebuilt`: states drawn uniformly in +-env.kernel_scale

@@ -1,0 +1,32 @@
+# kdhp-train: the paper's online protocol (Sec. IV) over `runs` independent runs, batched.
+defaults:
+  - env: cartpole
+  - algo: kdhp
+  - kernel: gaussian
+  - _self_
+
+runs: 10                 # independent runs; run i is seeded seed + i
+seed: 0
+max_trials: 200          # trials per run (Sec. IV)
+max_total_steps: null    # optional cap on control periods for the whole batch
+gamma: 0.95              # discount (Sec. IV-A)
+dtype: float64
+threads: null            # torch.set_num_threads; null keeps torch's default
+resume: true             # skip runs already in this directory's results.jsonl
+log_every: 500           # steps between CSV log rows
+progress: true           # tqdm progress bar over finished runs
+checkpoint: true         # save the final actor and critic of every run (TorchRL Checkpoint)
+
+eval:                    # frozen-policy test of each finished run (DESIGN: J)
+  states: 20             # test initial states, drawn once from the paper's distribution
+  seed: 20140101         # their seed (no training run uses it: runs use seed + i from `seed`)
+  balance_steps: 2000    # frozen steps from each test state for "balanced" and cart drift (>= 270)
+
+hydra:
+  run:
+    dir: outputs/${algo.name}_${env.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  job:
+    chdir: false

@@ -1,0 +1,2 @@
+# eq. (30)
+name: linear

@@ -1,0 +1,3 @@
+# eq. (31)
+name: polynomial
+degree: 2

@@ -1,0 +1,8 @@
+"""TorchRL losses for the adaptive critic designs."""
+from __future__ import annotations
+
+from torchrl_kdhp.objectives.common import DualHeuristicLoss, TransitionTerms
+from torchrl_kdhp.objectives.dhp import DHPLoss
+from torchrl_kdhp.objectives.kdhp import KDHPLoss
+
+__all__ = ["DHPLoss", "DualHeuristicLoss", "KDHPLoss", "TransitionTerms"]

@@ -1,0 +1,154 @@
+"""What DHP and KDHP share: the total derivatives of eqs. (13)-(14) and the actor's loss, eq. (19)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.objectives.common import LossModule
+
+from torchrl_kdhp.actors import MLPActor
+from torchrl_kdhp.plants import PlantModel
+
+
+@dataclass
+class TransitionTerms:
+    """The model quantities of one transition, per run: the inputs of eqs. (13), (14) and (19).
+
+    Attributes:
+        u (Tensor): ``u(x_t)`` with the graph to the actor's parameters, ``(*B, m)``.
+        D (Tensor | None): ``dx_{t+1}/dx_t = F + G du/dx``, eq. (14), ``(*B, n, n)``.
+        G (Tensor): ``dx_{t+1}/du_t``, ``(*B, n, m)``.
+        grad_cost (Tensor): the total derivative ``dc/dx_t + dc/du du/dx``, ``(*B, n)``.
+        dcost_du (Tensor): ``dc/du_t``, ``(*B, m)``.
+    """
+
+    u: torch.Tensor
+    D: torch.Tensor | None
+    G: torch.Tensor
+    grad_cost: torch.Tensor | None
+    dcost_du: torch.Tensor
+
+
+class DualHeuristicLoss(LossModule):
+    """Base of :class:`DHPLoss` and :class:`KDHPLoss`: a costate critic ``lambda(x) ~ dV/dx`` and an actor.
+
+    The plant model supplies ``F = dx'/dx`` and ``G = dx'/du`` (autograd, :meth:`PlantModel.jacobians`); the
+    actor supplies ``du/dx`` (autograd). The next state is read from the transition (``("next",
+    "observation")``), so the same loss learns on a simulated or on a "real" plant whose dynamics the model
+    only approximates. Per-run quantities are summed over runs, so each run's parameters receive exactly
+    their own gradient; runs where ``mask`` is False contribute nothing and do not learn.
+
+    Args:
+        actor_network (MLPActor or TensorDictModule wrapping one): the policy ``u(x)``.
+        critic_network (nn.Module): ``lambda(x)``, ``(*B, n) -> (*B, n)``.
+        plant (PlantModel): the learner's model (never the real plant's hidden parameters).
+
+    Keyword Args:
+        gamma (float): discount in (0, 1]. Default 0.95 (Sec. IV-A).
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Tensordict keys the loss reads.
+
+        Attributes:
+            observation (NestedKey): the state ``x_t``. Default ``"observation"``; ``x_{t+1}`` is read from
+                ``("next", observation)``.
+            action (NestedKey): the applied action ``u_t``. Default ``"action"``.
+            mask (NestedKey): optional bool ``(*B,)`` of runs that learn. Default ``"learn_mask"``; absent
+                means all runs learn.
+        """
+
+        observation: NestedKey = "observation"
+        action: NestedKey = "action"
+        mask: NestedKey = "learn_mask"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    def __init__(
+        self,
+        actor_network: MLPActor | TensorDictModule,
+        critic_network: nn.Module,
+        plant: PlantModel,
+        *,
+        gamma: float = 0.95,
+    ) -> None:
+        super().__init__()
+        actor = actor_network.module if isinstance(actor_network, TensorDictModule) else actor_network
+        if not isinstance(actor, MLPActor):
+            raise ValueError(f"actor_network must be an MLPActor (or a TensorDictModule of one), got {type(actor).__name__}")
+        if not 0.0 < gamma <= 1.0:
+            raise ValueError(f"gamma must be in (0, 1], got {gamma}")
+        if actor.in_dim != plant.state_dim or actor.out_dim != plant.action_dim:
+            raise ValueError(
+                f"actor must map {plant.state_dim} states to {plant.action_dim} actions, "
+                f"got {actor.in_dim} -> {actor.out_dim}"
+            )
+        self.actor_network = actor
+        self.critic_network = critic_network
+        self.plant = plant
+        self.gamma = float(gamma)
+        self._derivative_cache: tuple | None = None
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def _mask(self, tensordict: TensorDictBase) -> torch.Tensor:
+        mask = tensordict.get(self.tensor_keys.mask, None)
+        if mask is None:
+            return torch.ones(tensordict.batch_size, dtype=torch.bool, device=tensordict.device)
+        return mask.reshape(tensordict.batch_size)
+
+    def model_derivatives(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``F, G, dc/dx, dc/du`` at ``(x_t, u_t)``: they do not depend on the actor, so one computation
+        serves both :meth:`update_critic` and :meth:`forward` on the same transition (cached by identity)."""
+        cached = self._derivative_cache
+        if cached is not None and cached[0] is x and cached[1] is u:
+            return cached[2]
+        xd, ud = x.detach(), u.detach()
+        with torch.enable_grad():
+            F, G = self.plant.jacobians(xd, ud)  # eq. (14)'s model Jacobians at the applied action
+            xg, ug = xd.clone().requires_grad_(True), ud.clone().requires_grad_(True)
+            dcdx, dcdu = torch.autograd.grad(self.plant.cost(xg, ug).sum(), (xg, ug))
+        self._derivative_cache = (x, u, (F, G, dcdx, dcdu))
+        return F, G, dcdx, dcdu
+
+    def transition_terms(self, tensordict: TensorDictBase, *, need_D: bool = True) -> TransitionTerms:
+        """Compute :class:`TransitionTerms` at ``x_t`` for all runs in one batched call.
+
+        ``need_D=False`` skips ``du/dx`` (``D`` and ``grad_cost`` are then None): the actor's step needs neither.
+        """
+        x, u_applied = tensordict.get(self.tensor_keys.observation), tensordict.get(self.tensor_keys.action)
+        F, G, dcdx, dcdu = self.model_derivatives(x, u_applied)
+        x = x.detach()
+        with torch.enable_grad():
+            u = self.actor_network(x)
+        if not need_D:
+            return TransitionTerms(u=u, D=None, G=G, grad_cost=None, dcost_du=dcdu)
+        dudx = self.actor_network.input_jacobian(x)  # (*B, m, n)
+        D = F + G @ dudx  # eq. (14)
+        grad_cost = dcdx + (dcdu.unsqueeze(-2) @ dudx).squeeze(-2)  # total dc/dx_t through u(x_t)
+        return TransitionTerms(u=u, D=D, G=G, grad_cost=grad_cost, dcost_du=dcdu)
+
+    def actor_loss(self, terms: TransitionTerms, lam_next: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``loss_actor`` whose gradient is eq. (19): ``(dc/du + gamma lambda(x_{t+1})^T G) du/dtheta``.
+
+        Returns the loss (summed over learning runs) and ``dJ/du (*B, m)``.
+        """
+        dJdu = terms.dcost_du + self.gamma * (lam_next.detach().unsqueeze(-2) @ terms.G).squeeze(-2)
+        per_run = (terms.u * dJdu).sum(-1)
+        return torch.where(mask, per_run, torch.zeros_like(per_run)).sum(), dJdu
+
+    @staticmethod
+    def masked_mean(value: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Mean of ``value (*B,)`` over the runs where ``mask``; 0 when none."""
+        return torch.where(mask, value, torch.zeros_like(value)).sum() / mask.sum().clamp_min(1)
+
+    def update_critic(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """A closed-form critic step (KDHP); gradient critics (DHP) learn through ``loss_critic`` instead."""
+        return TensorDict({}, batch_size=[])

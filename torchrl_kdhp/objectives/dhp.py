@@ -1,0 +1,59 @@
+"""DHPLoss: Dual Heuristic Programming with an MLP critic, the paper's baseline."""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from torchrl_kdhp.objectives.common import DualHeuristicLoss
+
+
+class DHPLoss(DualHeuristicLoss):
+    """DHP: an MLP costate critic and an MLP actor, both trained by gradient steps.
+
+    The critic's loss is ``0.5 ||lambda(x_t) - target||^2`` with the fixed target
+    ``dc/dx_t + gamma D(x_t)^T lambda(x_{t+1})`` (eqs. 13-14; the target carries no gradient), and
+    ``loss_actor``'s gradient is eq. (19). Both are summed over the learning runs: one optimizer with a
+    parameter group per network (the paper: learning rate 0.3 for both) steps every run independently.
+
+    Args:
+        actor_network (MLPActor or TensorDictModule wrapping one): the policy, batched over runs.
+        critic_network (MLPCritic): ``lambda(x)``, batched over the same runs.
+        plant (PlantModel): the learner's model.
+
+    Keyword Args:
+        gamma (float): discount. Default 0.95.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_kdhp import make_env
+        >>> from torchrl_kdhp.actors import MLPActor, make_actor_policy
+        >>> from torchrl_kdhp.critics import MLPCritic
+        >>> from torchrl_kdhp.objectives import DHPLoss
+        >>> env = make_env("cartpole", batch_size=[3], seed=0)
+        >>> actor, critic = MLPActor(in_dim=4, batch_shape=(3,)), MLPCritic(in_dim=4, batch_shape=(3,))
+        >>> loss = DHPLoss(actor, critic, env.plant)
+        >>> out = loss(env.rand_step(make_actor_policy(actor)(env.reset())))
+        >>> (out["loss_actor"] + out["loss_critic"]).backward()
+    """
+
+    out_keys = ["loss_actor", "loss_critic", "td_residual", "dJ_du"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        mask = self._mask(tensordict)
+        terms = self.transition_terms(tensordict)
+        x = tensordict.get(self.tensor_keys.observation).detach()
+        lam = self.critic_network(x)
+        with torch.no_grad():
+            lam_next = self.critic_network(tensordict.get(("next", self.tensor_keys.observation)))
+            target = terms.grad_cost + self.gamma * (lam_next.unsqueeze(-2) @ terms.D).squeeze(-2)  # eq. (13)
+        residual = target - lam
+        per_run = 0.5 * residual.pow(2).sum(-1)
+        loss_critic = torch.where(mask, per_run, torch.zeros_like(per_run)).sum()
+        loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
+        return TensorDict(
+            loss_actor=loss_actor,
+            loss_critic=loss_critic,
+            td_residual=self.masked_mean(residual.detach().norm(dim=-1), mask),
+            dJ_du=self.masked_mean(dJdu.norm(dim=-1).detach(), mask),
+            batch_size=[],
+        )

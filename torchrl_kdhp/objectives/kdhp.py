@@ -1,0 +1,100 @@
+"""KDHPLoss: Kernel Dual Heuristic Programming (Xu et al., 2014, Sec. III)."""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+
+from torchrl_kdhp.actors import MLPActor
+from torchrl_kdhp.critics import KernelCritic
+from torchrl_kdhp.objectives.common import DualHeuristicLoss
+from torchrl_kdhp.plants import PlantModel
+
+
+class KDHPLoss(DualHeuristicLoss):
+    """KDHP: a kernel critic learned in closed form by kernel RLS-TD, an MLP actor by eq. (19).
+
+    Presented in Xu, Lian, Zuo & He, "Kernel-Based Approximate Dynamic Programming for Real-Time Online
+    Learning Control: An Experimental Study", IEEE TCST 22(1), 2014.
+
+    :meth:`update_critic` is the critic's step (no optimizer, like :class:`~torchrl.objectives.RNDLoss`'s
+    buffers): the ALD test may add ``x_t`` to each run's dictionary (eqs. 9-12), then one RLS-TD step moves
+    ``lambda(x_t)`` towards ``dc/dx_t + gamma D(x_t)^T lambda(x_{t+1})`` (eqs. 13-17). :meth:`forward` gives
+    ``loss_actor`` for the actor's optimizer; call it after :meth:`update_critic` on the same transition.
+
+    Args:
+        actor_network (MLPActor or TensorDictModule wrapping one): the policy, batched over runs.
+        critic_network (KernelCritic): ``lambda(x)``, batched over the same runs.
+        plant (PlantModel): the learner's model.
+
+    Keyword Args:
+        gamma (float): discount. Default 0.95.
+        grow_dictionary (bool): run the ALD test on every ``x_t`` (online growth); ``False`` keeps a
+            dictionary prebuilt with :meth:`KernelCritic.build_dictionary` (the paper's Step 1). Default True.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_kdhp import make_env
+        >>> from torchrl_kdhp.actors import MLPActor, make_actor_policy
+        >>> from torchrl_kdhp.critics import KernelCritic
+        >>> from torchrl_kdhp.kernels import GaussianKernel
+        >>> from torchrl_kdhp.objectives import KDHPLoss
+        >>> env = make_env("cartpole", batch_size=[3], seed=0)
+        >>> actor = MLPActor(in_dim=4, batch_shape=(3,), odd=True)
+        >>> critic = KernelCritic(kernel=GaussianKernel(sigma=1.8), in_dim=4, out_dim=4, capacity=50,
+        ...                       batch_shape=(3,))
+        >>> loss = KDHPLoss(actor, critic, env.plant)
+        >>> td = env.rand_step(make_actor_policy(actor)(env.reset()))
+        >>> metrics = loss.update_critic(td)
+        >>> loss(td)["loss_actor"].backward()
+        >>> critic.size.tolist()
+        [1, 1, 1]
+    """
+
+    out_keys = ["loss_actor", "dJ_du", "dict_size"]
+
+    def __init__(
+        self,
+        actor_network: MLPActor | TensorDictModule,
+        critic_network: KernelCritic,
+        plant: PlantModel,
+        *,
+        gamma: float = 0.95,
+        grow_dictionary: bool = True,
+    ) -> None:
+        if not isinstance(critic_network, KernelCritic):
+            raise ValueError(f"critic_network must be a KernelCritic, got {type(critic_network).__name__}")
+        super().__init__(actor_network, critic_network, plant, gamma=gamma)
+        self.grow_dictionary = bool(grow_dictionary)
+
+    @torch.no_grad()
+    def update_critic(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """ALD growth and one kernel RLS-TD step for every learning run; returns the TD residual norm."""
+        mask = self._mask(tensordict)
+        terms = self.transition_terms(tensordict)
+        x = tensordict.get(self.tensor_keys.observation)
+        x_next = tensordict.get(("next", self.tensor_keys.observation))
+        if self.grow_dictionary:
+            self.critic_network.add_to_dictionary(x, mask=mask)  # eqs. (9)-(12)
+        residual = self.critic_network.td_update(
+            x, x_next, terms.grad_cost, terms.D, gamma=self.gamma, mask=mask
+        )  # eqs. (13)-(17)
+        return TensorDict(
+            td_residual=self.masked_mean(residual.norm(dim=-1), mask),
+            dict_size=self.masked_mean(self.critic_network.size.to(residual.dtype), mask),
+            batch_size=[],
+        )
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        mask = self._mask(tensordict)
+        terms = self.transition_terms(tensordict, need_D=False)
+        with torch.no_grad():
+            lam_next = self.critic_network(tensordict.get(("next", self.tensor_keys.observation)))
+        loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
+        size = self.critic_network.size.to(dJdu.dtype)
+        return TensorDict(
+            loss_actor=loss_actor,
+            dJ_du=self.masked_mean(dJdu.norm(dim=-1).detach(), mask),
+            dict_size=self.masked_mean(size, mask),
+            batch_size=[],
+        )

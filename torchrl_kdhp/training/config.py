@@ -1,0 +1,122 @@
+"""Validation of an experiment's config before any work starts: each error names the key and the range."""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl_kdhp.envs import ENV_NAMES
+from torchrl_kdhp.plants import PLANTS
+
+ALGOS = ("kdhp", "kdhp_paper", "dhp", "dhp_paper", "lqr")
+KERNELS = ("gaussian", "sigmoid", "linear", "polynomial")
+DTYPES = ("float64", "float32")
+
+
+def _positive_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v > 0
+
+
+def _positive(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 and math.isfinite(v)
+
+
+def _real(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _choice(options) -> tuple[Callable, str]:
+    return (lambda v: v in options), f"one of {list(options)}"
+
+
+POSITIVE_INT = (_positive_int, "an integer > 0")
+POSITIVE = (_positive, "a number > 0")
+BOOL = ((lambda v: isinstance(v, bool)), "true or false")
+
+COMMON = {
+    "runs": POSITIVE_INT,
+    "seed": ((lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0), "an integer >= 0"),
+    "max_trials": POSITIVE_INT,
+    "max_total_steps": ((lambda v: v is None or _positive_int(v)), "null or an integer > 0"),
+    "gamma": ((lambda v: _real(v) and 0 < v <= 1), "a number in (0, 1]"),
+    "dtype": _choice(DTYPES),
+    "threads": ((lambda v: v is None or _positive_int(v)), "null or an integer > 0"),
+    "resume": BOOL,
+    "log_every": POSITIVE_INT,
+    "progress": BOOL,
+    "checkpoint": BOOL,
+    "eval.states": POSITIVE_INT,
+    "eval.seed": ((lambda v: isinstance(v, int) and v >= 0), "an integer >= 0"),
+    "eval.balance_steps": ((lambda v: _positive_int(v) and v >= 270), "an integer >= 270 (gamma^T < 1e-6)"),
+    "env.name": _choice(ENV_NAMES),
+    "env.action_bound": POSITIVE,
+    "env.theta_limit_deg": ((lambda v: _positive(v) and v < 90), "a number in (0, 90)"),
+    "env.x_limit": POSITIVE,
+    "env.max_steps": POSITIVE_INT,
+    "env.lqr_R": POSITIVE,
+    "algo.name": _choice(ALGOS),
+}
+ACTOR = {
+    "algo.actor_lr": POSITIVE,
+    "algo.actor.hidden": POSITIVE_INT,
+    "algo.actor.activation": _choice(("sigmoid", "tanh")),
+    "algo.actor.init_range": POSITIVE,
+    "algo.actor.odd": BOOL,
+    "algo.actor.bound_mode": _choice(("straight_through", "clamp", "tanh")),
+    "algo.actor.scale_inputs": BOOL,
+}
+KERNEL_CRITIC = {
+    "algo.critic.capacity": POSITIVE_INT,
+    "algo.critic.ald_threshold": POSITIVE,
+    "algo.critic.forgetting": ((lambda v: _real(v) and 0 < v <= 1), "a number in (0, 1]"),
+    "algo.critic.p0": POSITIVE,
+    "algo.critic.td_mode": _choice(("bootstrap", "lstd")),
+    "algo.critic.scale_inputs": BOOL,
+    "algo.critic.dictionary": _choice(("online", "prebuilt")),
+    "algo.critic.prebuilt_samples": POSITIVE_INT,
+    "kernel.name": _choice(KERNELS),
+}
+MLP_CRITIC = {
+    "algo.critic_lr": POSITIVE,
+    "algo.critic.hidden": POSITIVE_INT,
+    "algo.critic.activation": _choice(("sigmoid", "tanh")),
+    "algo.critic.init_range": POSITIVE,
+    "algo.critic.scale_inputs": BOOL,
+}
+KERNEL_PARAMS = {
+    "gaussian": {"kernel.sigma": POSITIVE},
+    "sigmoid": {"kernel.k": POSITIVE, "kernel.theta": (_real, "a finite number")},
+    "linear": {},
+    "polynomial": {"kernel.degree": POSITIVE_INT},
+}
+LQR = {"algo.R": POSITIVE}
+
+
+def _check(cfg: DictConfig, rules: dict) -> None:
+    for key, (ok, allowed) in rules.items():
+        value = OmegaConf.select(cfg, key, default="<missing>")
+        if isinstance(value, str) and value == "<missing>":
+            raise ValueError(f"config key {key} is missing; it must be {allowed}")
+        if not ok(value):
+            raise ValueError(f"config key {key} must be {allowed}, got {value!r}")
+
+
+def validate(cfg: DictConfig) -> None:
+    """Raise ``ValueError`` naming the first key whose value is out of range; return silently otherwise."""
+    _check(cfg, COMMON)
+    algo = cfg.algo.name
+    if algo == "lqr":
+        _check(cfg, LQR)
+        return
+    _check(cfg, ACTOR)
+    if algo.startswith("kdhp"):
+        _check(cfg, KERNEL_CRITIC)
+        _check(cfg, KERNEL_PARAMS[cfg.kernel.name])
+    else:
+        _check(cfg, MLP_CRITIC)
+    n = PLANTS[cfg.env.name].state_dim
+    for key in ("env.actor_scale", "env.kernel_scale"):
+        value = OmegaConf.select(cfg, key)
+        if value is None or len(value) != n or not all(_positive(v) for v in value):
+            raise ValueError(f"config key {key} must be a list of {n} numbers > 0, got {value!r}")

@@ -1,0 +1,91 @@
+"""Frozen-policy tests: the discounted cost J from fixed test states, balancing, cart drift."""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+
+from torchrl_kdhp.envs import PendulumEnv
+
+Policy = Callable[[torch.Tensor], torch.Tensor]
+
+
+def horizon_for(gamma: float, tol: float = 1e-6) -> int:
+    """The shortest horizon ``T`` with ``gamma^T < tol``: the rest of the discounted sum is negligible."""
+    return 1 if gamma <= 0.0 else math.ceil(math.log(tol) / math.log(gamma))
+
+
+def test_states(env: PendulumEnv, count: int, *, seed: int, zero_cart: bool = False) -> torch.Tensor:
+    """``count`` initial states ``(count, n)`` drawn once from the plant's initial distribution with ``seed``.
+
+    ``zero_cart=True`` sets the cart's position and velocity to 0 (DESIGN's ``J_theta``: the angle alone).
+    """
+    x0 = env.plant.sample_initial_state((count,), generator=torch.Generator(device=env.device).manual_seed(seed))
+    if zero_cart:
+        x0[:, [env.plant.position_index, env.plant.velocity_index]] = 0.0
+    return x0
+
+
+@torch.no_grad()
+def rollout_cost(
+    env: PendulumEnv,
+    policy: Policy,
+    x0: torch.Tensor,
+    *,
+    gamma: float,
+    steps: int,
+) -> dict[str, torch.Tensor]:
+    """Run ``policy`` frozen on ``env``'s plant from ``x0 (S, *B, n)`` for ``steps`` steps, no resets.
+
+    Returns, each ``(S, *B)``: ``J`` the discounted cost ``sum_t gamma^t c_t`` over the horizon,
+    ``failed`` whether the state ever left the env's limits, ``drift`` the largest ``|x|`` of the cart.
+    The action is clipped to the env's bound, as the env does.
+    """
+    plant, x = env.plant, x0
+    J = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
+    failed = torch.zeros_like(J, dtype=torch.bool)
+    drift = x[..., plant.position_index].abs()
+    discount = 1.0
+    for _ in range(steps):
+        u = policy(x).clamp(-env.action_bound, env.action_bound)
+        J += discount * plant.cost(x, u)
+        x = plant(x, u)
+        failed |= env.failed(x)
+        drift = torch.maximum(drift, x[..., plant.position_index].abs())
+        discount *= gamma
+    return {"J": J, "failed": failed, "drift": drift}
+
+
+def evaluate_policy(
+    env: PendulumEnv,
+    policy: Policy,
+    *,
+    batch_shape: tuple[int, ...],
+    gamma: float,
+    states: torch.Tensor,
+    states_theta: torch.Tensor,
+    balance_steps: int,
+) -> dict[str, torch.Tensor]:
+    """The frozen-policy record of DESIGN.md for each of ``batch_shape`` runs, each ``(*batch_shape,)``.
+
+    ``J``: mean over ``states (S, n)`` of the discounted cost (``balance_steps`` must reach
+    :func:`horizon_for` ``(gamma)``, past which the discounted tail is below 1e-6 of the first cost);
+    ``J_theta``: the same from ``states_theta`` (cart at rest at 0); ``balanced``: the fraction of ``states``
+    from which the policy stays within the limits for ``balance_steps`` steps; ``drift``: the largest cart
+    ``|x|`` over those steps, mean over states.
+    """
+    T = horizon_for(gamma)
+    if balance_steps < T:
+        raise ValueError(f"balance_steps must be >= {T} (gamma^T < 1e-6 for gamma={gamma}), got {balance_steps}")
+    expand = lambda s: s.reshape(s.shape[0], *(1,) * len(batch_shape), s.shape[-1]).expand(
+        s.shape[0], *batch_shape, s.shape[-1]
+    )
+    long = rollout_cost(env, policy, expand(states), gamma=gamma, steps=balance_steps)
+    J_theta = rollout_cost(env, policy, expand(states_theta), gamma=gamma, steps=T)["J"].mean(0)
+    return {
+        "J": long["J"].mean(0),
+        "J_theta": J_theta,
+        "balanced": (~long["failed"]).to(J_theta.dtype).mean(0),
+        "drift": long["drift"].mean(0),
+    }

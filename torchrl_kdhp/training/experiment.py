@@ -1,0 +1,114 @@
+"""One experiment: the protocol over ``cfg.runs`` runs, each run's record written as it ends, then the summary."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.checkpoint import Checkpoint
+from torchrl.record.loggers.csv import CSVLogger
+from tqdm.auto import tqdm
+
+from torchrl_kdhp.control import LQRPolicy
+from torchrl_kdhp.critics import KernelCritic
+from torchrl_kdhp.training.agents import build_agent, build_env
+from torchrl_kdhp.training.config import validate
+from torchrl_kdhp.training.evaluate import evaluate_policy, test_states
+from torchrl_kdhp.training.protocol import ProtocolState, run_protocol
+from torchrl_kdhp.training.results import ResultsFile, summarize, summary_markdown
+
+
+def run_experiment(cfg: DictConfig, out_dir: str | Path) -> dict:
+    """Run (or resume) the experiment of ``cfg`` in ``out_dir`` and return its summary.
+
+    Writes ``results.jsonl`` (one record per run, appended when the run ends, so an interrupted experiment
+    keeps every finished run), ``summary.md``, TorchRL CSV logs under ``csv/`` and a TorchRL checkpoint of the
+    final actor and critic of every run under ``checkpoints/``. With ``cfg.resume`` the runs already in
+    ``results.jsonl`` are skipped; without it the file starts afresh.
+    """
+    validate(cfg)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = ResultsFile(out_dir / "results.jsonl")
+    if not cfg.resume and results.path.exists():
+        results.path.unlink()
+    done = results.done_runs()
+    todo = [i for i in range(cfg.runs) if i not in done]
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    if todo:
+        _run(cfg, out_dir, results, todo)
+    records = sorted((r for r in results.read() if r["run"] < cfg.runs), key=lambda r: r["run"])
+    summary = summarize(records)
+    settings = {"algo": cfg.algo.name, "env": cfg.env.name, "runs": cfg.runs, "seed": cfg.seed}
+    if cfg.algo.name.startswith("kdhp"):
+        settings["kernel"] = OmegaConf.to_container(cfg.kernel)
+    text = summary_markdown(summary, title=f"{cfg.algo.name} on {cfg.env.name}", settings=settings)
+    (out_dir / "summary.md").write_text(text)
+    print(text)
+    return summary
+
+
+def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) -> None:
+    seeds = [cfg.seed + i for i in todo]
+    env = build_env(cfg, seeds)
+    agent = build_agent(cfg, env, seeds)
+    states = test_states(env, cfg.eval.states, seed=cfg.eval.seed)
+    states_theta = test_states(env, cfg.eval.states, seed=cfg.eval.seed, zero_cart=True)
+    evaluate = lambda policy, batch_shape: evaluate_policy(
+        env, policy, batch_shape=batch_shape, gamma=cfg.gamma, states=states,
+        states_theta=states_theta, balance_steps=cfg.eval.balance_steps,
+    )  # fmt: skip
+    lqr = LQRPolicy(env.plant, R=cfg.env.lqr_R, action_bound=env.action_bound)
+    lqr_eval = evaluate(lqr.module, ())
+    logger = CSVLogger(exp_name="csv", log_dir=str(out_dir))
+    bar = tqdm(total=len(todo), desc=f"{cfg.algo.name} {cfg.env.name}", unit="run", disable=not cfg.progress)
+
+    def on_finished(idx: torch.Tensor, state: ProtocolState) -> None:
+        if agent.learner is None:  # a fixed controller: every run's frozen policy is the same
+            ev = {k: v.expand(len(idx)) for k, v in evaluate(agent.actor, ()).items()}
+        else:
+            ev = evaluate(agent.actor.select_runs(idx), (len(idx),))
+        sizes = agent.critic.size[idx] if isinstance(agent.critic, KernelCritic) else None
+        records = []
+        for j, i in enumerate(idx.tolist()):
+            records.append({
+                "run": todo[i],
+                "seed": seeds[i],
+                "success": bool(state.success[i]),
+                "trials": int(state.trials[i]),
+                "steps": int(state.steps[i]),
+                "J": float(ev["J"][j]),
+                "J_lqr": float(lqr_eval["J"]),
+                "J_theta": float(ev["J_theta"][j]),
+                "J_theta_lqr": float(lqr_eval["J_theta"]),
+                "balanced": float(ev["balanced"][j]),
+                "drift": float(ev["drift"][j]),
+                "dict_size": None if sizes is None else int(sizes[j]),
+                "wall_s": float(state.wall_s[i]),
+                "trial_lengths": state.trial_lengths[i],
+            })  # fmt: skip
+        results.append(records)
+        bar.update(len(idx))
+
+    def on_step(t: int, metrics: dict, state: ProtocolState) -> None:
+        if t % cfg.log_every == 0:
+            row = {k: float(v) for k, v in metrics.items()}
+            row.update(runs_finished=float(state.finished.sum()), trials_mean=float(state.trials.double().mean()))
+            logger.log_metrics(row, step=t)
+            bar.set_postfix(step=t, trials=f"{row['trials_mean']:.1f}")
+
+    try:
+        run_protocol(
+            env, agent.policy, agent.learner, max_trials=cfg.max_trials,
+            max_total_steps=cfg.max_total_steps, on_finished=on_finished, on_step=on_step,
+        )  # fmt: skip
+    finally:
+        bar.close()
+        if cfg.checkpoint:
+            components = {"actor": agent.actor, "runs": todo, "seeds": seeds}
+            if agent.critic is not None:
+                components["critic"] = agent.critic
+            Checkpoint(**components).save(out_dir / "checkpoints" / f"runs_{todo[0]}-{todo[-1]}")
+
+

@@ -1,0 +1,139 @@
+"""The paper's online protocol (Sec. IV): trials and runs, batched over independent runs."""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from torchrl_kdhp.envs import PendulumEnv
+from torchrl_kdhp.objectives import DualHeuristicLoss
+
+
+class OnlineLearner:
+    """One learning step per control period: the critic's closed-form step, then one optimizer step.
+
+    ``learn(td)`` runs ``loss.update_critic(td)`` (KDHP's RLS-TD; nothing for DHP), then steps the optimizer
+    on the sum of the loss's ``loss_*`` entries (KDHP: ``loss_actor``; DHP: ``loss_actor + loss_critic``).
+    Use an elementwise optimizer (SGD, Adam) so runs stay independent; runs masked out by the loss's mask
+    key get zero gradients and, with plain SGD, stay bitwise unchanged.
+    """
+
+    def __init__(self, loss: DualHeuristicLoss, optimizer: torch.optim.Optimizer) -> None:
+        self.loss = loss
+        self.optimizer = optimizer
+
+    def learn(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor]:
+        metrics = dict(self.loss.update_critic(tensordict).items())
+        out = self.loss(tensordict)
+        total = sum(v for k, v in out.items() if k.startswith("loss_"))
+        self.optimizer.zero_grad(set_to_none=False)
+        total.backward()
+        self.optimizer.step()
+        metrics.update((k, v.detach()) for k, v in out.items())
+        return metrics
+
+
+@dataclass
+class ProtocolState:
+    """Per-run counters, each ``(R,)``: trials ended, interaction steps, current trial length, outcome."""
+
+    trials: torch.Tensor
+    steps: torch.Tensor
+    trial_length: torch.Tensor
+    success: torch.Tensor
+    finished: torch.Tensor
+    wall_s: torch.Tensor
+    trial_lengths: list[list[int]] = field(default_factory=list)
+
+
+def run_protocol(
+    env: PendulumEnv,
+    policy: TensorDictModuleBase,
+    learner: OnlineLearner | None,
+    *,
+    max_trials: int = 200,
+    max_total_steps: int | None = None,
+    on_finished: Callable[[torch.Tensor, ProtocolState], None] | None = None,
+    on_step: Callable[[int, dict[str, torch.Tensor], ProtocolState], None] | None = None,
+) -> ProtocolState:
+    """Learn online on all ``R = env.batch_size[0]`` runs at once until every run has finished.
+
+    A trial ends when the env terminates (a pole or the cart out of its limits: failure) or truncates
+    (``env.max_steps`` steps balanced: success); the env resets that run on its own and learning carries
+    on into its next trial. A run finishes at its first successful trial or after ``max_trials`` trials;
+    from then on it no longer learns (its mask is False) while the others go on. ``max_total_steps`` caps
+    the loop (runs still going then count as unsuccessful).
+
+    Args:
+        env: the batched environment, ``batch_size == (R,)``.
+        policy: the acting policy (the learner's actor, or a fixed controller).
+        learner: the learning step, or ``None`` for a fixed policy (LQR).
+        max_trials: trials per run. Default 200 (Sec. IV).
+        max_total_steps: optional cap on control periods.
+        on_finished: called with the indices of the runs that just finished (and the state), as they
+            finish: the place to evaluate, record and checkpoint them.
+        on_step: called after every step with the step index, the learner's metrics and the state.
+
+    Returns:
+        The final :class:`ProtocolState`.
+    """
+    if len(env.batch_size) != 1:
+        raise ValueError(f"env.batch_size must be (R,), got {tuple(env.batch_size)}")
+    if max_trials < 1:
+        raise ValueError(f"max_trials must be >= 1, got {max_trials}")
+    R, dev = env.batch_size[0], env.device
+    zeros = lambda dtype: torch.zeros(R, dtype=dtype, device=dev)
+    state = ProtocolState(
+        trials=zeros(torch.int64),
+        steps=zeros(torch.int64),
+        trial_length=zeros(torch.int64),
+        success=zeros(torch.bool),
+        finished=zeros(torch.bool),
+        wall_s=zeros(torch.float64),
+        trial_lengths=[[] for _ in range(R)],
+    )
+    start = time.perf_counter()
+    td = env.reset()
+    t = 0
+    while not bool(state.finished.all()):
+        if max_total_steps is not None and t >= max_total_steps:
+            break
+        active = ~state.finished
+        with torch.no_grad():
+            td = policy(td)
+        td.set("learn_mask", active)
+        td, td_next = env.step_and_maybe_reset(td)
+        metrics = learner.learn(td) if learner is not None else {}
+        terminated = td.get(("next", "terminated")).reshape(R)
+        truncated = td.get(("next", "truncated")).reshape(R)
+        state.steps += active
+        state.trial_length += active
+        ended = (terminated | truncated) & active
+        if bool(ended.any()):
+            for i in ended.nonzero().flatten().tolist():
+                state.trial_lengths[i].append(int(state.trial_length[i]))
+            state.trials += ended
+            state.trial_length[ended] = 0
+            won = truncated & active
+            newly = won | (ended & (state.trials >= max_trials))
+            state.success |= won
+            if bool(newly.any()):
+                state.finished |= newly
+                state.wall_s[newly] = time.perf_counter() - start
+                if on_finished is not None:
+                    on_finished(newly.nonzero().flatten(), state)
+        if on_step is not None:
+            on_step(t, metrics, state)
+        td = td_next
+        t += 1
+    left = ~state.finished
+    if bool(left.any()):  # stopped by max_total_steps: these runs end unsuccessful
+        state.finished |= left
+        state.wall_s[left] = time.perf_counter() - start
+        if on_finished is not None:
+            on_finished(left.nonzero().flatten(), state)
+    return state

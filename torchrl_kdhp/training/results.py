@@ -1,0 +1,108 @@
+"""Per-run records (``results.jsonl``), resume, and the aggregate tables (Table III's format)."""
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+RECORD_FIELDS = ("run", "seed", "success", "trials", "steps", "J", "J_lqr", "wall_s")
+
+
+class ResultsFile:
+    """``results.jsonl``: one JSON object per run, appended (and flushed) when the run ends.
+
+    Reading it back skips nothing silently: a line that is not a complete record raises ``ValueError``
+    naming the line, except a torn last line (an interrupted write), which is dropped.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    def append(self, records: Iterable[dict]) -> None:
+        with self.path.open("a") as f:
+            for record in records:
+                f.write(json.dumps(record, allow_nan=True) + "\n")
+            f.flush()
+
+    def read(self) -> list[dict]:
+        if not self.path.exists():
+            return []
+        lines = self.path.read_text().splitlines()
+        records = []
+        for i, line in enumerate(lines):
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:
+                if i == len(lines) - 1:
+                    break  # torn final line from an interrupted write
+                raise ValueError(f"{self.path}:{i + 1} is not valid JSON") from None
+            missing = [k for k in RECORD_FIELDS if k not in record]
+            if missing:
+                raise ValueError(f"{self.path}:{i + 1} is missing the fields {missing}")
+            records.append(record)
+        return records
+
+    def done_runs(self) -> set[int]:
+        return {r["run"] for r in self.read()}
+
+
+def _mean(values: Sequence[float]) -> float:
+    values = [v for v in values if v is not None and not math.isnan(v)]
+    return sum(values) / len(values) if values else float("nan")
+
+
+def summarize(records: Sequence[dict]) -> dict:
+    """Table III's aggregates: success rate; min, max and mean trials over successful runs; mean J and ratios."""
+    ok = [r for r in records if r["success"]]
+    trials = [r["trials"] for r in ok]
+    summary = {
+        "runs": len(records),
+        "success_rate": len(ok) / len(records) if records else float("nan"),
+        "trials_mean": _mean(trials),
+        "trials_min": min(trials) if trials else None,
+        "trials_max": max(trials) if trials else None,
+        "steps_mean": _mean([r["steps"] for r in ok]),
+        "J_mean": _mean([r["J"] for r in ok]),
+        "J_lqr": _mean([r["J_lqr"] for r in ok]),
+        "J_over_J_lqr": _mean([r["J"] / r["J_lqr"] for r in ok if r.get("J_lqr")]),
+        "J_theta_mean": _mean([r.get("J_theta") for r in ok]),
+        "balanced_mean": _mean([r.get("balanced") for r in ok]),
+        "drift_mean": _mean([r.get("drift") for r in ok]),
+        "dict_size_mean": _mean([r.get("dict_size") for r in records]),
+        "wall_s_max": max((r["wall_s"] for r in records), default=float("nan")),
+    }
+    return summary
+
+
+def _fmt(value, digits: int = 4) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def summary_markdown(summary: dict, *, title: str, settings: dict | None = None) -> str:
+    """A markdown table of :func:`summarize`'s output, with the settings that produced it."""
+    s = summary
+    trials = f"{_fmt(s['trials_mean'], 3)} ({_fmt(s['trials_min'])}-{_fmt(s['trials_max'])})"
+    rows = [
+        ("runs", _fmt(s["runs"])),
+        ("success rate", f"{100 * s['success_rate']:.0f}%" if s["runs"] else "-"),
+        ("avg trials (min-max), successful runs", trials),
+        ("avg interaction steps, successful runs", _fmt(s["steps_mean"], 6)),
+        ("J (frozen policy)", _fmt(s["J_mean"])),
+        ("J_lqr (same test states)", _fmt(s["J_lqr"])),
+        ("J / J_lqr", _fmt(s["J_over_J_lqr"])),
+        ("J_theta (cart at rest)", _fmt(s["J_theta_mean"])),
+        ("test states balanced", _fmt(s["balanced_mean"])),
+        ("cart drift, max abs x (m)", _fmt(s["drift_mean"])),
+        ("dictionary size", _fmt(s["dict_size_mean"], 4)),
+        ("wall time (s)", _fmt(s["wall_s_max"], 4)),
+    ]
+    lines = [f"## {title}", "", "| measure | value |", "| --- | --- |"]
+    lines += [f"| {k} | {v} |" for k, v in rows]
+    if settings:
+        lines += ["", "Settings: " + ", ".join(f"{k}={v}" for k, v in settings.items())]
+    return "\n".join(lines) + "\n"
