@@ -177,12 +177,18 @@ class KernelCritic(nn.Module):
         """``_fill (*B, d)``: 1.0 in the slots that hold a dictionary element, 0.0 elsewhere."""
         self._fill.copy_(self._slots < self.count.unsqueeze(-1))
 
-    def features(self, x: torch.Tensor) -> torch.Tensor:
+    def _width(self, extra: int = 0) -> int:
+        """The slots any learner uses (plus ``extra``, at most capacity): the hot paths work on this
+        leading block of the padded buffers, so their cost follows the fill, not the capacity."""
+        return min(int(self.count.max()) + extra, self.capacity)
+
+    def features(self, x: torch.Tensor, width: int | None = None) -> torch.Tensor:
         """Kernel features k(x) = [k(x, x_1), ..., k(x, x_d)], exactly 0 in unfilled slots.
 
-        ``x (*B, in_dim) -> (*B, capacity)``.
+        ``x (*B, in_dim) -> (*B, width)``, ``width`` the leading slots (default: capacity).
         """
-        return self.kernel(x.unsqueeze(-2), self.points).squeeze(-2) * self._fill
+        w = self.capacity if width is None else width
+        return self.kernel(x.unsqueeze(-2), self.points[..., :w, :]).squeeze(-2) * self._fill[..., :w]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """lambda(x) = sum_i alpha_i k(x, x_i), eq. (7); differentiable in x.
@@ -197,13 +203,15 @@ class KernelCritic(nn.Module):
                 f"x must have shape (*S, *batch_shape, in_dim) = (*S, {tuple(self.batch_shape)}, {self.in_dim}), "
                 f"got {tuple(x.shape)}"
             )
-        return (self.kernel(x.unsqueeze(-2), self.points) @ self.alpha).squeeze(-2)
+        w = self._width()
+        return (self.kernel(x.unsqueeze(-2), self.points[..., :w, :]) @ self.alpha[..., :w, :]).squeeze(-2)
 
     # --------------------------------------------------------- ALD, eqs. (9)-(12)
-    def _ald(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """delta (eq. 12) and the coefficients c = K^-1 k (eq. 11), ``(*B,)`` and ``(*B, d)``."""
-        k = self.features(x)  # k_{t-1}(x_t)
-        c = (self.Kinv @ k.unsqueeze(-1)).squeeze(-1)  # eq. (11)
+    def _ald(self, x: torch.Tensor, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """delta (eq. 12) and the coefficients c = K^-1 k (eq. 11) over the leading ``width`` slots,
+        ``(*B,)`` and ``(*B, width)``."""
+        k = self.features(x, width)  # k_{t-1}(x_t)
+        c = (self.Kinv[..., :width, :width] @ k.unsqueeze(-1)).squeeze(-1)  # eq. (11)
         delta = self.kernel.diag(x.unsqueeze(-2)).squeeze(-1) - (k * c).sum(-1)  # eq. (12)
         return delta, c
 
@@ -211,7 +219,7 @@ class KernelCritic(nn.Module):
     def ald_residual(self, x: torch.Tensor) -> torch.Tensor:
         """ALD residual delta (eq. 12) of ``x (*B, in_dim)`` against each dictionary: ``(*B,)``."""
         self._check("x", x, self.in_dim)
-        return self._ald(x)[0]
+        return self._ald(x, self._width())[0]
 
     @torch.no_grad()
     def add_to_dictionary(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -229,20 +237,21 @@ class KernelCritic(nn.Module):
         """
         self._check("x", x, self.in_dim)
         self._check_mask(mask)
-        d = self.capacity
-        delta, c = self._ald(x)
-        added = ((delta > self.ald_threshold) | (self.count == 0)) & (self.count < d)
+        w = self._width(extra=1)  # the filled block and the one new slot it may take
+        delta, c = self._ald(x, w)
+        added = ((delta > self.ald_threshold) | (self.count == 0)) & (self.count < self.capacity)
         if mask is not None:
             added &= mask
         if not bool(added.any()):
             return added
         # inverse of [[K, k], [k^T, k_tt + ridge]]: K^-1 += v v^T / s, v = c - e_new, s = delta + ridge
-        new_slot = self._slots == self.count.unsqueeze(-1)  # (*B, d)
+        new_slot = self._slots[:w] == self.count.unsqueeze(-1)  # (*B, w)
         v = c - new_slot.to(c.dtype)
         v = torch.where(added.unsqueeze(-1), v * (delta + self.ridge).rsqrt().unsqueeze(-1), 0.0)
-        self.Kinv.view(-1, d, d).baddbmm_(v.reshape(-1, d, 1), v.reshape(-1, 1, d))
+        self.Kinv[..., :w, :w].add_(v.unsqueeze(-1) * v.unsqueeze(-2))
         write = (new_slot & added.unsqueeze(-1)).unsqueeze(-1)
-        self.points.copy_(torch.where(write, x.unsqueeze(-2), self.points))
+        points = self.points[..., :w, :]
+        points.copy_(torch.where(write, x.unsqueeze(-2), points))
         self.count += added
         self._refresh_fill()
         return added
@@ -279,18 +288,20 @@ class KernelCritic(nn.Module):
         self.P.diagonal(dim1=-2, dim2=-1).masked_fill_(empty, self.p0)
 
     def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None) -> None:
-        """RLS with one d x d P shared by the n outputs (eqs. 15-17 with D = 0)."""
-        d, n = self.capacity, self.out_dim
-        Pphi = (self.P @ phi.unsqueeze(-1)).squeeze(-1)  # P_t k(x_t)
+        """RLS with one d x d P shared by the n outputs (eqs. 15-17 with D = 0), on the leading
+        ``phi.shape[-1]`` slots (the rest of P and alpha is untouched padding)."""
+        w = phi.shape[-1]
+        P, alpha = self.P[..., :w, :w], self.alpha[..., :w, :]
+        Pphi = (P @ phi.unsqueeze(-1)).squeeze(-1)  # P_t k(x_t)
         denom = self.forgetting + (phi * Pphi).sum(-1)  # eq. (15) denominator
-        w = Pphi * denom.rsqrt().unsqueeze(-1)  # P k k^T P / denom = w w^T, kept exactly symmetric
+        v = Pphi * denom.rsqrt().unsqueeze(-1)  # P k k^T P / denom = v v^T, kept exactly symmetric
         g = Pphi / denom.unsqueeze(-1)  # eq. (15) gain
         if mask is not None:
-            w = torch.where(mask.unsqueeze(-1), w, 0.0)
+            v = torch.where(mask.unsqueeze(-1), v, 0.0)
             g = torch.where(mask.unsqueeze(-1), g, 0.0)
             err = torch.where(mask.unsqueeze(-1), err, 0.0)
-        self.alpha.view(-1, d, n).baddbmm_(g.reshape(-1, d, 1), err.reshape(-1, 1, n))  # eq. (16)
-        self.P.view(-1, d, d).baddbmm_(w.reshape(-1, d, 1), w.reshape(-1, 1, d), alpha=-1.0)  # eq. (17)
+        alpha.add_(g.unsqueeze(-1) * err.unsqueeze(-2))  # eq. (16)
+        P.sub_(v.unsqueeze(-1) * v.unsqueeze(-2))  # eq. (17)
 
     def _lstd_step(
         self, phi: torch.Tensor, phi_next: torch.Tensor | None, D: torch.Tensor | None, gamma: float,
@@ -340,8 +351,9 @@ class KernelCritic(nn.Module):
         self._check("x", x, self.in_dim)
         self._check("target", target, self.out_dim)
         self._check_mask(mask)
-        phi = self.features(x)
-        err = target - (phi.unsqueeze(-2) @ self.alpha).squeeze(-2)
+        w = self._width() if self.td_mode == "bootstrap" else self.capacity
+        phi = self.features(x, w)
+        err = target - (phi.unsqueeze(-2) @ self.alpha[..., :w, :]).squeeze(-2)
         if self.td_mode == "bootstrap":
             self._shared_rls_step(phi, err, mask)
         else:
@@ -381,10 +393,12 @@ class KernelCritic(nn.Module):
         if D is not None:
             self._check("D", D, self.out_dim, self.out_dim)
         self._check_mask(mask)
-        both = self.kernel(torch.stack((x, x_next), -2), self.points) * self._fill.unsqueeze(-2)
+        w = self._width() if self.td_mode == "bootstrap" else self.capacity  # lstd's P mixes all slots
+        both = self.kernel(torch.stack((x, x_next), -2), self.points[..., :w, :]) * self._fill[..., :w].unsqueeze(-2)
         phi, phi_next = both.unbind(-2)
-        lam = (phi.unsqueeze(-2) @ self.alpha).squeeze(-2)
-        lam_next = phi_next.unsqueeze(-2) @ self.alpha  # (*B, 1, n)
+        alpha = self.alpha[..., :w, :]
+        lam = (phi.unsqueeze(-2) @ alpha).squeeze(-2)
+        lam_next = phi_next.unsqueeze(-2) @ alpha  # (*B, 1, n)
         back = lam_next.squeeze(-2) if D is None else (lam_next @ D).squeeze(-2)  # D^T lambda(x_{t+1})
         err = grad_cost + gamma * back - lam  # eq. (16) residual
         if self.td_mode == "bootstrap":
