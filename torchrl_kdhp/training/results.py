@@ -86,7 +86,7 @@ def _fmt(value, digits: int = 4) -> str:
 def summary_markdown(summary: dict, *, title: str, settings: dict | None = None) -> str:
     """A markdown table of :func:`summarize`'s output, with the settings that produced it."""
     s = summary
-    trials = f"{_fmt(s['trials_mean'], 3)} ({_fmt(s['trials_min'])}-{_fmt(s['trials_max'])})"
+    trials = "-" if s["trials_min"] is None else f"{_fmt(s['trials_mean'], 3)} ({s['trials_min']}-{s['trials_max']})"
     rows = [
         ("runs", _fmt(s["runs"])),
         ("success rate", f"{100 * s['success_rate']:.0f}%" if s["runs"] else "-"),

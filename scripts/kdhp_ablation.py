@@ -1,0 +1,73 @@
+"""KDHP: our default settings against the paper's literal ones, one difference at a time.
+
+Runs each setting of ``SETTINGS`` as a ``kdhp-train`` experiment (same code path, resumable: rerun to
+continue) under ``--out``, then writes the comparison table to ``docs/results/kdhp_ablation.md``.
+
+    python scripts/kdhp_ablation.py --runs 20 --seed 6000 [--only name1,name2]
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from hydra import compose, initialize_config_module
+
+from torchrl_kdhp.training import ResultsFile, run_experiment, summarize
+
+# name -> (what differs from the default algo=kdhp, overrides)
+SETTINGS = {
+    "default": ("our default (algo=kdhp)", []),
+    "paper": ("all of the paper's literal settings (algo=kdhp_paper)", ["algo=kdhp_paper"]),
+    "actor_lr_0.3": ("actor learning rate 0.3 (paper) instead of 30", ["algo.actor_lr=0.3"]),
+    "raw_actor_inputs": ("raw states into the actor", ["algo.actor.scale_inputs=false"]),
+    "raw_kernel_inputs": ("raw states into the kernel", ["algo.critic.scale_inputs=false"]),
+    "plain_actor": ("a plain (not odd) actor with an output bias", ["algo.actor.odd=false"]),
+    "ald_1e-3": ("ALD threshold 1e-3 instead of 1e-2", ["algo.critic.ald_threshold=0.001"]),
+    "lstd_critic": ("the exact vector LSTD critic (capacity 100)", ["algo.critic.td_mode=lstd", "algo.critic.capacity=100"]),
+    "prebuilt_dictionary": ("a dictionary prebuilt from 2,000 sampled states (Step 1)", ["algo.critic.dictionary=prebuilt"]),
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=6000)
+    parser.add_argument("--out", type=Path, default=Path("outputs/kdhp_ablation"))
+    parser.add_argument("--only", type=str, default=None, help="comma-separated setting names")
+    parser.add_argument("--table", type=Path, default=Path("docs/results/kdhp_ablation.md"))
+    args = parser.parse_args()
+    names = list(SETTINGS) if args.only is None else args.only.split(",")
+    for name in names:
+        overrides = [f"runs={args.runs}", f"seed={args.seed}", "threads=1", "progress=false", *SETTINGS[name][1]]
+        with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+            cfg = compose(config_name="config", overrides=overrides)
+        run_experiment(cfg, args.out / name)
+    rows = [
+        "| setting | differs from the default | success | avg trials (min-max) | J / J_lqr | dictionary | wall (s) |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, (what, _) in SETTINGS.items():
+        records = ResultsFile(args.out / name / "results.jsonl").read()
+        if len(records) < args.runs:
+            rows.append(f"| {name} | {what} | not run | | | | |")
+            continue
+        s = summarize(records)
+        trials = "-" if not s["trials_min"] else f"{s['trials_mean']:.1f} ({s['trials_min']}-{s['trials_max']})"
+        ratio = "-" if s["J_over_J_lqr"] != s["J_over_J_lqr"] else f"{s['J_over_J_lqr']:.3f}"
+        rows.append(
+            f"| {name} | {what} | {100 * s['success_rate']:.0f}% | {trials} | {ratio} | "
+            f"{s['dict_size_mean']:.0f} | {s['wall_s_max']:.0f} |"
+        )
+    header = (
+        f"# KDHP settings: ours against the paper's, one difference at a time\n\n"
+        f"Single-link pendulum, {args.runs} runs per setting, seeds {args.seed} to {args.seed + args.runs - 1} "
+        f"(no test uses them). Command: `python scripts/kdhp_ablation.py --runs {args.runs} --seed {args.seed}`. "
+        f"Wall time is the batched experiment's, on a shared 2-core machine.\n\n"
+    )
+    args.table.parent.mkdir(parents=True, exist_ok=True)
+    args.table.write_text(header + "\n".join(rows) + "\n")
+    print(args.table.read_text())
+
+
+if __name__ == "__main__":
+    main()
