@@ -6,7 +6,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
@@ -32,10 +32,15 @@ class Agent:
 
 
 def build_env(cfg: DictConfig, seeds: Sequence[int]) -> PendulumEnv:
-    """The env of ``cfg.env`` with one batch element per run, element ``i`` seeded ``seeds[i]``."""
+    """The env of ``cfg.env`` with one batch element per run, element ``i`` seeded ``seeds[i]``.
+
+    An emulated rig (``env=cartpole_real``, ...) takes its imperfections from the ``env.real`` block.
+    """
+    real = OmegaConf.select(cfg, "env.real")
     env = make_env(
         cfg.env.name,
         batch_size=[len(seeds)],
+        real=None if real is None else OmegaConf.to_container(real),
         action_bound=cfg.env.action_bound,
         theta_limit=math.radians(cfg.env.theta_limit_deg),
         x_limit=cfg.env.x_limit,

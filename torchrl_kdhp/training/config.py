@@ -6,8 +6,9 @@ from collections.abc import Callable
 
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_kdhp.envs import ENV_NAMES
-from torchrl_kdhp.plants import PLANTS
+from torchrl_kdhp.envs import ENV_NAMES, ENV_PLANTS, PRESETS, Imperfections
+from torchrl_kdhp.envs.real import make_true_plant
+from torchrl_kdhp.plants import PLANTS, make_plant
 
 ALGOS = ("kdhp", "kdhp_paper", "dhp", "dhp_paper", "lqr")
 KERNELS = ("gaussian", "sigmoid", "linear", "polynomial")
@@ -105,6 +106,7 @@ def _check(cfg: DictConfig, rules: dict) -> None:
 def validate(cfg: DictConfig) -> None:
     """Raise ``ValueError`` naming the first key whose value is out of range; return silently otherwise."""
     _check(cfg, COMMON)
+    _check_real(cfg)
     algo = cfg.algo.name
     if algo == "lqr":
         _check(cfg, LQR)
@@ -115,8 +117,27 @@ def validate(cfg: DictConfig) -> None:
         _check(cfg, KERNEL_PARAMS[cfg.kernel.name])
     else:
         _check(cfg, MLP_CRITIC)
-    n = PLANTS[cfg.env.name].state_dim
+    n = PLANTS[ENV_PLANTS[cfg.env.name]].state_dim
     for key in ("env.actor_scale", "env.kernel_scale"):
         value = OmegaConf.select(cfg, key)
         if value is None or len(value) != n or not all(_positive(v) for v in value):
             raise ValueError(f"config key {key} must be a list of {n} numbers > 0, got {value!r}")
+
+
+def _check_real(cfg: DictConfig) -> None:
+    """An emulated rig's ``env.real`` block must build its :class:`Imperfections` (each error names the field)."""
+    real = OmegaConf.select(cfg, "env.real")
+    if cfg.env.name not in PRESETS:
+        if real is not None:
+            raise ValueError(f"config key env.real applies only to env.name in {sorted(PRESETS)}, got {cfg.env.name!r}")
+        return
+    if real is None:
+        return
+    try:
+        imp = Imperfections.from_dict(OmegaConf.to_container(real))
+        make_true_plant(make_plant(ENV_PLANTS[cfg.env.name]), imp)  # checks the mismatch's names and values
+    except (ValueError, TypeError) as err:
+        raise ValueError(f"config key env.real.{err}") from None
+    n = PLANTS[ENV_PLANTS[cfg.env.name]].state_dim
+    if imp.sensor_noise_std is not None and len(imp.sensor_noise_std) != n:
+        raise ValueError(f"config key env.real.sensor_noise_std must be null or a list of {n} numbers >= 0, got {list(imp.sensor_noise_std)}")

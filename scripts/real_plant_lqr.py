@@ -1,0 +1,60 @@
+"""Nominal LQR on the nominal env and on the emulated rig: J, largest |theta| and |x| (docs/real_plant.md).
+
+    python scripts/real_plant_lqr.py --runs 20 --steps 10000
+
+Each of ``runs`` elements (seeds 0..runs-1) starts from the paper's initial distribution; the LQR gain is
+computed on ``env.plant`` (the nominal model) with ``R = env.lqr_R`` of the configs. J is DESIGN's discounted
+cost over 270 steps (gamma^T < 1e-6), mean over runs, from the true state; the maxima are over all runs and
+all steps, of the true state.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+
+import torch
+
+from torchrl_kdhp import make_env
+from torchrl_kdhp.control import LQRPolicy
+
+LQR_R = {"cartpole": 1e-6, "double_cartpole": 1e-3}  # conf/env/<name>.yaml lqr_R
+
+
+def measure(name: str, runs: int, steps: int, gamma: float = 0.95) -> dict[str, float]:
+    env = make_env(name, batch_size=[runs], seed=0, max_steps=steps + 1)
+    plant = env.plant
+    policy = LQRPolicy(plant, R=LQR_R[name.removesuffix("_real")], action_bound=env.action_bound)
+    td = env.rollout(steps, policy, break_when_any_done=False)
+    x = td.get("true_state", td["observation"])  # (runs, steps, n)
+    u = td["action"].clamp(-env.action_bound, env.action_bound)
+    c = plant.cost(x, u)
+    T = math.ceil(math.log(1e-6) / math.log(gamma))
+    J = (c[:, :T] * gamma ** torch.arange(T, dtype=c.dtype)).sum(-1).mean()
+    angles = x[..., list(plant.angle_indices)]
+    return {
+        "failed": int(td["next", "terminated"].any(-2).sum()),
+        "J": float(J),
+        "max_theta_deg": math.degrees(float(angles.abs().max())),
+        "max_x_m": float(x[..., plant.position_index].abs().max()),
+        "rms_theta_deg": math.degrees(float(angles[:, 500:].pow(2).mean().sqrt())),
+        "max_u": float(u.abs().max()),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=20)
+    parser.add_argument("--steps", type=int, default=10_000)
+    parser.add_argument("--envs", nargs="+", default=["cartpole", "cartpole_real", "double_cartpole", "double_cartpole_real"])
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    print("| env | failed runs | J | max abs theta (deg) | max abs x (m) | rms theta after 10 s (deg) | max abs u (m/s^2) |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for name in args.envs:
+        r = measure(name, args.runs, args.steps)
+        print(f"| {name} | {r['failed']}/{args.runs} | {r['J']:.4g} | {r['max_theta_deg']:.3g} | {r['max_x_m']:.3g} "
+              f"| {r['rms_theta_deg']:.3g} | {r['max_u']:.3g} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,27 @@
+# The single-link pendulum on an emulated rig (torchrl_kdhp/envs/real.py): the learner's model is the
+# nominal eq. (28) (env.plant), the world is a hidden true plant behind an imperfect servo and encoders.
+# Limits, scales and lqr_R are cartpole.yaml's. The `real` block is the preset PRESETS["cartpole_real"]
+# (a test checks they agree); every key is off when 0 / null / false. Why these values and what nominal
+# LQR does on them: docs/real_plant.md (LQR still balances all runs for 10,000 steps, with larger swings).
+defaults:
+  - cartpole
+  - _self_
+
+name: cartpole_real
+real:
+  mismatch:                 # the true pole: 10% heavier, 4% longer, inertia kept at the nominal 0.00227 kg m^2
+    pole_mass: 0.12         # kg (nominal 0.109)
+    half_length: 0.26       # m (nominal 0.25)
+  cart_viscous: 0.5         # 1/s: the servo loses 0.5 m/s^2 per m/s of cart speed
+  cart_coulomb: 0.05        # m/s^2: cart dry friction
+  joint_viscous: 0.05       # 1/s: pivot bearing, rad/s^2 per rad/s
+  joint_coulomb: 0.02       # rad/s^2: pivot dry friction
+  actuator_tau: 0.01        # s: first-order servo lag (bandwidth 16 Hz); null = ideal servo
+  action_noise_std: 0.05    # m/s^2 per control period
+  sensor_noise_std: [1.0e-4, 0.0, 2.0e-4, 0.0]   # m, m/s, rad, rad/s, added to each measured component
+  angle_resolution: 0.002617993877991494         # rad per count: 2 pi / 2400 (600-line encoder, x4)
+  position_resolution: 1.0e-4                    # m per count of the cart encoder
+  velocity_from_differences: true                # velocities = finite differences of quantized positions
+  delay: 0                  # control periods; 1 already makes this LQR (R = 1e-6) fail (docs/real_plant.md)
+  impulse_rate: 0.1         # impulses per s (mean)
+  impulse_std: 0.05         # rad/s jump of the pole's angular velocity per impulse (std)

@@ -1,0 +1,27 @@
+# The double-link pendulum on an emulated rig (torchrl_kdhp/envs/real.py): the learner's model is the
+# nominal eq. (34) (env.plant), the world is a hidden true plant behind an imperfect servo and encoders.
+# Limits, scales and lqr_R are double_cartpole.yaml's. The `real` block is the preset
+# PRESETS["double_cartpole_real"] (a test checks they agree); every key is off when 0 / null / false.
+# Why these values and what nominal LQR does on them: docs/real_plant.md.
+defaults:
+  - double_cartpole
+  - _self_
+
+name: double_cartpole_real
+real:
+  mismatch:
+    A_scale: 1.05           # the pendulum rows of eq. (34)'s continuous A, 5% stiffer (more unstable)
+    B_scale: 0.95           # the pendulum rows of B, 5% weaker
+  cart_viscous: 0.5         # 1/s
+  cart_coulomb: 0.05        # m/s^2
+  joint_viscous: 0.05       # 1/s, each joint
+  joint_coulomb: 0.02       # rad/s^2, each joint
+  actuator_tau: 0.01        # s (bandwidth 16 Hz); null = ideal servo
+  action_noise_std: 0.05    # m/s^2 per control period
+  sensor_noise_std: [1.0e-4, 2.0e-4, 2.0e-4, 0.0, 0.0, 0.0]   # m, rad, rad, m/s, rad/s, rad/s
+  angle_resolution: 0.002617993877991494         # rad per count: 2 pi / 2400
+  position_resolution: 1.0e-4                    # m per count
+  velocity_from_differences: true
+  delay: 0                  # control periods; 1 makes 8 of 10 LQR runs fail (docs/real_plant.md)
+  impulse_rate: 0.1         # impulses per s
+  impulse_std: 0.05         # rad/s jump of each pole's angular velocity per impulse (std)

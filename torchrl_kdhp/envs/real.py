@@ -1,0 +1,538 @@
+"""An emulated "real plant": the nominal pendulum plus seeded imperfections (issue 5).
+
+The paper learns online on a physical rig whose dynamics its model does not capture, through noisy
+sensors and actuators. :class:`RealPendulumEnv` emulates one: a hidden *true* plant (``env.true_plant``,
+the nominal dynamics with mismatched parameters and friction) is driven through an imperfect actuator
+(saturation, a delay of ``delay`` control periods, a first-order lag, acceleration noise), knocked by
+random impulses, and observed through imperfect sensors (encoder quantization, velocities by finite
+differences, additive noise). ``env.plant`` stays the learner's *nominal* model: the learners take their
+Jacobians from it and never read ``env.true_plant``.
+
+Why in the env and not TorchRL transforms: TorchRL 0.15 has no observation-noise, action-delay or lag
+transform to reuse, and a transform would draw from the global RNG and keep its buffers outside the env's
+per-element partial resets. Here each batch element (an independent run) has its own seeded streams and
+its own actuator, delay and encoder buffers, reset on its own, so element ``i`` of an env seeded ``s``
+behaves exactly like a one-element env seeded ``s + i`` (PendulumEnv's contract), and the hidden state
+lives next to the dynamics that need it.
+
+Signal path of one control period ``k`` (each stage is off by default and then leaves its input untouched):
+
+1. ``u_k`` (the policy's commanded cart acceleration) is clipped to ``action_bound``;
+2. delayed: the servo receives ``u_{k - delay}`` (zero before the run's reset);
+3. lagged: the servo's realized acceleration ``a`` obeys ``tau da/dt = u - a``, discretized exactly at
+   the sample times (``a_{k+1} = e^{-dt/tau} a_k + (1 - e^{-dt/tau}) u``), and the plant receives the
+   period's mean ``u + (a_k - u) (tau/dt) (1 - e^{-dt/tau})`` held over the period, so the cart's velocity
+   change over each period is exactly that of the continuous lag;
+4. noisy: plus ``N(0, action_noise_std^2)``, drawn per period;
+5. the true plant moves (friction inside, see :class:`RealCartPole`), then each pole's angular velocity
+   takes a kick ``N(0, impulse_std^2)`` with probability ``impulse_rate * dt`` (an impulse disturbance);
+6. measured: cart position and angles rounded to their encoder resolution, velocities the finite
+   differences of those quantized positions over ``dt`` (when ``velocity_from_differences``), plus
+   ``N(0, sensor_noise_std[j]^2)`` on component ``j``.
+
+Failure (the rig's limit switches) is judged on the true state; the reward is ``-c(observation, u)``,
+the cost a rig can compute from what it measures; the true state is also returned, as ``"true_state"``,
+for evaluation (a policy must read ``"observation"`` only).
+
+Friction under an acceleration input: the cart's servo realizes the commanded acceleration minus what
+friction takes from it, ``xdd = a - cart_viscous xdot - cart_coulomb sign(xdot)`` (an imperfect servo
+loop), and the poles feel that realized acceleration; the joints' friction acts on the joints' own
+dynamics, ``thetadd += -joint_viscous thetadot - joint_coulomb sign(thetadot)``. All are given per unit
+mass or inertia (accelerations), so the same numbers mean the same on both plants.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data.tensor_specs import Unbounded
+
+from torchrl_kdhp.envs.pendulum_env import PendulumEnv
+from torchrl_kdhp.plants import CartPole, DoubleCartPole, PlantModel
+from torchrl_kdhp.plants.double_cartpole import zoh_discretize
+
+NOISE_BLOCK = 512  # control periods of noise drawn at once per element (amortizes the per-element loop)
+
+
+def _friction(velocity: torch.Tensor, viscous: float, coulomb: float) -> torch.Tensor:
+    """Friction deceleration ``-viscous v - coulomb sign(v)``: opposes the motion, 0 at rest."""
+    return -viscous * velocity - coulomb * torch.sign(velocity)
+
+
+class RealCartPole(CartPole):
+    """The single-link pendulum of eq. (28) with cart and joint friction: the true plant of the emulated rig.
+
+    ``xdd = u - cart_viscous xdot - cart_coulomb sign(xdot)`` (the acceleration servo realizes the command
+    minus friction) and ``(I + m l^2) thetadd = m g l sin(theta) + m l xdd cos(theta)``, then
+    ``thetadd -= joint_viscous thetadot + joint_coulomb sign(thetadot)``. Friction enters every RK4 stage.
+
+    Keyword Args:
+        cart_viscous (float): 1/s, (m/s^2 per m/s). Default 0.
+        cart_coulomb (float): m/s^2. Default 0.
+        joint_viscous (float): 1/s, (rad/s^2 per rad/s). Default 0.
+        joint_coulomb (float): rad/s^2. Default 0.
+        **kwargs: :class:`~torchrl_kdhp.plants.CartPole`'s (``pole_mass``, ``half_length``, ``inertia``, ...).
+
+    Examples:
+        >>> import torch
+        >>> plant = RealCartPole(cart_viscous=0.5)
+        >>> x = torch.tensor([[0.0, 1.0, 0.0, 0.0]], dtype=torch.float64)
+        >>> bool(plant(x, torch.zeros(1, 1, dtype=torch.float64))[0, 1] < 1.0)
+        True
+    """
+
+    angular_velocity_indices = (3,)
+    mismatch_keys = ("pole_mass", "half_length", "inertia", "gravity")
+
+    def __init__(
+        self,
+        *,
+        cart_viscous: float = 0.0,
+        cart_coulomb: float = 0.0,
+        joint_viscous: float = 0.0,
+        joint_coulomb: float = 0.0,
+        **kwargs,
+    ) -> None:
+        super().__init__(**kwargs)
+        self.cart_viscous, self.cart_coulomb = cart_viscous, cart_coulomb
+        self.joint_viscous, self.joint_coulomb = joint_viscous, joint_coulomb
+        self._frictionless = not any((cart_viscous, cart_coulomb, joint_viscous, joint_coulomb))
+
+    @classmethod
+    def like(cls, nominal: CartPole, mismatch: Mapping[str, float], **friction: float) -> RealCartPole:
+        """The true plant for ``nominal``: its parameters, each one in ``mismatch`` replaced, plus friction."""
+        params = dict(dt=nominal.dt, substeps=nominal.substeps, pole_mass=nominal.pole_mass,
+                      half_length=nominal.half_length, gravity=nominal.gravity, inertia=nominal.inertia)  # fmt: skip
+        return cls(**{**params, **mismatch}, **friction)
+
+    def derivative(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        if self._frictionless:
+            return super().derivative(x, u)
+        acc = u + _friction(x[..., 1:2], self.cart_viscous, self.cart_coulomb)
+        dx = super().derivative(x, acc)
+        joint = _friction(x[..., 3], self.joint_viscous, self.joint_coulomb)
+        return torch.cat((dx[..., :3], (dx[..., 3] + joint).unsqueeze(-1)), dim=-1)
+
+
+class RealDoubleCartPole(DoubleCartPole):
+    """The double-link model of eq. (34) with mismatched ``(A, B)`` and friction: the true plant of the rig.
+
+    The pendulum rows of the continuous ``A`` (theta1dd, theta2dd on theta1, theta2) are scaled by
+    ``A_scale`` and those of ``B`` by ``B_scale`` (relative parameter error, before the exact ZOH). The
+    viscous terms are linear and enter ``A`` before the ZOH (exact): the cart's realized acceleration is
+    ``u - cart_viscous xdot``, which drives the poles through ``B``; each joint gets
+    ``-joint_viscous thetaidot``. Coulomb friction, ``-coulomb sign(v_k)`` with the velocity at the period's
+    start, is held over the period as an extra input (through ``B`` for the cart, on the joint otherwise).
+
+    Keyword Args:
+        A_scale (float): relative scale of the continuous A's pendulum entries. Default 1.
+        B_scale (float): relative scale of the continuous B's pendulum entries. Default 1.
+        cart_viscous (float): 1/s. cart_coulomb (float): m/s^2. joint_viscous (float): 1/s.
+        joint_coulomb (float): rad/s^2. All default 0.
+        dt (float): control period in s. Default 0.02.
+
+    Examples:
+        >>> import torch
+        >>> plant = RealDoubleCartPole(A_scale=1.1)
+        >>> bool(plant.Ad[4, 1] > DoubleCartPole().Ad[4, 1])
+        True
+    """
+
+    angular_velocity_indices = (4, 5)
+    mismatch_keys = ("A_scale", "B_scale")
+
+    def __init__(
+        self,
+        *,
+        A_scale: float = 1.0,
+        B_scale: float = 1.0,
+        cart_viscous: float = 0.0,
+        cart_coulomb: float = 0.0,
+        joint_viscous: float = 0.0,
+        joint_coulomb: float = 0.0,
+        dt: float = 0.02,
+    ) -> None:
+        super().__init__(dt=dt)
+        for name, value in (("A_scale", A_scale), ("B_scale", B_scale)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value}")
+        A, B = self.A_cont.clone(), self.B_cont.clone()
+        A[4:] *= A_scale
+        B[4:] *= B_scale
+        A[:, 3] -= cart_viscous * B[:, 0]  # the realized cart acceleration u - b xdot drives every row of B
+        A[4, 4] -= joint_viscous
+        A[5, 5] -= joint_viscous
+        self.A_cont.copy_(A)
+        self.B_cont.copy_(B)
+        # inputs held over the period: [u, cart Coulomb (through B), joint 1 Coulomb, joint 2 Coulomb]
+        E = torch.cat((B, B, torch.eye(6, dtype=B.dtype)[:, 4:]), dim=1)
+        Ad, Bd_all = zoh_discretize(A, E, self.dt)
+        self.Ad.copy_(Ad)
+        self.Bd.copy_(Bd_all[:, :1])
+        self.register_buffer("Bd_friction", Bd_all[:, 1:].clone())
+        self.register_buffer("coulomb", torch.tensor([cart_coulomb, joint_coulomb, joint_coulomb], dtype=B.dtype))
+        self._coulomb = bool(cart_coulomb or joint_coulomb)
+
+    @classmethod
+    def like(cls, nominal: DoubleCartPole, mismatch: Mapping[str, float], **friction: float) -> RealDoubleCartPole:
+        """The true plant for ``nominal``: its ``dt``, the ``mismatch`` scales, plus friction."""
+        return cls(dt=nominal.dt, **mismatch, **friction)
+
+    def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        x_next = super().step(x, u)
+        if not self._coulomb:
+            return x_next
+        f = -self.coulomb.to(x.dtype) * torch.sign(x[..., 3:6])
+        return x_next + f @ self.Bd_friction.to(x.dtype).mT
+
+
+TRUE_PLANTS: dict[type[PlantModel], type[PlantModel]] = {CartPole: RealCartPole, DoubleCartPole: RealDoubleCartPole}
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+@dataclass(frozen=True)
+class Imperfections:
+    """The emulated rig's imperfections; every one is off by default (then the env is the nominal env).
+
+    Args:
+        mismatch (mapping): true-plant parameters that differ from the nominal model's. Single link:
+            ``pole_mass`` (kg), ``half_length`` (m), ``inertia`` (kg m^2, about the centre of mass),
+            ``gravity`` (m/s^2); any left out keep the nominal's value (note that under acceleration input
+            the pole feels ``m l / (I + m l^2)``: with the rod's ``I = m l^2 / 3`` the mass cancels, so a mass
+            error matters only with the inertia held). Double link: ``A_scale``, ``B_scale`` (relative).
+        cart_viscous (float): cart friction per unit mass, 1/s (m/s^2 per m/s), ``>= 0``.
+        cart_coulomb (float): cart dry friction per unit mass, m/s^2, ``>= 0``.
+        joint_viscous (float): joint friction per unit inertia, 1/s (rad/s^2 per rad/s), ``>= 0``.
+        joint_coulomb (float): joint dry friction per unit inertia, rad/s^2, ``>= 0``.
+        actuator_tau (float | None): the servo's first-order time constant, s (bandwidth
+            ``1 / (2 pi tau)`` Hz), ``> 0``; ``None``: an ideal servo.
+        action_noise_std (float): realized-acceleration noise, m/s^2 per control period, ``>= 0``.
+        sensor_noise_std (sequence of float | None): additive measurement noise per state component, in
+            that component's unit (m, m/s, rad, rad/s), each ``>= 0``; ``None``: none.
+        angle_resolution (float): encoder resolution of every pole angle, rad per count (e.g.
+            ``2 pi / 2400``), ``>= 0``; 0: not quantized.
+        position_resolution (float): cart encoder resolution, m per count, ``>= 0``; 0: not quantized.
+        velocity_from_differences (bool): measure velocities as ``(q_k - q_{k-1}) / dt`` of the quantized
+            positions instead of reading them. Default False.
+        delay (int): control periods between a command and the servo receiving it, ``>= 0``.
+        impulse_rate (float): mean impulse disturbances per second, ``>= 0`` (probability per period
+            ``impulse_rate * dt``, at most 1).
+        impulse_std (float): each impulse's jump of every pole's angular velocity, rad/s (std), ``>= 0``.
+
+    Examples:
+        >>> Imperfections(delay=1).delay
+        1
+        >>> Imperfections(delay=-1)
+        Traceback (most recent call last):
+        ...
+        ValueError: delay must be an integer >= 0, got -1
+    """
+
+    mismatch: Mapping[str, float] = field(default_factory=dict)
+    cart_viscous: float = 0.0
+    cart_coulomb: float = 0.0
+    joint_viscous: float = 0.0
+    joint_coulomb: float = 0.0
+    actuator_tau: float | None = None
+    action_noise_std: float = 0.0
+    sensor_noise_std: Sequence[float] | None = None
+    angle_resolution: float = 0.0
+    position_resolution: float = 0.0
+    velocity_from_differences: bool = False
+    delay: int = 0
+    impulse_rate: float = 0.0
+    impulse_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        nonneg = ("cart_viscous", "cart_coulomb", "joint_viscous", "joint_coulomb", "action_noise_std",
+                  "angle_resolution", "position_resolution", "impulse_rate", "impulse_std")  # fmt: skip
+        for name in nonneg:
+            value = getattr(self, name)
+            if not (_finite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        tau = self.actuator_tau
+        if tau is not None and not (_finite(tau) and tau > 0):
+            raise ValueError(f"actuator_tau must be null (an ideal servo) or a number > 0 in s, got {tau!r}")
+        if not (isinstance(self.delay, int) and not isinstance(self.delay, bool) and self.delay >= 0):
+            raise ValueError(f"delay must be an integer >= 0, got {self.delay!r}")
+        if not isinstance(self.velocity_from_differences, bool):
+            raise ValueError(f"velocity_from_differences must be true or false, got {self.velocity_from_differences!r}")
+        std = self.sensor_noise_std
+        if std is not None:
+            if isinstance(std, (str, bytes)) or not all(_finite(s) and s >= 0 for s in std):
+                raise ValueError(f"sensor_noise_std must be null or a list of numbers >= 0, got {std!r}")
+            object.__setattr__(self, "sensor_noise_std", tuple(float(s) for s in std))
+        if not all(isinstance(k, str) and _finite(v) for k, v in dict(self.mismatch).items()):
+            raise ValueError(f"mismatch must map parameter names to numbers, got {self.mismatch!r}")
+        object.__setattr__(self, "mismatch", dict(self.mismatch))
+
+    @classmethod
+    def from_dict(cls, values: Mapping) -> Imperfections:
+        """From a config block (e.g. a Hydra ``env.real``); an unknown key raises ``ValueError``."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"{unknown[0]} is not an imperfection; allowed: {sorted(known)}")
+        return cls(**dict(values))
+
+    @property
+    def stochastic(self) -> bool:
+        """Whether any imperfection draws random numbers."""
+        return bool(self.action_noise_std or self.impulse_rate or any(self.sensor_noise_std or ()))
+
+    def friction(self) -> dict[str, float]:
+        return {k: getattr(self, k) for k in ("cart_viscous", "cart_coulomb", "joint_viscous", "joint_coulomb")}
+
+
+def make_true_plant(nominal: PlantModel, imperfections: Imperfections) -> PlantModel:
+    """A separate true plant for ``nominal``: its class's real twin with the mismatch and friction applied."""
+    cls = TRUE_PLANTS.get(type(nominal))
+    if cls is None:
+        raise ValueError(f"no real-plant emulation for {type(nominal).__name__}; known: {[c.__name__ for c in TRUE_PLANTS]}")
+    unknown = sorted(set(imperfections.mismatch) - set(cls.mismatch_keys))
+    if unknown:
+        raise ValueError(f"mismatch.{unknown[0]} is not a parameter of {type(nominal).__name__}; allowed: {list(cls.mismatch_keys)}")
+    try:
+        return cls.like(nominal, imperfections.mismatch, **imperfections.friction())
+    except ValueError as err:  # a bad mismatch value: name it as the config field it came from
+        raise ValueError(f"mismatch.{err}" if str(err).split()[0] in imperfections.mismatch else str(err)) from None
+
+
+class RealPendulumEnv(PendulumEnv):
+    """PendulumEnv on an emulated rig: a hidden true plant behind an imperfect actuator and sensors.
+
+    ``env.plant`` is the nominal model (what learners and LQR read); ``env.true_plant`` is a separate
+    :class:`~torchrl_kdhp.plants.PlantModel` holding the true dynamics (mismatch, friction). The env keeps
+    the true state, the servo's lag state, the delay line and the encoders' last readings per element; the
+    module docstring gives the signal path. Random draws (action and sensor noise, impulses) come from a
+    second generator per element, seeded from the element's seed, in blocks of ``NOISE_BLOCK`` periods with
+    a fixed layout, so turning one imperfection on or off leaves the others' draws unchanged.
+
+    Keys: PendulumEnv's, with ``"observation"`` the measured state and ``"true_state"`` the hidden state.
+
+    Args:
+        plant (PlantModel): the nominal model.
+
+    Keyword Args:
+        imperfections (Imperfections): the rig. Default: all off (the nominal env, bitwise).
+        **kwargs: :class:`PendulumEnv`'s (``batch_size``, ``action_bound``, ``seed``, ...).
+
+    Examples:
+        >>> from torchrl_kdhp import make_env
+        >>> env = make_env("cartpole_real", batch_size=[4], seed=0)
+        >>> td = env.rollout(3)
+        >>> td["observation"].shape, env.true_plant is env.plant
+        (torch.Size([4, 3, 4]), False)
+    """
+
+    def __init__(self, plant: PlantModel, *, imperfections: Imperfections | None = None, **kwargs) -> None:
+        imp = Imperfections() if imperfections is None else imperfections
+        if not isinstance(imp, Imperfections):
+            raise ValueError(f"imperfections must be an Imperfections, got {type(imp).__name__}")
+        self.imperfections = imp
+        true_plant = make_true_plant(plant, imp)
+        n = plant.state_dim
+        if imp.sensor_noise_std is not None and len(imp.sensor_noise_std) != n:
+            raise ValueError(f"sensor_noise_std must have {n} entries (one per state component), got {len(imp.sensor_noise_std)}")
+        if imp.impulse_rate * plant.dt > 1:
+            raise ValueError(f"impulse_rate must be <= 1/dt = {1 / plant.dt:g} per s, got {imp.impulse_rate}")
+        self._noise_generators: list[torch.Generator] = []
+        super().__init__(plant, **kwargs)  # calls set_seed when seeded, which seeds the noise generators too
+        dtype, dev, B = self.dtype, self.device, self.batch_size
+        self.true_plant = true_plant.to(dtype=dtype, device=dev)
+        self.observation_spec["true_state"] = Unbounded(shape=(*B, n), dtype=dtype, device=dev)
+        pos = [plant.position_index, *plant.angle_indices]
+        self._pos = pos
+        self._vel = [plant.velocity_index, *true_plant.angular_velocity_indices]
+        res = [imp.position_resolution] + [imp.angle_resolution] * len(plant.angle_indices)
+        self._resolution = torch.tensor(res, dtype=dtype, device=dev)
+        std = imp.sensor_noise_std or (0.0,) * n
+        self._sensor_std = torch.tensor(std, dtype=dtype, device=dev)
+        m = plant.action_dim
+        self._act = torch.zeros(*B, m, dtype=dtype, device=dev)  # the servo's realized acceleration
+        self._delay_line = torch.zeros(*B, imp.delay, m, dtype=dtype, device=dev)  # oldest command first
+        self._last_pos = torch.zeros(*B, len(pos), dtype=dtype, device=dev)  # quantized, for differences
+        self._obs = torch.zeros(*B, n, dtype=dtype, device=dev)  # the latest measurement
+        self._block_width = m + n + len(plant.angle_indices)  # normals: [action | sensor | impulses]
+        self._block = torch.zeros(*B, NOISE_BLOCK, self._block_width + 1, dtype=dtype, device=dev)
+        self._block_pos = NOISE_BLOCK
+        self._block_start: list[torch.Tensor] = []
+        if not self._noise_generators:
+            self._noise_generators = [torch.Generator(device=dev) for _ in self._generators]
+
+    # -- seeding ---------------------------------------------------------------------------------------
+    def seed_elements(self, seeds: Sequence[int]) -> None:
+        super().seed_elements(seeds)
+        dev = self.device
+        self._noise_generators = [torch.Generator(device=dev).manual_seed(int(s) * 1_000_003 + 7) for s in seeds]
+        self._block_pos = NOISE_BLOCK  # redraw from the new streams at the next step
+
+    def rng_state(self) -> list[torch.Tensor]:
+        """Initial-state generators, then the noise generators at the current block's start, then its position."""
+        starts = self._block_start or [g.get_state() for g in self._noise_generators]
+        return [*super().rng_state(), *starts, torch.tensor(self._block_pos)]
+
+    def set_rng_state(self, states: Sequence[torch.Tensor]) -> None:
+        k = len(self._generators)
+        if len(states) != 2 * k + 1:
+            raise ValueError(f"expected {2 * k + 1} generator states, got {len(states)}")
+        super().set_rng_state(states[:k])
+        for g, s in zip(self._noise_generators, states[k : 2 * k]):
+            g.set_state(s)
+        pos = int(states[-1])
+        self._block_pos = NOISE_BLOCK
+        if pos < NOISE_BLOCK:
+            self._refill()
+            self._block_pos = pos
+
+    def _refill(self) -> None:
+        self._block_start = [g.get_state() for g in self._noise_generators]
+        flat = self._block.view(-1, NOISE_BLOCK, self._block_width + 1)
+        for i, g in enumerate(self._noise_generators):
+            flat[i, :, :-1] = torch.randn(NOISE_BLOCK, self._block_width, generator=g, dtype=self.dtype, device=self.device)
+            flat[i, :, -1] = torch.rand(NOISE_BLOCK, generator=g, dtype=self.dtype, device=self.device)
+        self._block_pos = 0
+
+    def _draw(self) -> torch.Tensor:
+        """This period's row of draws, ``(*B, width + 1)``: normals, then one uniform."""
+        if self._block_pos >= NOISE_BLOCK:
+            self._refill()
+        row = self._block[..., self._block_pos, :]
+        self._block_pos += 1
+        return row
+
+    # -- sensors ---------------------------------------------------------------------------------------
+    def _quantize(self, positions: torch.Tensor) -> torch.Tensor:
+        res = self._resolution
+        return torch.where(res > 0, torch.round(positions / torch.where(res > 0, res, 1.0)) * res, positions)
+
+    def _measure(self, x: torch.Tensor, last_pos: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
+        """The measured state of true ``x (*B, n)``, given the previous quantized positions."""
+        q = self._quantize(x[..., self._pos])
+        obs = x.clone()
+        obs[..., self._pos] = q
+        if self.imperfections.velocity_from_differences:
+            obs[..., self._vel] = (q - last_pos) / self.plant.dt
+        if noise is not None:
+            obs = obs + self._sensor_std * noise
+        return obs
+
+    # -- TorchRL ---------------------------------------------------------------------------------------
+    def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
+        out = super()._reset(tensordict, **kwargs)  # draws or sets the true state of the masked elements
+        B, imp = self.batch_size, self.imperfections
+        mask = torch.ones(B, dtype=torch.bool, device=self.device)
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict["_reset"].reshape(B)
+        x = self._state
+        col = mask.unsqueeze(-1)
+        self._act = torch.where(col, 0.0, self._act)
+        self._delay_line = torch.where(col.unsqueeze(-1), 0.0, self._delay_line)
+        # the encoders' previous reading: as if the initial velocity had held for one period
+        before = self._quantize(x[..., self._pos] - self.plant.dt * x[..., self._vel])
+        self._last_pos = torch.where(col, before, self._last_pos)
+        noise = None
+        if imp.sensor_noise_std is not None and any(imp.sensor_noise_std):
+            noise = torch.zeros_like(x)
+            flat = noise.view(-1, x.shape[-1])
+            for i in mask.reshape(-1).nonzero().flatten().tolist():
+                flat[i] = torch.randn(x.shape[-1], generator=self._generators[i], dtype=self.dtype, device=self.device)
+        self._obs = torch.where(col, self._measure(x, self._last_pos, noise), self._obs)
+        self._last_pos = torch.where(col, self._quantize(x[..., self._pos]), self._last_pos)
+        out["observation"] = self._obs.clone()
+        out["true_state"] = x.clone()
+        return out
+
+    def _actuate(self, u: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
+        """The acceleration the true plant receives over this period for the clipped command ``u``."""
+        imp, dt = self.imperfections, self.plant.dt
+        if imp.delay:
+            line = torch.cat((self._delay_line, u.detach().unsqueeze(-2)), dim=-2)
+            u, self._delay_line = line[..., 0, :], line[..., 1:, :]
+        if imp.actuator_tau is not None:
+            decay = math.exp(-dt / imp.actuator_tau)
+            a0 = self._act
+            mean = u + (a0 - u) * (imp.actuator_tau / dt) * (1.0 - decay)  # exact mean of the lag over the period
+            self._act = (decay * a0 + (1.0 - decay) * u).detach()
+            u = mean
+        if noise is not None and imp.action_noise_std:
+            u = u + imp.action_noise_std * noise
+        return u
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs, u = tensordict["observation"], tensordict["action"]
+        expected = (*self.batch_size, self.plant.action_dim)
+        if u.shape != expected:
+            raise ValueError(f"action must have shape {expected}, got {tuple(u.shape)}")
+        u = u.clamp(-self.action_bound, self.action_bound)
+        imp, m, n = self.imperfections, self.plant.action_dim, self.plant.state_dim
+        draws = self._draw() if imp.stochastic else None
+        a = self._actuate(u, None if draws is None else draws[..., :m])
+        x_next = self.true_plant.step(self._state, a)
+        if draws is not None and imp.impulse_rate:
+            hit = draws[..., -1:] < imp.impulse_rate * self.plant.dt
+            kick = torch.zeros_like(x_next)
+            kick[..., self._vel[1:]] = torch.where(hit, imp.impulse_std * draws[..., m + n : -1], 0.0)
+            x_next = x_next + kick
+        sensor = None if draws is None or imp.sensor_noise_std is None else draws[..., m : m + n]
+        measured = self._measure(x_next, self._last_pos, sensor)
+        self._last_pos = self._quantize(x_next[..., self._pos]).detach()
+        reward = -self.plant.cost(obs, u).unsqueeze(-1)
+        self._step_count = tensordict.get("step_count", self._step_count) + 1
+        terminated = self.failed(x_next).unsqueeze(-1)
+        truncated = (self._step_count >= self.max_steps) & ~terminated
+        self._state, self._obs = x_next.detach(), measured.detach()
+        return TensorDict(
+            observation=measured,
+            true_state=x_next.detach().clone(),
+            step_count=self._step_count.clone(),
+            reward=reward,
+            done=terminated | truncated,
+            terminated=terminated,
+            truncated=truncated,
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+
+# The emulated rigs of make_env("<plant>_real"); docs/real_plant.md gives the reasons and the LQR numbers.
+PRESETS: dict[str, Imperfections] = {
+    "cartpole_real": Imperfections(
+        mismatch={"pole_mass": 0.12, "half_length": 0.26},
+        cart_viscous=0.5,
+        cart_coulomb=0.05,
+        joint_viscous=0.05,
+        joint_coulomb=0.02,
+        actuator_tau=0.01,
+        action_noise_std=0.05,
+        sensor_noise_std=(1e-4, 0.0, 2e-4, 0.0),
+        angle_resolution=2 * math.pi / 2400,
+        position_resolution=1e-4,
+        velocity_from_differences=True,
+        delay=0,
+        impulse_rate=0.1,
+        impulse_std=0.05,
+    ),
+    "double_cartpole_real": Imperfections(
+        mismatch={"A_scale": 1.05, "B_scale": 0.95},
+        cart_viscous=0.5,
+        cart_coulomb=0.05,
+        joint_viscous=0.05,
+        joint_coulomb=0.02,
+        actuator_tau=0.01,
+        action_noise_std=0.05,
+        sensor_noise_std=(1e-4, 2e-4, 2e-4, 0.0, 0.0, 0.0),
+        angle_resolution=2 * math.pi / 2400,
+        position_resolution=1e-4,
+        velocity_from_differences=True,
+        delay=0,
+        impulse_rate=0.1,
+        impulse_std=0.05,
+    ),
+}
