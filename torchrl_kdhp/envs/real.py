@@ -167,12 +167,12 @@ class RealDoubleCartPole(DoubleCartPole):
         A[5, 5] -= joint_viscous
         self.A_cont.copy_(A)
         self.B_cont.copy_(B)
-        # inputs held over the period: [u, cart Coulomb (through B), joint 1 Coulomb, joint 2 Coulomb]
-        E = torch.cat((B, B, torch.eye(6, dtype=B.dtype)[:, 4:]), dim=1)
-        Ad, Bd_all = zoh_discretize(A, E, self.dt)
+        Ad, Bd = zoh_discretize(A, B, self.dt)  # as the nominal's, so no mismatch and no friction is bitwise it
         self.Ad.copy_(Ad)
-        self.Bd.copy_(Bd_all[:, :1])
-        self.register_buffer("Bd_friction", Bd_all[:, 1:].clone())
+        self.Bd.copy_(Bd)
+        # Coulomb inputs held over the period: [cart (through B), joint 1, joint 2]
+        _, Bd_friction = zoh_discretize(A, torch.cat((B, torch.eye(6, dtype=B.dtype)[:, 4:]), dim=1), self.dt)
+        self.register_buffer("Bd_friction", Bd_friction)
         self.register_buffer("coulomb", torch.tensor([cart_coulomb, joint_coulomb, joint_coulomb], dtype=B.dtype))
         self._coulomb = bool(cart_coulomb or joint_coulomb)
 

@@ -98,7 +98,8 @@ class DualHeuristicLoss(LossModule):
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
 
-    def _mask(self, tensordict: TensorDictBase) -> torch.Tensor:
+    def learn_mask(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The runs that learn on this transition, bool ``(*B,)`` (all of them when the mask key is absent)."""
         mask = tensordict.get(self.tensor_keys.mask, None)
         if mask is None:
             return torch.ones(tensordict.batch_size, dtype=torch.bool, device=tensordict.device)

@@ -39,7 +39,7 @@ class DHPLoss(DualHeuristicLoss):
     out_keys = ["loss_actor", "loss_critic", "td_residual", "dJ_du"]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        mask = self._mask(tensordict)
+        mask = self.learn_mask(tensordict)
         terms = self.transition_terms(tensordict)
         x = tensordict.get(self.tensor_keys.observation).detach()
         lam = self.critic_network(x)

@@ -70,7 +70,7 @@ class KDHPLoss(DualHeuristicLoss):
     @torch.no_grad()
     def update_critic(self, tensordict: TensorDictBase) -> TensorDictBase:
         """ALD growth and one kernel RLS-TD step for every learning run; returns the TD residual norm."""
-        mask = self._mask(tensordict)
+        mask = self.learn_mask(tensordict)
         terms = self.transition_terms(tensordict)
         x = tensordict.get(self.tensor_keys.observation)
         x_next = tensordict.get(("next", self.tensor_keys.observation))
@@ -86,7 +86,7 @@ class KDHPLoss(DualHeuristicLoss):
         )
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        mask = self._mask(tensordict)
+        mask = self.learn_mask(tensordict)
         terms = self.transition_terms(tensordict, need_D=False)
         with torch.no_grad():
             lam_next = self.critic_network(tensordict.get(("next", self.tensor_keys.observation)))

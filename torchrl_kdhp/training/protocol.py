@@ -27,6 +27,8 @@ class OnlineLearner:
         self.optimizer = optimizer
 
     def learn(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor]:
+        """One learning step on a transition; returns the loss's metrics and ``actor_grad_norm``, the
+        mean over learning runs of each run's actor-parameter gradient norm (eq. 19's step before the rate)."""
         metrics = dict(self.loss.update_critic(tensordict).items())
         out = self.loss(tensordict)
         total = sum(v for k, v in out.items() if k.startswith("loss_"))
@@ -34,6 +36,11 @@ class OnlineLearner:
         total.backward()
         self.optimizer.step()
         metrics.update((k, v.detach()) for k, v in out.items())
+        actor = self.loss.actor_network
+        nb = len(actor.batch_shape)
+        sq = sum(p.grad.pow(2).flatten(nb).sum(-1) for p in actor.parameters())
+        mask = self.loss.learn_mask(tensordict)
+        metrics["actor_grad_norm"] = self.loss.masked_mean(sq.sqrt(), mask)
         return metrics
 
 

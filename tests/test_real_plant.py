@@ -1,0 +1,232 @@
+"""The emulated real plant: each imperfection on its own, the nominal limit, seeding, presets, bad values."""
+from __future__ import annotations
+
+import math
+from importlib.resources import files
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_kdhp import make_env, make_plant
+from torchrl_kdhp.control import LQRPolicy
+from torchrl_kdhp.envs import PRESETS, Imperfections, RealPendulumEnv
+from torchrl_kdhp.envs.real import RealCartPole, RealDoubleCartPole
+
+F64 = torch.float64
+NAMES = ["cartpole", "double_cartpole"]
+
+
+def at_rest(env) -> TensorDict:
+    """Reset every element to the origin (set_state sets the hidden true state)."""
+    zero = torch.zeros(*env.batch_size, env.plant.state_dim, dtype=F64)
+    return env.reset(TensorDict(observation=zero, batch_size=env.batch_size), set_state=True)
+
+
+def drive(env, td, actions) -> list[TensorDict]:
+    """Step ``env`` with the given ``(T, *B, m)`` actions (no resets); the ``"next"`` tensordicts."""
+    out = []
+    for u in actions:
+        td["action"] = u
+        td = env.step(td)
+        out.append(td["next"].clone())
+        td = td["next"]
+    return out
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_all_off_is_the_nominal_env_bitwise(name):
+    nominal = make_env(name, batch_size=[5], seed=3, x_limit=0.2)
+    real = make_env(f"{name}_real", batch_size=[5], seed=3, x_limit=0.2, real={})
+    torch.manual_seed(0)  # random actions come from the global RNG; both rollouts see the same ones
+    r1 = nominal.rollout(400, break_when_any_done=False)
+    torch.manual_seed(0)
+    r2 = real.rollout(400, break_when_any_done=False)
+    assert r1["next", "done"].any()  # resets happened along the way
+    for key in ("observation", ("next", "observation"), ("next", "reward"), ("next", "terminated")):
+        assert torch.equal(r1[key], r2[key]), key
+    assert torch.equal(r2["observation"], r2["true_state"])
+
+
+def test_lag_step_response_is_first_order_at_the_sample_times():
+    tau, dt, K = 0.05, 0.02, 30
+    env = make_env("cartpole_real", batch_size=[1], seed=0, real={"actuator_tau": tau})
+    steps = drive(env, at_rest(env), torch.ones(K, 1, 1, dtype=F64))
+    t = dt * torch.arange(1, K + 1, dtype=F64)
+    # the servo's output a(t) = 1 - exp(-t/tau) integrates into the cart's velocity exactly
+    xdot = torch.stack([s["true_state"][0, 1] for s in steps])
+    torch.testing.assert_close(xdot, t - tau * (1 - torch.exp(-t / tau)), rtol=0, atol=1e-12)
+    # so the realized acceleration at the sample times is the first-order step response
+    a = torch.diff(xdot, prepend=torch.zeros(1, dtype=F64)) / dt  # period means
+    exact_mean = 1 + (tau / dt) * (torch.exp(-t / tau) - torch.exp(-(t - dt) / tau))
+    torch.testing.assert_close(a, exact_mean, rtol=0, atol=1e-10)
+
+
+def test_quantizer_resolution_and_velocities_by_differences():
+    res_theta, res_x, dt = 2 * math.pi / 2400, 1e-3, 0.02
+    real = {"angle_resolution": res_theta, "position_resolution": res_x, "velocity_from_differences": True}
+    env = make_env("cartpole_real", batch_size=[4], seed=1, real=real)
+    td = env.reset()
+    steps = drive(env, td, 0.3 * torch.randn(40, 4, 1, generator=torch.Generator().manual_seed(0), dtype=F64))
+    obs = torch.stack([s["observation"] for s in steps])
+    true = torch.stack([s["true_state"] for s in steps])
+    for j, res in ((0, res_x), (2, res_theta)):
+        counts = obs[..., j] / res
+        torch.testing.assert_close(counts, counts.round(), rtol=0, atol=1e-9)
+        assert (obs[..., j] - true[..., j]).abs().max() <= res / 2 + 1e-12
+        assert (obs[..., j] != true[..., j]).any()
+        # the measured velocity is the finite difference of consecutive quantized positions
+        torch.testing.assert_close(obs[1:, :, j + 1], (obs[1:, :, j] - obs[:-1, :, j]) / dt, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_delay_shifts_the_action_by_exactly_k_periods(name):
+    k, T = 3, 25
+    real_env = make_env(f"{name}_real", batch_size=[2], seed=0, real={"delay": k})
+    nominal = make_env(name, batch_size=[2], seed=0)
+    u = torch.randn(T, 2, 1, generator=torch.Generator().manual_seed(1), dtype=F64)
+    shifted = torch.cat((torch.zeros(k, 2, 1, dtype=F64), u[:-k]))
+    delayed = drive(real_env, at_rest(real_env), u)
+    reference = drive(nominal, at_rest(nominal), shifted)
+    for a, b in zip(delayed, reference):
+        assert torch.equal(a["observation"], b["observation"])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_friction_opposes_motion(name):
+    friction = {"cart_viscous": 0.5, "cart_coulomb": 0.1, "joint_viscous": 0.2, "joint_coulomb": 0.05}
+    true = (RealCartPole if name == "cartpole" else RealDoubleCartPole)(**friction)
+    plain = make_plant(name)
+    n = plain.state_dim
+    vel = [plain.velocity_index, *true.angular_velocity_indices]
+    u = torch.zeros(3, 1, dtype=F64)
+    for j in vel:
+        x = torch.zeros(3, n, dtype=F64)
+        x[:, j] = torch.tensor([0.3, -0.3, 0.0], dtype=F64)
+        change = true(x, u)[:, j] - plain(x, u)[:, j]  # velocity change friction adds over one period
+        assert change[0] < 0 < change[1] and change[2] == 0, (j, change)
+
+
+def test_sensor_and_action_noise_have_the_given_std():
+    std = (1e-3, 0.0, 2e-3, 0.0)
+    env = make_env("cartpole_real", batch_size=[50], seed=0, real={"sensor_noise_std": std, "action_noise_std": 0.5})
+    steps = drive(env, at_rest(env), torch.zeros(40, 50, 1, dtype=F64))
+    err = torch.stack([s["observation"] - s["true_state"] for s in steps]).reshape(-1, 4)
+    torch.testing.assert_close(err.std(0), torch.tensor(std, dtype=F64), rtol=0.1, atol=0.0)
+    xdot = torch.stack([s["true_state"][:, 1] for s in steps])
+    realized = torch.diff(xdot, dim=0, prepend=torch.zeros(1, 50, dtype=F64)) / 0.02
+    assert abs(realized.std().item() - 0.5) < 0.05
+
+
+def test_impulses_kick_only_the_angular_velocities():
+    dt = 0.02
+    env = make_env("double_cartpole_real", batch_size=[3], seed=0, real={"impulse_rate": 1 / dt, "impulse_std": 0.1})
+    nominal = make_env("double_cartpole", batch_size=[3], seed=0)
+    kicked = drive(env, at_rest(env), torch.zeros(1, 3, 1, dtype=F64))[0]["true_state"]
+    calm = drive(nominal, at_rest(nominal), torch.zeros(1, 3, 1, dtype=F64))[0]["observation"]
+    diff = kicked - calm
+    assert (diff[:, [4, 5]] != 0).all() and (diff[:, :4] == 0).all()
+
+
+@pytest.mark.parametrize("name", [f"{n}_real" for n in NAMES])
+def test_learner_model_and_true_plant_are_separate(name):
+    env = make_env(name, batch_size=[2], seed=0)
+    assert env.true_plant is not env.plant
+    x = torch.full((2, env.plant.state_dim), 0.01, dtype=F64)
+    u = torch.ones(2, 1, dtype=F64)
+    before = env.plant.jacobians(x, u)
+    # env.plant is the nominal model: LQR on it is the LQR of a fresh nominal plant
+    torch.testing.assert_close(LQRPolicy(env.plant).K, LQRPolicy(make_plant(name.removesuffix("_real"))).K)
+    with torch.no_grad():  # change the hidden plant's parameters
+        for buf in env.true_plant.buffers():
+            buf.mul_(1.5)
+        for attr in ("gravity", "_ml_over_J"):
+            if hasattr(env.true_plant, attr):
+                setattr(env.true_plant, attr, 2 * getattr(env.true_plant, attr))
+    assert not torch.equal(env.true_plant(x, u), env.plant(x, u))
+    for a, b in zip(before, env.plant.jacobians(x, u)):
+        assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("name", [f"{n}_real" for n in NAMES])
+@pytest.mark.parametrize("batch_size", [[], [3]])
+def test_check_env_specs(name, batch_size):
+    check_env_specs(make_env(name, batch_size=batch_size, seed=0))
+
+
+@pytest.mark.parametrize("name", [f"{n}_real" for n in NAMES])
+def test_elements_have_their_own_streams_and_partial_resets(name):
+    zero = lambda td: td.set("action", torch.zeros(*td.batch_size, 1, dtype=F64))
+    batched = make_env(name, batch_size=[4], seed=5).rollout(150, zero, break_when_any_done=False)
+    alone = make_env(name, batch_size=[1], seed=7).rollout(150, zero, break_when_any_done=False)
+    assert batched["next", "done"][2].any()  # element 2 failed and reset on its own
+    # equal up to the batched matmul's rounding (the double link's x @ Ad^T), far below a quantizer step
+    torch.testing.assert_close(batched["observation"][2], alone["observation"][0], rtol=0, atol=1e-12)
+    torch.testing.assert_close(batched["true_state"][2], alone["true_state"][0], rtol=0, atol=1e-12)
+
+
+def test_partial_reset_leaves_other_elements_untouched():
+    env = make_env("cartpole_real", batch_size=[4], seed=0)
+    td = env.reset()
+    td["action"] = torch.zeros(4, 1, dtype=F64)
+    nxt = env.step(td)["next"].clone()
+    before = nxt["observation"].clone()
+    nxt["_reset"] = torch.tensor([[False], [True], [False], [False]])
+    after = env.reset(nxt, select_reset_only=True)  # what maybe_reset does
+    keep = [0, 2, 3]
+    assert torch.equal(after["observation"][keep], before[keep])
+    assert not torch.equal(after["observation"][1], before[1])
+
+
+def test_rng_state_round_trip_continues_the_noise_streams():
+    env = make_env("cartpole_real", batch_size=[2], seed=0)
+    for _ in range(5):
+        env._draw()
+    state = env.rng_state()
+    first = torch.stack([env._draw() for _ in range(600)])  # crosses a block boundary
+    env.set_rng_state(state)
+    assert torch.equal(torch.stack([env._draw() for _ in range(600)]), first)
+
+
+@pytest.mark.parametrize("name", [f"{n}_real" for n in NAMES])
+def test_config_presets_are_the_python_presets(name):
+    cfg = OmegaConf.load(files("torchrl_kdhp.conf").joinpath(f"env/{name}.yaml"))
+    assert Imperfections.from_dict(OmegaConf.to_container(cfg.real)) == PRESETS[name]
+    assert isinstance(make_env(name), RealPendulumEnv)
+
+
+@pytest.mark.parametrize(
+    "real, field",
+    [
+        ({"sensor_noise_std": [-0.1, 0.0, 0.0, 0.0]}, "sensor_noise_std"),
+        ({"sensor_noise_std": [0.1, 0.0]}, "sensor_noise_std"),
+        ({"action_noise_std": -1.0}, "action_noise_std"),
+        ({"delay": -1}, "delay"),
+        ({"delay": 1.5}, "delay"),
+        ({"actuator_tau": 0.0}, "actuator_tau"),
+        ({"actuator_tau": -0.01}, "actuator_tau"),
+        ({"angle_resolution": -1.0}, "angle_resolution"),
+        ({"cart_coulomb": -0.1}, "cart_coulomb"),
+        ({"impulse_rate": -1.0}, "impulse_rate"),
+        ({"mismatch": {"pole_mass": 0.0}}, "mismatch.pole_mass"),
+        ({"mismatch": {"A_scale": 1.1}}, "mismatch.A_scale"),
+        ({"wind": 1.0}, "wind"),
+    ],
+)
+def test_bad_values_raise_naming_the_field(real, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        make_env("cartpole_real", real=real)
+
+
+def test_bad_config_block_is_rejected_naming_the_key():
+    from hydra import compose, initialize_config_module
+
+    from torchrl_kdhp.training.config import validate
+
+    with initialize_config_module("torchrl_kdhp.conf", version_base=None):
+        validate(compose("config", overrides=["env=double_cartpole_real"]))
+        bad = compose("config", overrides=["env=cartpole_real", "env.real.actuator_tau=0"])
+    with pytest.raises(ValueError, match=r"config key env\.real\.actuator_tau must be"):
+        validate(bad)
