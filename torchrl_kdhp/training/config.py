@@ -10,7 +10,8 @@ from torchrl_kdhp.envs import ENV_NAMES, ENV_PLANTS, PRESETS, Imperfections
 from torchrl_kdhp.envs.real import make_true_plant
 from torchrl_kdhp.plants import PLANTS, make_plant
 
-ALGOS = ("kdhp", "kdhp_paper", "dhp", "dhp_paper", "lqr")
+BASELINE_ALGOS = ("ddpg", "td3", "sac")  # TorchRL's own, in torchrl_kdhp.baselines
+ALGOS = ("kdhp", "kdhp_paper", "dhp", "dhp_paper", "lqr", *BASELINE_ALGOS)
 KERNELS = ("gaussian", "sigmoid", "linear", "polynomial")
 DTYPES = ("float64", "float32")
 
@@ -92,6 +93,35 @@ KERNEL_PARAMS = {
     "polynomial": {"kernel.degree": POSITIVE_INT},
 }
 LQR = {"algo.R": POSITIVE}
+UNIT = ((lambda v: _real(v) and 0 < v <= 1), "a number in (0, 1]")
+NON_NEGATIVE = ((lambda v: _real(v) and v >= 0), "a number >= 0")
+NON_NEGATIVE_INT = ((lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0), "an integer >= 0")
+BASELINE = {
+    "algo.step_budget": POSITIVE_INT,
+    "algo.eval_every": POSITIVE_INT,
+    "algo.stop_on_success": BOOL,
+    "algo.gamma": UNIT,
+    "algo.alive_bonus": (_real, "a finite number"),
+    "algo.reward_scale": POSITIVE,
+    "algo.episode_steps": POSITIVE_INT,
+    "algo.init_random_frames": NON_NEGATIVE_INT,
+    "algo.frames_per_batch": POSITIVE_INT,
+    "algo.updates_per_step": POSITIVE_INT,
+    "algo.batch_size": POSITIVE_INT,
+    "algo.buffer_size": POSITIVE_INT,
+    "algo.hidden": POSITIVE_INT,
+    "algo.layers": POSITIVE_INT,
+    "algo.scale_inputs": BOOL,
+    "algo.lr_actor": POSITIVE,
+    "algo.lr_critic": POSITIVE,
+    "algo.tau": UNIT,
+}
+BASELINE_EXTRA = {
+    "ddpg": {"algo.exploration_noise": NON_NEGATIVE},
+    "td3": {"algo.exploration_noise": NON_NEGATIVE, "algo.policy_noise": NON_NEGATIVE,
+            "algo.noise_clip": NON_NEGATIVE, "algo.policy_delay": POSITIVE_INT},
+    "sac": {"algo.lr_alpha": POSITIVE, "algo.alpha_init": POSITIVE},
+}
 
 
 def _check(cfg: DictConfig, rules: dict) -> None:
@@ -111,14 +141,27 @@ def validate(cfg: DictConfig) -> None:
     if algo == "lqr":
         _check(cfg, LQR)
         return
+    if algo in BASELINE_ALGOS:
+        _check(cfg, BASELINE)
+        _check(cfg, BASELINE_EXTRA[algo])
+        for key in ("algo.eval_every", "algo.init_random_frames"):
+            if OmegaConf.select(cfg, key) % cfg.algo.frames_per_batch:
+                raise ValueError(f"config key {key} must be a multiple of algo.frames_per_batch "
+                                 f"({cfg.algo.frames_per_batch}), got {OmegaConf.select(cfg, key)!r}")
+        _check_scale(cfg, ("env.actor_scale",))
+        return
     _check(cfg, ACTOR)
     if algo.startswith("kdhp"):
         _check(cfg, KERNEL_CRITIC)
         _check(cfg, KERNEL_PARAMS[cfg.kernel.name])
     else:
         _check(cfg, MLP_CRITIC)
+    _check_scale(cfg, ("env.actor_scale", "env.kernel_scale"))
+
+
+def _check_scale(cfg: DictConfig, keys: tuple[str, ...]) -> None:
     n = PLANTS[ENV_PLANTS[cfg.env.name]].state_dim
-    for key in ("env.actor_scale", "env.kernel_scale"):
+    for key in keys:
         value = OmegaConf.select(cfg, key)
         if value is None or len(value) != n or not all(_positive(v) for v in value):
             raise ValueError(f"config key {key} must be a list of {n} numbers > 0, got {value!r}")

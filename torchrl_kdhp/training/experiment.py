@@ -12,7 +12,7 @@ from tqdm.auto import tqdm
 from torchrl_kdhp.control import LQRPolicy
 from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.training.agents import build_agent, build_env
-from torchrl_kdhp.training.config import validate
+from torchrl_kdhp.training.config import BASELINE_ALGOS, validate
 from torchrl_kdhp.training.evaluate import evaluate_policy, test_states
 from torchrl_kdhp.training.protocol import ProtocolState, run_protocol
 from torchrl_kdhp.training.results import ResultsFile, summarize, summary_markdown
@@ -36,13 +36,19 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> dict:
     todo = [i for i in range(cfg.runs) if i not in done]
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
-    if todo:
+    if todo and cfg.algo.name in BASELINE_ALGOS:
+        from torchrl_kdhp.baselines import run_baselines  # here: baselines import training (evaluate, results)
+
+        run_baselines(cfg, out_dir, results, todo)
+    elif todo:
         _run(cfg, out_dir, results, todo)
     records = sorted((r for r in results.read() if r["run"] < cfg.runs), key=lambda r: r["run"])
     summary = summarize(records)
     settings = {"algo": cfg.algo.name, "env": cfg.env.name, "runs": cfg.runs, "seed": cfg.seed}
     if cfg.algo.name.startswith("kdhp"):
         settings["kernel"] = OmegaConf.to_container(cfg.kernel)
+    if cfg.algo.name in BASELINE_ALGOS:
+        settings["step_budget"] = cfg.algo.step_budget
     text = summary_markdown(summary, title=f"{cfg.algo.name} on {cfg.env.name}", settings=settings)
     (out_dir / "summary.md").write_text(text)
     print(text)

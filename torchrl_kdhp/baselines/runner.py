@@ -1,0 +1,172 @@
+"""Train TorchRL's DDPG / TD3 / SAC on a balancing env, one run per seed, and measure steps to success.
+
+The comparison measure: every ``algo.eval_every`` interaction steps the deterministic policy is run frozen
+from the experiment's fixed test states (``eval.states`` of them, ``eval.seed``) for ``env.max_steps`` steps;
+the first check at which it keeps every one of them within the limits is the run's success, and the
+interaction steps (and wall time) up to it are its ``steps_to_success``. A run that does not succeed
+within ``algo.step_budget`` steps is unsuccessful. The final policy (the successful one, or the last) is
+then tested like every other algorithm's, by :func:`~torchrl_kdhp.training.evaluate.evaluate_policy`.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDict
+from torchrl.checkpoint import Checkpoint
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import Compose, DoubleToFloat, ExplorationType, RewardScaling, StepCounter, TransformedEnv
+from torchrl.envs.utils import set_exploration_type
+from torchrl.record.loggers.csv import CSVLogger
+
+from torchrl_kdhp.baselines.agents import Baseline, build_baseline
+from torchrl_kdhp.control import LQRPolicy
+from torchrl_kdhp.envs import PendulumEnv
+from torchrl_kdhp.training.agents import build_env
+from torchrl_kdhp.training.evaluate import evaluate_policy, test_states
+from torchrl_kdhp.training.results import ResultsFile
+
+
+def training_env(cfg: DictConfig, env: PendulumEnv) -> TransformedEnv:
+    """``env`` as the baselines see it in training: float32, reward ``scale * (-c) + alive_bonus``, episodes cut.
+
+    ``algo.alive_bonus`` (default 1.0: reward ``1 - c``, DESIGN's SAC prototype) pays for every step
+    alive, so failing early costs return; ``algo.episode_steps`` truncates training episodes (the env's own
+    ``max_steps`` still ends a trial that long). Evaluation uses the bare env and its cost.
+    """
+    a = cfg.algo
+    return TransformedEnv(env, Compose(
+        StepCounter(max_steps=a.episode_steps, step_count_key="episode_step_count"),
+        DoubleToFloat(),
+        RewardScaling(loc=a.alive_bonus, scale=a.reward_scale),
+    ))  # fmt: skip
+
+
+def deterministic_policy(actor: torch.nn.Module, dtype: torch.dtype):
+    """The actor's deterministic action as a plain function ``x (*S, n) -> u (*S, m)`` in the plant's dtype."""
+
+    @torch.no_grad()
+    def policy(x: torch.Tensor) -> torch.Tensor:
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            td = actor(TensorDict(observation=x.float(), batch_size=x.shape[:-1]))
+        return td["action"].to(dtype)
+
+    return policy
+
+
+@torch.no_grad()
+def steps_balanced(env: PendulumEnv, policy, x0: torch.Tensor, steps: int) -> torch.Tensor:
+    """Steps each of ``x0 (S, n)`` stays within ``env``'s limits under ``policy``, at most ``steps``: ``(S,)``.
+
+    Stops as soon as every state has failed, so checking a policy that does not balance is cheap.
+    """
+    plant, x = env.plant, x0
+    alive = torch.ones(x.shape[0], dtype=torch.bool)
+    survived = torch.zeros(x.shape[0], dtype=torch.int64)
+    for _ in range(steps):
+        x = plant(x, policy(x).clamp(-env.action_bound, env.action_bound))
+        alive &= ~env.failed(x)
+        if not bool(alive.any()):
+            break
+        survived += alive
+    return survived
+
+
+def train_run(cfg: DictConfig, seed: int, check_states: torch.Tensor, logger: CSVLogger | None = None) -> dict:
+    """One independent run of ``cfg.algo`` seeded ``seed``; returns its learning record (no frozen test yet).
+
+    The record holds ``success``, ``steps_to_success``, ``steps`` (interaction steps used), ``trials``
+    (training episodes ended), ``wall_s``, the learning curve ``curve`` (``[steps, mean steps balanced
+    from the check states]`` per check) and, under ``"_agent"`` and ``"_env"``, the agent and its bare env.
+    """
+    a = cfg.algo
+    torch.manual_seed(seed)
+    env = build_env(cfg, [seed])
+    train_env = training_env(cfg, env)
+    agent = build_baseline(cfg, train_env.action_spec[0], env.plant.state_dim)
+    policy = deterministic_policy(agent.actor, env.dtype)
+    collector = Collector(
+        train_env, agent.explore, frames_per_batch=a.frames_per_batch, total_frames=a.step_budget,
+        init_random_frames=a.init_random_frames, auto_register_policy_transforms=False,
+    )  # fmt: skip
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(a.buffer_size), batch_size=a.batch_size)
+    start = time.perf_counter()
+    frames, updates, episodes, next_check = 0, 0, 0, a.eval_every
+    success, curve = False, []
+    for data in collector:
+        data = data.reshape(-1)
+        buffer.extend(data)
+        frames += data.numel()
+        episodes += int(data["next", "done"].sum())
+        if frames >= a.init_random_frames:
+            for _ in range(a.frames_per_batch * a.updates_per_step):
+                metrics = agent.update(buffer.sample(), updates)
+                updates += 1
+            if logger is not None:
+                logger.log_metrics({f"seed{seed}/{k}": v for k, v in metrics.items()}, step=frames)
+        if frames >= next_check:
+            next_check += a.eval_every
+            survived = steps_balanced(env, policy, check_states, cfg.env.max_steps)
+            curve.append([frames, float(survived.double().mean())])
+            if bool((survived >= cfg.env.max_steps).all()):
+                success = True
+                if a.stop_on_success:
+                    break
+    wall_s = time.perf_counter() - start
+    collector.shutdown()
+    return {
+        "success": success,
+        "steps_to_success": curve[-1][0] if success else None,
+        "steps": frames,
+        "trials": episodes,
+        "wall_s": wall_s,
+        "curve": curve,
+        "_agent": agent,
+        "_env": env,
+    }
+
+
+def run_baselines(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) -> None:
+    """Run ``todo`` (run indices; run ``i`` seeded ``cfg.seed + i``) one after the other, appending a record each.
+
+    Each record has the fields of every algorithm's record (``run``, ``seed``, ``success``, ``trials``,
+    ``steps``, ``J``, ``J_lqr``, ``J_theta``, ``balanced``, ``drift``, ``wall_s``) plus ``steps_to_success``
+    and the learning ``curve``; the final policy and critics are saved under ``checkpoints/run_<i>``.
+    """
+    probe = build_env(cfg, [cfg.seed])
+    states = test_states(probe, cfg.eval.states, seed=cfg.eval.seed)
+    states_theta = test_states(probe, cfg.eval.states, seed=cfg.eval.seed, zero_cart=True)
+    evaluate = lambda env, policy: evaluate_policy(
+        env, policy, batch_shape=(), gamma=cfg.gamma, states=states, states_theta=states_theta,
+        balance_steps=cfg.eval.balance_steps,
+    )  # fmt: skip
+    lqr = LQRPolicy(probe.plant, R=cfg.env.lqr_R, action_bound=probe.action_bound)
+    lqr_eval = evaluate(probe, lqr.module)
+    logger = CSVLogger(exp_name="csv", log_dir=str(out_dir))
+    for i in todo:
+        seed = cfg.seed + i
+        run = train_run(cfg, seed, states, logger)
+        agent, env = run.pop("_agent"), run.pop("_env")
+        ev = evaluate(env, deterministic_policy(agent.actor, env.dtype))
+        results.append([{
+            "run": i,
+            "seed": seed,
+            "success": run["success"],
+            "trials": run["trials"],
+            "steps": run["steps"],
+            "steps_to_success": run["steps_to_success"],
+            "J": float(ev["J"]),
+            "J_lqr": float(lqr_eval["J"]),
+            "J_theta": float(ev["J_theta"]),
+            "J_theta_lqr": float(lqr_eval["J_theta"]),
+            "balanced": float(ev["balanced"]),
+            "drift": float(ev["drift"]),
+            "dict_size": None,
+            "wall_s": run["wall_s"],
+            "curve": run["curve"],
+        }])  # fmt: skip
+        if cfg.checkpoint:
+            Checkpoint(loss=agent.loss, seed=seed).save(out_dir / "checkpoints" / f"run_{i}")
