@@ -504,7 +504,7 @@ class RealPendulumEnv(PendulumEnv):
 # The emulated rigs of make_env("<plant>_real"); docs/real_plant.md gives the reasons and the LQR numbers.
 PRESETS: dict[str, Imperfections] = {
     "cartpole_real": Imperfections(
-        mismatch={"pole_mass": 0.12, "half_length": 0.26},
+        mismatch={"pole_mass": 0.12, "half_length": 0.235},
         cart_viscous=0.5,
         cart_coulomb=0.05,
         joint_viscous=0.05,

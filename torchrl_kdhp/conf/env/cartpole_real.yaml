@@ -9,9 +9,9 @@ defaults:
 
 name: cartpole_real
 real:
-  mismatch:                 # the true pole: 10% heavier, 4% longer, inertia kept at the nominal 0.00227 kg m^2
+  mismatch:                 # the true pole: 10% heavier, 6% shorter, inertia kept at the nominal 0.00227 kg m^2
     pole_mass: 0.12         # kg (nominal 0.109)
-    half_length: 0.26       # m (nominal 0.25)
+    half_length: 0.235      # m (nominal 0.25)
   cart_viscous: 0.5         # 1/s: the servo loses 0.5 m/s^2 per m/s of cart speed
   cart_coulomb: 0.05        # m/s^2: cart dry friction
   joint_viscous: 0.05       # 1/s: pivot bearing, rad/s^2 per rad/s

@@ -22,6 +22,6 @@ real:
   angle_resolution: 0.002617993877991494         # rad per count: 2 pi / 2400
   position_resolution: 1.0e-4                    # m per count
   velocity_from_differences: true
-  delay: 0                  # control periods; 1 makes 8 of 10 LQR runs fail (docs/real_plant.md)
+  delay: 0                  # control periods; 1 makes all 10 LQR runs fail (docs/real_plant.md)
   impulse_rate: 0.1         # impulses per s
   impulse_std: 0.05         # rad/s jump of each pole's angular velocity per impulse (std)
