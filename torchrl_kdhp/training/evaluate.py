@@ -5,8 +5,11 @@ import math
 from collections.abc import Callable
 
 import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import step_mdp
 
 from torchrl_kdhp.envs import PendulumEnv
+from torchrl_kdhp.envs.real import RealPendulumEnv
 
 Policy = Callable[[torch.Tensor], torch.Tensor]
 
@@ -35,13 +38,21 @@ def rollout_cost(
     *,
     gamma: float,
     steps: int,
+    seed: int = 0,
 ) -> dict[str, torch.Tensor]:
-    """Run ``policy`` frozen on ``env``'s plant from ``x0 (S, *B, n)`` for ``steps`` steps, no resets.
+    """Run ``policy`` frozen from ``x0 (S, *B, n)`` for ``steps`` steps, no resets.
+
+    On a nominal env the rollout integrates ``env.plant`` directly. On an emulated real plant (an env
+    with a ``true_plant``, :class:`~torchrl_kdhp.envs.real.RealPendulumEnv`) it runs a fresh copy of that
+    rig, one element per start state seeded ``seed + i``: the policy sees the measured state, the cost and
+    the limits are read on the hidden true state.
 
     Returns, each ``(S, *B)``: ``J`` the discounted cost ``sum_t gamma^t c_t`` over the horizon,
     ``failed`` whether the state ever left the env's limits, ``drift`` the largest ``|x|`` of the cart.
     The action is clipped to the env's bound, as the env does.
     """
+    if hasattr(env, "true_plant"):
+        return _rig_rollout(env, policy, x0, gamma=gamma, steps=steps, seed=seed)
     plant, x = env.plant, x0
     J = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
     failed = torch.zeros_like(J, dtype=torch.bool)
@@ -57,6 +68,30 @@ def rollout_cost(
     return {"J": J, "failed": failed, "drift": drift}
 
 
+def _rig_rollout(env: RealPendulumEnv, policy: Policy, x0: torch.Tensor, *, gamma: float, steps: int, seed: int) -> dict[str, torch.Tensor]:
+    shape, n = x0.shape[:-1], x0.shape[-1]
+    N = shape.numel()
+    rig = RealPendulumEnv(
+        env.plant, imperfections=env.imperfections, batch_size=[N], action_bound=env.action_bound,
+        theta_limit=env.theta_limit, x_limit=env.x_limit, max_steps=steps + 1, dtype=env.dtype, device=env.device,
+    )  # fmt: skip
+    rig.seed_elements([seed + i for i in range(N)])
+    td = rig.reset(TensorDict(observation=x0.reshape(N, n), batch_size=[N]), set_state=True)
+    plant, pos = env.plant, env.plant.position_index
+    J = torch.zeros(N, dtype=x0.dtype, device=x0.device)
+    failed = torch.zeros_like(J, dtype=torch.bool)
+    drift = td["true_state"][:, pos].abs()
+    discount = 1.0
+    for _ in range(steps):
+        u = policy(td["observation"].reshape(*shape, n)).reshape(N, -1).clamp(-env.action_bound, env.action_bound)
+        J += discount * plant.cost(td["true_state"], u)
+        td = step_mdp(rig.step(td.set("action", u)))
+        failed |= env.failed(td["true_state"])
+        drift = torch.maximum(drift, td["true_state"][:, pos].abs())
+        discount *= gamma
+    return {"J": J.reshape(shape), "failed": failed.reshape(shape), "drift": drift.reshape(shape)}
+
+
 def evaluate_policy(
     env: PendulumEnv,
     policy: Policy,
@@ -66,6 +101,7 @@ def evaluate_policy(
     states: torch.Tensor,
     states_theta: torch.Tensor,
     balance_steps: int,
+    seed: int = 0,
 ) -> dict[str, torch.Tensor]:
     """The frozen-policy record of DESIGN.md for each of ``batch_shape`` runs, each ``(*batch_shape,)``.
 
@@ -81,8 +117,8 @@ def evaluate_policy(
     expand = lambda s: s.reshape(s.shape[0], *(1,) * len(batch_shape), s.shape[-1]).expand(
         s.shape[0], *batch_shape, s.shape[-1]
     )
-    long = rollout_cost(env, policy, expand(states), gamma=gamma, steps=balance_steps)
-    J_theta = rollout_cost(env, policy, expand(states_theta), gamma=gamma, steps=T)["J"].mean(0)
+    long = rollout_cost(env, policy, expand(states), gamma=gamma, steps=balance_steps, seed=seed)
+    J_theta = rollout_cost(env, policy, expand(states_theta), gamma=gamma, steps=T, seed=seed)["J"].mean(0)
     return {
         "J": long["J"].mean(0),
         "J_theta": J_theta,

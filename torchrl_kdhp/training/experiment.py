@@ -63,7 +63,7 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
     states_theta = test_states(env, cfg.eval.states, seed=cfg.eval.seed, zero_cart=True)
     evaluate = lambda policy, batch_shape: evaluate_policy(
         env, policy, batch_shape=batch_shape, gamma=cfg.gamma, states=states,
-        states_theta=states_theta, balance_steps=cfg.eval.balance_steps,
+        states_theta=states_theta, balance_steps=cfg.eval.balance_steps, seed=cfg.eval.seed,
     )  # fmt: skip
     lqr = LQRPolicy(env.plant, R=cfg.env.lqr_R, action_bound=env.action_bound)
     lqr_eval = evaluate(lqr.module, ())

@@ -1,0 +1,55 @@
+"""Frozen-policy evaluation: the horizon, the nominal rollout, and the emulated rig's rollout."""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from torchrl_kdhp import make_env
+from torchrl_kdhp.control import LQRPolicy
+from torchrl_kdhp.envs.real import Imperfections
+from torchrl_kdhp.training import evaluate as ev
+from torchrl_kdhp.training import evaluate_policy, horizon_for
+from torchrl_kdhp.training.evaluate import rollout_cost
+
+
+def test_horizon_reaches_the_tolerance():
+    T = horizon_for(0.95)
+    assert 0.95**T < 1e-6 <= 0.95 ** (T - 1)
+
+
+def test_nominal_rollout_cost_is_the_discounted_sum():
+    env = make_env("cartpole", batch_size=[1], seed=0)
+    lqr = LQRPolicy(env.plant, R=1e-3, action_bound=env.action_bound)
+    x0 = ev.test_states(env, 3, seed=1)
+    out = rollout_cost(env, lqr.module, x0, gamma=0.9, steps=50)
+    x, J = x0.clone(), torch.zeros(3, dtype=x0.dtype)
+    for t in range(50):  # the same sum, written out
+        u = lqr.module(x)
+        J += 0.9**t * env.plant.cost(x, u)
+        x = env.plant(x, u)
+    torch.testing.assert_close(out["J"], J)
+
+
+def test_rig_with_everything_off_evaluates_like_the_nominal_plant():
+    nominal = make_env("cartpole", batch_size=[1], seed=0)
+    rig = make_env("cartpole_real", batch_size=[1], seed=0, real=Imperfections())
+    lqr = LQRPolicy(nominal.plant, R=1e-6, action_bound=nominal.action_bound)
+    states = ev.test_states(nominal, 4, seed=2)
+    theta = ev.test_states(nominal, 4, seed=2, zero_cart=True)
+    kw = dict(batch_shape=(), gamma=0.95, states=states, states_theta=theta, balance_steps=300)
+    a, b = evaluate_policy(nominal, lqr.module, **kw), evaluate_policy(rig, lqr.module, **kw)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-12, atol=1e-15)
+
+
+def test_rig_evaluation_sees_the_imperfections():
+    rig = make_env("cartpole_real", batch_size=[1], seed=0)
+    lqr = LQRPolicy(rig.plant, R=1e-6, action_bound=rig.action_bound)
+    x0 = ev.test_states(rig, 4, seed=3, zero_cart=True)
+    nominal = rollout_cost(make_env("cartpole", batch_size=[1]), lqr.module, x0, gamma=0.95, steps=300)
+    real = rollout_cost(rig, lqr.module, x0, gamma=0.95, steps=300, seed=5)
+    assert not real["failed"].any() and (real["J"] > nominal["J"]).all()
+    again = rollout_cost(rig, lqr.module, x0, gamma=0.95, steps=300, seed=5)
+    assert torch.equal(real["J"], again["J"])  # seeded
+    assert math.isfinite(float(real["drift"].max()))
