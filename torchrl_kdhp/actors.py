@@ -178,19 +178,25 @@ class MLPActor(nn.Module):
             create_graph: keep the graph, to differentiate the Jacobian further (e.g. with
                 respect to the actor's weights). Defaults to False (a detached result).
         """
+        return self.forward_and_input_jacobian(x, create_graph=create_graph)[1]
+
+    def forward_and_input_jacobian(
+        self, x: torch.Tensor, *, create_graph: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``u(x)`` with its graph to the parameters, and :meth:`input_jacobian`, from one forward pass.
+
+        The learners need both at the same ``x``; sharing the forward pass saves one. ``u``'s graph
+        also reaches ``x`` (a fresh leaf when ``x`` does not require grad), which costs its backward
+        only a few flops.
+        """
         with torch.enable_grad():
             xg = x if x.requires_grad else x.detach().requires_grad_(True)
             u = self(xg)
             rows = [
-                torch.autograd.grad(
-                    u[..., j].sum(),
-                    xg,
-                    retain_graph=create_graph or j < self.out_dim - 1,
-                    create_graph=create_graph,
-                )[0]
+                torch.autograd.grad(u[..., j].sum(), xg, retain_graph=True, create_graph=create_graph)[0]
                 for j in range(self.out_dim)
             ]
-        return torch.stack(rows, dim=-2)
+        return u, torch.stack(rows, dim=-2)
 
     def extra_repr(self) -> str:
         return f"odd={self.odd}, action_bound={self.action_bound}, bound_mode={self.bound_mode!r}"

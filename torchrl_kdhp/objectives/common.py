@@ -19,14 +19,14 @@ class TransitionTerms:
     """The model quantities of one transition, per run: the inputs of eqs. (13), (14) and (19).
 
     Attributes:
-        u (Tensor): ``u(x_t)`` with the graph to the actor's parameters, ``(*B, m)``.
+        u (Tensor | None): ``u(x_t)`` with the graph to the actor's parameters, ``(*B, m)``.
         D (Tensor | None): ``dx_{t+1}/dx_t = F + G du/dx``, eq. (14), ``(*B, n, n)``.
         G (Tensor): ``dx_{t+1}/du_t``, ``(*B, n, m)``.
         grad_cost (Tensor): the total derivative ``dc/dx_t + dc/du du/dx``, ``(*B, n)``.
         dcost_du (Tensor): ``dc/du_t``, ``(*B, m)``.
     """
 
-    u: torch.Tensor
+    u: torch.Tensor | None
     D: torch.Tensor | None
     G: torch.Tensor
     grad_cost: torch.Tensor | None
@@ -111,27 +111,30 @@ class DualHeuristicLoss(LossModule):
         cached = self._derivative_cache
         if cached is not None and cached[0] is x and cached[1] is u:
             return cached[2]
-        xd, ud = x.detach(), u.detach()
-        with torch.enable_grad():
-            F, G = self.plant.jacobians(xd, ud)  # eq. (14)'s model Jacobians at the applied action
-            xg, ug = xd.clone().requires_grad_(True), ud.clone().requires_grad_(True)
-            dcdx, dcdu = torch.autograd.grad(self.plant.cost(xg, ug).sum(), (xg, ug))
+        F, G, dcdx, dcdu = self.plant.derivatives(x, u)  # eq. (14)'s model Jacobians at the applied action
         self._derivative_cache = (x, u, (F, G, dcdx, dcdu))
         return F, G, dcdx, dcdu
 
-    def transition_terms(self, tensordict: TensorDictBase, *, need_D: bool = True) -> TransitionTerms:
+    def transition_terms(
+        self, tensordict: TensorDictBase, *, need_D: bool = True, need_u: bool = True
+    ) -> TransitionTerms:
         """Compute :class:`TransitionTerms` at ``x_t`` for all runs in one batched call.
 
-        ``need_D=False`` skips ``du/dx`` (``D`` and ``grad_cost`` are then None): the actor's step needs neither.
+        ``need_D=False`` skips ``du/dx`` (``D`` and ``grad_cost`` are then None): the actor's step needs
+        neither. ``need_u=False`` skips the actor's graph (``u`` is then None): a closed-form critic step
+        needs only ``D``. With both, one actor forward pass serves ``u`` and ``du/dx``.
         """
         x, u_applied = tensordict.get(self.tensor_keys.observation), tensordict.get(self.tensor_keys.action)
         F, G, dcdx, dcdu = self.model_derivatives(x, u_applied)
         x = x.detach()
-        with torch.enable_grad():
-            u = self.actor_network(x)
         if not need_D:
+            with torch.enable_grad():
+                u = self.actor_network(x) if need_u else None
             return TransitionTerms(u=u, D=None, G=G, grad_cost=None, dcost_du=dcdu)
-        dudx = self.actor_network.input_jacobian(x)  # (*B, m, n)
+        if need_u:
+            u, dudx = self.actor_network.forward_and_input_jacobian(x)  # dudx (*B, m, n)
+        else:
+            u, dudx = None, self.actor_network.input_jacobian(x)
         D = F + G @ dudx  # eq. (14)
         grad_cost = dcdx + (dcdu.unsqueeze(-2) @ dudx).squeeze(-2)  # total dc/dx_t through u(x_t)
         return TransitionTerms(u=u, D=D, G=G, grad_cost=grad_cost, dcost_du=dcdu)

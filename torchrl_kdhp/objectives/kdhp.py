@@ -71,7 +71,7 @@ class KDHPLoss(DualHeuristicLoss):
     def update_critic(self, tensordict: TensorDictBase) -> TensorDictBase:
         """ALD growth and one kernel RLS-TD step for every learning run; returns the TD residual norm."""
         mask = self.learn_mask(tensordict)
-        terms = self.transition_terms(tensordict)
+        terms = self.transition_terms(tensordict, need_u=False)
         x = tensordict.get(self.tensor_keys.observation)
         x_next = tensordict.get(("next", self.tensor_keys.observation))
         if self.grow_dictionary:

@@ -1,6 +1,7 @@
 """PlantModel: a plant as a differentiable ``nn.Module`` with autograd Jacobians."""
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import torch
@@ -55,6 +56,7 @@ class PlantModel(nn.Module):
         self.register_buffer("R", torch.diag(torch.tensor(action_cost, dtype=dtype)))
         self.register_buffer("init_low", torch.tensor(init_low, dtype=dtype))
         self.register_buffer("init_high", torch.tensor(init_high, dtype=dtype))
+        self._compiled_derivatives = None
 
     def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """The dynamics ``x' = f(x, u)`` for ``x (*batch, n)``, ``u (*batch, m)``; no shape checks."""
@@ -76,15 +78,52 @@ class PlantModel(nn.Module):
         return self.step(x, u)
 
     def jacobians(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``F = dx'/dx (*batch, n, n)`` and ``G = dx'/du (*batch, n, m)`` by ``torch.func``.
+        """``F = dx'/dx (*batch, n, n)`` and ``G = dx'/du (*batch, n, m)`` by ``torch.func`` (see :meth:`derivatives`)."""
+        F, G, _, _ = self.derivatives(x, u)
+        return F, G
 
-        Batched with ``vmap(jacrev(...))`` over the flattened batch: one call for all runs.
+    def derivatives(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``F (*batch, n, n)``, ``G (*batch, n, m)``, ``dc/dx (*batch, n)`` and ``dc/du (*batch, m)`` at ``(x, u)``.
+
+        One reverse pass of ``torch.func.vjp`` for the whole batch and every output: the inputs are
+        replicated ``n + 1`` times along a new leading dim, replica ``i`` is pulled back along output ``i``
+        of ``[f(x, u), c(x, u)]``. Batch elements (and replicas) never mix in :meth:`step`, so replica
+        ``i`` of the input gradient is exactly row ``i`` of the Jacobian: the same numbers as
+        ``vmap(jacrev(f))`` at a fraction of its per-sample dispatch cost. Detached results; the
+        outer grad mode does not matter. After :meth:`compile_derivatives`, a compiled copy runs instead.
         """
         self.check_inputs(x, u)
-        batch = x.shape[:-1]
-        jac = torch.func.vmap(torch.func.jacrev(self.step, argnums=(0, 1)))
-        F, G = jac(x.reshape(-1, self.state_dim), u.reshape(-1, self.action_dim))
-        return F.reshape(*batch, self.state_dim, self.state_dim), G.reshape(*batch, self.state_dim, self.action_dim)
+        compiled = self._compiled_derivatives
+        if compiled is not None:
+            try:
+                return compiled(x.detach(), u.detach())
+            except Exception as err:  # e.g. no C++ compiler: warn once, then stay eager
+                warnings.warn(f"compiled plant derivatives failed, falling back to eager: {err}", stacklevel=2)
+                self._compiled_derivatives = None
+        return self._derivatives(x.detach(), u.detach())
+
+    def _derivatives(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        n, m, batch = self.state_dim, self.action_dim, x.shape[:-1]
+        k = n + 1  # the n next-state components and the cost
+
+        def outputs(xr: torch.Tensor, ur: torch.Tensor) -> torch.Tensor:
+            return torch.cat((self.step(xr, ur), self.cost(xr, ur).unsqueeze(-1)), dim=-1)
+
+        _, pullback = torch.func.vjp(outputs, x.expand(k, *batch, n), u.expand(k, *batch, m))
+        eye = torch.eye(k, dtype=x.dtype, device=x.device)
+        gx, gu = pullback(eye.view(k, *(1,) * len(batch), k).expand(k, *batch, k))  # (k, *batch, n), (k, *batch, m)
+        return gx[:n].movedim(0, -2), gu[:n].movedim(0, -2), gx[n], gu[n]
+
+    def compile_derivatives(self, **compile_kwargs) -> PlantModel:
+        """Run :meth:`derivatives` through ``torch.compile`` (one compilation per input shape and dtype).
+
+        Worth it for long runs: on the 2-core CPU the Jacobians of the RK4 step drop from about 0.5 ms
+        to tens of microseconds (docs/benchmarks.md); the first call pays seconds of compilation. If
+        compilation fails, :meth:`derivatives` warns and falls back to eager. Returns ``self``.
+        """
+        compile_kwargs.setdefault("dynamic", False)
+        self._compiled_derivatives = torch.compile(self._derivatives, **compile_kwargs)
+        return self
 
     def cost(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Stage cost ``c(x, u) = x^T Q x + u^T R u`` (targets at the origin): ``(*batch,)``."""
