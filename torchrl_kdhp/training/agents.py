@@ -75,6 +75,8 @@ def build_agent(cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> Agen
     if a.name == "lqr":
         policy = LQRPolicy(plant, R=a.R, action_bound=env.action_bound)
         return Agent(policy=policy, learner=None, actor=policy.module, critic=None)
+    if OmegaConf.select(cfg, "compile", default=False):
+        plant.compile_derivatives()  # the learner's Jacobians; the env's own step stays eager
     R, n = len(seeds), plant.state_dim
     actor = MLPActor(
         in_dim=n,

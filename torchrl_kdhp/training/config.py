@@ -45,6 +45,7 @@ COMMON = {
     "dtype": _choice(DTYPES),
     "threads": ((lambda v: v is None or _positive_int(v)), "null or an integer > 0"),
     "resume": BOOL,
+    "compile": BOOL,
     "log_every": POSITIVE_INT,
     "progress": BOOL,
     "checkpoint": BOOL,
