@@ -94,6 +94,7 @@ class DualHeuristicLoss(LossModule):
         self.plant = plant
         self.gamma = float(gamma)
         self._derivative_cache: tuple | None = None
+        self._actor_cache: tuple | None = None
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -121,23 +122,36 @@ class DualHeuristicLoss(LossModule):
         """Compute :class:`TransitionTerms` at ``x_t`` for all runs in one batched call.
 
         ``need_D=False`` skips ``du/dx`` (``D`` and ``grad_cost`` are then None): the actor's step needs
-        neither. ``need_u=False`` skips the actor's graph (``u`` is then None): a closed-form critic step
-        needs only ``D``. With both, one actor forward pass serves ``u`` and ``du/dx``.
+        neither. ``need_u=False`` returns ``u = None`` (a closed-form critic step needs only ``D``) and keeps
+        ``u(x_t)`` for the next ``need_D=False`` call on the same transition, used if the actor has not
+        stepped since. Either way one actor forward pass serves ``u`` and ``du/dx``.
         """
-        x, u_applied = tensordict.get(self.tensor_keys.observation), tensordict.get(self.tensor_keys.action)
-        F, G, dcdx, dcdu = self.model_derivatives(x, u_applied)
-        x = x.detach()
+        x_t, u_applied = tensordict.get(self.tensor_keys.observation), tensordict.get(self.tensor_keys.action)
+        F, G, dcdx, dcdu = self.model_derivatives(x_t, u_applied)
+        x = x_t.detach()
         if not need_D:
             with torch.enable_grad():
-                u = self.actor_network(x) if need_u else None
+                u = self._cached_u(x_t) if need_u else None
+                if need_u and u is None:
+                    u = self.actor_network(x)
             return TransitionTerms(u=u, D=None, G=G, grad_cost=None, dcost_du=dcdu)
-        if need_u:
-            u, dudx = self.actor_network.forward_and_input_jacobian(x)  # dudx (*B, m, n)
-        else:
-            u, dudx = None, self.actor_network.input_jacobian(x)
+        u, dudx = self.actor_network.forward_and_input_jacobian(x)  # dudx (*B, m, n)
+        if not need_u:  # a closed-form critic step: keep u(x_t) and its graph for the actor's step on this transition
+            self._actor_cache, u = (x_t, self._actor_versions(), u), None
         D = F + G @ dudx  # eq. (14)
         grad_cost = dcdx + (dcdu.unsqueeze(-2) @ dudx).squeeze(-2)  # total dc/dx_t through u(x_t)
         return TransitionTerms(u=u, D=D, G=G, grad_cost=grad_cost, dcost_du=dcdu)
+
+    def _actor_versions(self) -> tuple[int, ...]:
+        return tuple(p._version for p in self.actor_network.parameters())
+
+    def _cached_u(self, x_t: torch.Tensor) -> torch.Tensor | None:
+        """``u(x_t)`` kept by the critic step's :meth:`transition_terms` on the same transition, if the actor's
+        parameters have not moved since (the cache is used once: its graph is freed by the backward)."""
+        cached, self._actor_cache = self._actor_cache, None
+        if cached is not None and cached[0] is x_t and cached[1] == self._actor_versions():
+            return cached[2]
+        return None
 
     def actor_loss(self, terms: TransitionTerms, lam_next: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``loss_actor`` whose gradient is eq. (19): ``(dc/du + gamma lambda(x_{t+1})^T G) du/dtheta``.
