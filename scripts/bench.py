@@ -233,8 +233,8 @@ def bench_step(args: argparse.Namespace) -> str:
     modes = (False, True) if args.compiled else (False,)
     steps = 300 if args.quick else args.steps
     header = (
-        "| dtype | plant derivatives | d | median (ms) | p99 (ms) | steps |\n"
-        "| --- | --- | ---: | ---: | ---: | ---: |"
+        "| dtype | plant derivatives | d | p10 (ms) | median (ms) | p99 (ms) | steps |\n"
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: |"
     )
     rows, results = [], {}
     for dtype in dtypes:
@@ -243,9 +243,10 @@ def bench_step(args: argparse.Namespace) -> str:
                 env, agent = build_learner(1, dtype=dtype, capacity=d, compiled=compiled)
                 time_protocol(env, agent, 30)  # warm-up (and compilation)
                 dts = time_protocol(env, agent, steps) * 1e3
-                med, p99 = float(np.median(dts)), float(np.percentile(dts, 99))
+                p10, med, p99 = (float(v) for v in np.percentile(dts, [10, 50, 99]))
                 results[(dtype, compiled, d)] = (med, p99)
-                row = f"| {dtype} | {'compiled' if compiled else 'eager'} | {d} | {med:.3f} | {p99:.3f} | {len(dts)} |"
+                row = (f"| {dtype} | {'compiled' if compiled else 'eager'} | {d} | {p10:.3f} | {med:.3f} | {p99:.3f} "
+                       f"| {len(dts)} |")
                 print(row if rows else header + "\n" + row, flush=True)
                 rows.append(row)
     args.results["step"] = results
@@ -255,7 +256,9 @@ def bench_step(args: argparse.Namespace) -> str:
         "the kernel RLS-TD step, the actor's forward/backward and SGD step, the trial bookkeeping. KDHP, default "
         "config (`algo=kdhp`: Gaussian sigma 1.8, bootstrap critic, odd 4-5-1 actor) with the dictionary "
         "prefilled by ALD to its capacity d (so every step runs the full ALD test, without insertion). "
-        "Wall time between consecutive protocol steps after 30 warm-up steps; one torch thread.",
+        "Wall time between consecutive protocol steps after 30 warm-up steps; one torch thread. On the shared "
+        "2-core machine the distribution is bimodal: steps that kept the CPU (about p10 to the median) and "
+        "steps preempted by the other jobs for a few ms (the upper quartile and p99).",
         "",
         f"- command: `python scripts/bench.py step{' --compiled' if args.compiled else ''}`",
         f"- date: {datetime.date.today().isoformat()}",
@@ -426,7 +429,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
     p.set_defaults(run=bench_critic)
     p = sub.add_parser("learner", help="complete learning step, throughput and the lower bound")
-    p.add_argument("parts", nargs="*", default=list(SECTIONS), choices=list(SECTIONS))
+    p.add_argument("parts", nargs="*", metavar="part", help=f"any of {list(SECTIONS)}; default: all")
     p.add_argument("--steps", type=int, default=1000, help="timed steps per configuration")
     p.add_argument("--compiled", action="store_true", help="also the rows with compile=true")
     p.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
@@ -442,7 +445,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.quick:
         args.parts, args.steps, args.compiled, args.write = ["step", "throughput"], 300, False, False
     else:
-        args.quick = False
+        unknown = [p for p in args.parts if p not in SECTIONS]
+        if unknown:
+            parser.error(f"unknown learner part(s) {unknown}; choose from {list(SECTIONS)}")
+        args.parts = args.parts or list(SECTIONS)
     for part in args.parts:
         SECTIONS[part](args)
     if args.quick:

@@ -93,14 +93,16 @@ class PlantModel(nn.Module):
         outer grad mode does not matter. After :meth:`compile_derivatives`, a compiled copy runs instead.
         """
         self.check_inputs(x, u)
-        compiled = self._compiled_derivatives
-        if compiled is not None:
-            try:
-                return compiled(x.detach(), u.detach())
-            except Exception as err:  # e.g. no C++ compiler: warn once, then stay eager
-                warnings.warn(f"compiled plant derivatives failed, falling back to eager: {err}", stacklevel=2)
-                self._compiled_derivatives = None
-        return self._derivatives(x.detach(), u.detach())
+        x, u = x.detach(), u.detach()
+        with torch.no_grad():  # torch.func.vjp ignores it; one grad mode means one compiled graph
+            compiled = self._compiled_derivatives
+            if compiled is not None:
+                try:
+                    return compiled(x, u)
+                except Exception as err:  # e.g. no C++ compiler: warn once, then stay eager
+                    warnings.warn(f"compiled plant derivatives failed, falling back to eager: {err}", stacklevel=2)
+                    self._compiled_derivatives = None
+            return self._derivatives(x, u)
 
     def _derivatives(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
         n, m, batch = self.state_dim, self.action_dim, x.shape[:-1]
