@@ -2,9 +2,10 @@
 
     python scripts/bench.py critic            # kernel critic: ALD test + RLS-TD step
     python scripts/bench.py critic --write    # ... and update docs/benchmarks.md
-    python scripts/bench.py step              # one complete online learning step, one run, d = 25/100/400
-    python scripts/bench.py throughput        # learner-steps/s for R = 1, 10, 100, 1000 batched runs, peak memory
-    python scripts/bench.py bound             # flops per step, this CPU's flop rate, our ratio to the bound
+    python scripts/bench.py learner           # all three learner parts below (add --compiled, --write)
+    python scripts/bench.py learner step      # one complete online learning step, one run, d = 25/100/400
+    python scripts/bench.py learner throughput  # learner-steps/s for R = 1, 10, 100, 1000 batched runs, memory
+    python scripts/bench.py learner bound     # flops per step, this CPU's flop rate, our ratio to the bound
     python scripts/bench.py --quick           # a short step + throughput; last line: one JSON object
 
 Each section prints a markdown table; ``--write`` replaces that section of
@@ -260,7 +261,7 @@ def bench_step(args: argparse.Namespace) -> str:
         "2-core machine the distribution is bimodal: steps that kept the CPU (about p10 to the median) and "
         "steps preempted by the other jobs for a few ms (the upper quartile and p99).",
         "",
-        f"- command: `python scripts/bench.py step{' --compiled' if args.compiled else ''}`",
+        f"- command: `python scripts/bench.py learner step{' --compiled' if args.compiled else ''} --steps {steps}`",
         f"- date: {datetime.date.today().isoformat()}",
         f"- machine: {host}",
         "",
@@ -312,12 +313,12 @@ def bench_throughput(args: argparse.Namespace) -> str:
     body = "\n".join([
         "Learner-steps per second (runs x steps / s) of R runs batched in one learner (one env of batch size R, "
         "one actor/critic of batch shape (R,)), default config, dictionaries growing online from empty as in "
-        "`kdhp-train` (capacity 300); timed over steps 100 to 100 + n of a fresh learner (n = 300, fewer for "
-        "R = 1000), median time per batched step; one torch thread. \"learner state\" counts the actor's "
+        f"`kdhp-train` (capacity 300); timed over steps 100 to 100 + n of a fresh learner (n = {steps}, "
+        f"{max(50, steps // 10)} for R = 1000), median time per batched step; one torch thread. \"learner state\" counts the actor's "
         "parameters and gradients, the critic's parameters and buffers (the padded dictionary, K^-1, alpha, "
         "P: capacity-sized) and the env state.",
         "",
-        f"- command: `python scripts/bench.py throughput{' --compiled' if args.compiled else ''}`",
+        f"- command: `python scripts/bench.py learner throughput{' --compiled' if args.compiled else ''} --steps {steps}`",
         f"- date: {datetime.date.today().isoformat()}",
         f"- machine: {host}",
         f"- peak memory of the whole benchmark process (`ru_maxrss`, torch + hydra + torchrl imported, every "
@@ -397,7 +398,7 @@ def bench_bound(args: argparse.Namespace) -> str:
         f"1024 x 1024 matmul, one thread: {rate64 / 1e9:.1f} GFLOP/s float64, {rate32 / 1e9:.1f} GFLOP/s float32. "
         "The measured medians are the eager float64 rows of \"Complete learning step\" (same process).",
         "",
-        f"- command: `python scripts/bench.py step bound`",
+        "- command: `python scripts/bench.py learner step bound`",
         f"- date: {datetime.date.today().isoformat()}",
         f"- machine: {host}",
         "",
