@@ -248,7 +248,7 @@ class KernelCritic(nn.Module):
         new_slot = self._slots[:w] == self.count.unsqueeze(-1)  # (*B, w)
         v = c - new_slot.to(c.dtype)
         v = torch.where(added.unsqueeze(-1), v * (delta + self.ridge).rsqrt().unsqueeze(-1), 0.0)
-        self.Kinv[..., :w, :w].add_(v.unsqueeze(-1) * v.unsqueeze(-2))
+        self.Kinv[..., :w, :w].addcmul_(v.unsqueeze(-1), v.unsqueeze(-2))
         write = (new_slot & added.unsqueeze(-1)).unsqueeze(-1)
         points = self.points[..., :w, :]
         points.copy_(torch.where(write, x.unsqueeze(-2), points))
@@ -301,7 +301,7 @@ class KernelCritic(nn.Module):
             g = torch.where(mask.unsqueeze(-1), g, 0.0)
             err = torch.where(mask.unsqueeze(-1), err, 0.0)
         alpha.add_(g.unsqueeze(-1) * err.unsqueeze(-2))  # eq. (16)
-        P.sub_(v.unsqueeze(-1) * v.unsqueeze(-2))  # eq. (17)
+        P.addcmul_(v.unsqueeze(-1), v.unsqueeze(-2), value=-1.0)  # eq. (17), without a (w, w) temporary
 
     def _lstd_step(
         self, phi: torch.Tensor, phi_next: torch.Tensor | None, D: torch.Tensor | None, gamma: float,
