@@ -159,18 +159,24 @@ class PendulumEnv(EnvBase):
             raise ValueError(f"action must have shape {expected}, got {tuple(u.shape)}")
         u = u.clamp(-self.action_bound, self.action_bound)
         x_next = self.plant.step(x, u)
-        reward = -self.plant.cost(x, u).unsqueeze(-1)
-        self._step_count = tensordict.get("step_count", self._step_count) + 1
-        terminated = self.failed(x_next).unsqueeze(-1)
-        truncated = (self._step_count >= self.max_steps) & ~terminated
         self._state = x_next.detach()
+        return self._transition(tensordict, observation=x_next, cost=self.plant.cost(x, u), true_next=x_next)
+
+    def _transition(
+        self, tensordict: TensorDictBase, *, observation: torch.Tensor, cost: torch.Tensor, true_next: torch.Tensor, **extra
+    ) -> TensorDictBase:
+        """The step's output: counts the step, judges failure on ``true_next`` and truncation on the count."""
+        self._step_count = tensordict.get("step_count", self._step_count) + 1
+        terminated = self.failed(true_next).unsqueeze(-1)
+        truncated = (self._step_count >= self.max_steps) & ~terminated
         return TensorDict(
-            observation=x_next,
+            observation=observation,
             step_count=self._step_count.clone(),
-            reward=reward,
+            reward=-cost.unsqueeze(-1),
             done=terminated | truncated,
             terminated=terminated,
             truncated=truncated,
+            **extra,
             batch_size=self.batch_size,
             device=self.device,
         )

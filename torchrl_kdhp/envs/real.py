@@ -47,7 +47,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data.tensor_specs import Unbounded
 
 from torchrl_kdhp.envs.pendulum_env import PendulumEnv
@@ -483,56 +483,33 @@ class RealPendulumEnv(PendulumEnv):
         sensor = None if draws is None or imp.sensor_noise_std is None else draws[..., m : m + n]
         measured = self._measure(x_next, self._last_pos, sensor)
         self._last_pos = self._quantize(x_next[..., self._pos]).detach()
-        reward = -self.plant.cost(obs, u).unsqueeze(-1)
-        self._step_count = tensordict.get("step_count", self._step_count) + 1
-        terminated = self.failed(x_next).unsqueeze(-1)
-        truncated = (self._step_count >= self.max_steps) & ~terminated
         self._state, self._obs = x_next.detach(), measured.detach()
-        return TensorDict(
-            observation=measured,
+        return self._transition(
+            tensordict, observation=measured, cost=self.plant.cost(obs, u), true_next=x_next,
             true_state=x_next.detach().clone(),
-            step_count=self._step_count.clone(),
-            reward=reward,
-            done=terminated | truncated,
-            terminated=terminated,
-            truncated=truncated,
-            batch_size=self.batch_size,
-            device=self.device,
-        )
+        )  # fmt: skip
 
 
 # The emulated rigs of make_env("<plant>_real"); docs/real_plant.md gives the reasons and the LQR numbers.
+_RIG = dict(  # what both presets share: the Googol-like servo, encoders and disturbances
+    cart_viscous=0.5,
+    cart_coulomb=0.05,
+    joint_viscous=0.05,
+    joint_coulomb=0.02,
+    actuator_tau=0.01,
+    action_noise_std=0.05,
+    angle_resolution=2 * math.pi / 2400,
+    position_resolution=1e-4,
+    velocity_from_differences=True,
+    delay=0,
+    impulse_rate=0.1,
+    impulse_std=0.05,
+)
 PRESETS: dict[str, Imperfections] = {
     "cartpole_real": Imperfections(
-        mismatch={"pole_mass": 0.12, "half_length": 0.235},
-        cart_viscous=0.5,
-        cart_coulomb=0.05,
-        joint_viscous=0.05,
-        joint_coulomb=0.02,
-        actuator_tau=0.01,
-        action_noise_std=0.05,
-        sensor_noise_std=(1e-4, 0.0, 2e-4, 0.0),
-        angle_resolution=2 * math.pi / 2400,
-        position_resolution=1e-4,
-        velocity_from_differences=True,
-        delay=0,
-        impulse_rate=0.1,
-        impulse_std=0.05,
+        mismatch={"pole_mass": 0.12, "half_length": 0.235}, sensor_noise_std=(1e-4, 0.0, 2e-4, 0.0), **_RIG
     ),
     "double_cartpole_real": Imperfections(
-        mismatch={"A_scale": 1.05, "B_scale": 0.95},
-        cart_viscous=0.5,
-        cart_coulomb=0.05,
-        joint_viscous=0.05,
-        joint_coulomb=0.02,
-        actuator_tau=0.01,
-        action_noise_std=0.05,
-        sensor_noise_std=(1e-4, 2e-4, 2e-4, 0.0, 0.0, 0.0),
-        angle_resolution=2 * math.pi / 2400,
-        position_resolution=1e-4,
-        velocity_from_differences=True,
-        delay=0,
-        impulse_rate=0.1,
-        impulse_std=0.05,
+        mismatch={"A_scale": 1.05, "B_scale": 0.95}, sensor_noise_std=(1e-4, 2e-4, 2e-4, 0.0, 0.0, 0.0), **_RIG
     ),
 }
