@@ -136,3 +136,16 @@ def test_cli_runs_from_any_directory_and_sweeps(tmp_path):
     )  # fmt: skip
     summaries = sorted(Path(sweep_dir).glob("*/summary.md"))
     assert len(summaries) == 2
+
+
+def test_scheme_1_deploys_the_frozen_policy_on_the_rig(tmp_path):
+    cfg = config(
+        "algo=lqr", "runs=1", "env.max_steps=100", "eval.balance_steps=300", "eval.states=2",
+        "eval.deploy=cartpole_real",
+    )  # fmt: skip
+    run_experiment(cfg, tmp_path)
+    record = ResultsFile(tmp_path / "results.jsonl").read()[0]
+    assert record["deploy_env"] == "cartpole_real" and record["accepted"]
+    assert record["J_deploy"] == record["J_lqr_deploy"] != record["J"]  # LQR itself, on the rig's dynamics
+    with pytest.raises(ValueError, match="config key eval.deploy must be null or one of"):
+        validate(config("eval.deploy=double_cartpole_real"))

@@ -22,6 +22,7 @@ eval:                    # frozen-policy test of each finished run (DESIGN: J)
   states: 20             # test initial states, drawn once from the paper's distribution
   seed: 20140101         # their seed (no training run uses it: runs use seed + i from `seed`)
   balance_steps: 2000    # frozen steps from each test state for "balanced" and cart drift (>= 270)
+  deploy: null           # scheme 1: also test each frozen policy on this env (e.g. cartpole_real, its preset)
 
 hydra:
   run:

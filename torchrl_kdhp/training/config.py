@@ -138,6 +138,10 @@ def validate(cfg: DictConfig) -> None:
     """Raise ``ValueError`` naming the first key whose value is out of range; return silently otherwise."""
     _check(cfg, COMMON)
     _check_real(cfg)
+    deploy = OmegaConf.select(cfg, "eval.deploy")
+    same_plant = [k for k, v in ENV_PLANTS.items() if v == ENV_PLANTS[cfg.env.name]]
+    if deploy is not None and deploy not in same_plant:
+        raise ValueError(f"config key eval.deploy must be null or one of {same_plant}, got {deploy!r}")
     algo = cfg.algo.name
     if algo == "lqr":
         _check(cfg, LQR)

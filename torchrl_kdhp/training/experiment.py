@@ -61,20 +61,25 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
     agent = build_agent(cfg, env, seeds)
     states = test_states(env, cfg.eval.states, seed=cfg.eval.seed)
     states_theta = test_states(env, cfg.eval.states, seed=cfg.eval.seed, zero_cart=True)
-    evaluate = lambda policy, batch_shape: evaluate_policy(
-        env, policy, batch_shape=batch_shape, gamma=cfg.gamma, states=states,
+    evaluate = lambda policy, batch_shape, on=env: evaluate_policy(
+        on, policy, batch_shape=batch_shape, gamma=cfg.gamma, states=states,
         states_theta=states_theta, balance_steps=cfg.eval.balance_steps, seed=cfg.eval.seed,
     )  # fmt: skip
     lqr = LQRPolicy(env.plant, R=cfg.env.lqr_R, action_bound=env.action_bound)
     lqr_eval = evaluate(lqr.module, ())
+    # scheme 1 (learn in simulation, deploy frozen): the same frozen test on another env, e.g. the rig
+    deploy = None if cfg.eval.deploy is None else build_env(cfg, [cfg.eval.seed], name=cfg.eval.deploy)
+    lqr_deploy = None if deploy is None else evaluate(lqr.module, (), deploy)
     logger = CSVLogger(exp_name="csv", log_dir=str(out_dir))
     bar = tqdm(total=len(todo), desc=f"{cfg.algo.name} {cfg.env.name}", unit="run", disable=not cfg.progress)
 
     def on_finished(idx: torch.Tensor, state: ProtocolState) -> None:
         if agent.learner is None:  # a fixed controller: every run's frozen policy is the same
-            ev = {k: v.expand(len(idx)) for k, v in evaluate(agent.actor, ()).items()}
+            frozen, shape = agent.actor, ()
         else:
-            ev = evaluate(agent.actor.select_runs(idx), (len(idx),))
+            frozen, shape = agent.actor.select_runs(idx), (len(idx),)
+        ev = {k: v.expand(len(idx)) for k, v in evaluate(frozen, shape).items()}
+        dep = None if deploy is None else {k: v.expand(len(idx)) for k, v in evaluate(frozen, shape, deploy).items()}
         sizes = agent.critic.size[idx] if isinstance(agent.critic, KernelCritic) else None
         records = []
         for j, i in enumerate(idx.tolist()):
@@ -94,6 +99,15 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
                 "wall_s": float(state.wall_s[i]),
                 "trial_lengths": state.trial_lengths[i],
             })  # fmt: skip
+            if dep is not None:
+                records[-1].update(
+                    deploy_env=cfg.eval.deploy,
+                    accepted=bool(state.success[i]) and float(ev["balanced"][j]) == 1.0,
+                    J_deploy=float(dep["J"][j]),
+                    J_lqr_deploy=float(lqr_deploy["J"]),
+                    balanced_deploy=float(dep["balanced"][j]),
+                    balanced_lqr_deploy=float(lqr_deploy["balanced"]),
+                )
         results.append(records)
         bar.update(len(idx))
 
