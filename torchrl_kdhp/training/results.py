@@ -72,6 +72,15 @@ def summarize(records: Sequence[dict]) -> dict:
         "dict_size_mean": _mean([r.get("dict_size") for r in records]),
         "wall_s_max": max((r["wall_s"] for r in records), default=float("nan")),
     }
+    if any("J_deploy" in r for r in records):  # scheme 1: frozen policies deployed on eval.deploy
+        accepted = [r for r in records if r.get("accepted")]
+        summary.update(
+            deploy_env=records[0].get("deploy_env"),
+            accepted_rate=len(accepted) / len(records),
+            J_deploy_mean=_mean([r["J_deploy"] for r in accepted]),
+            J_lqr_deploy=_mean([r["J_lqr_deploy"] for r in records]),
+            balanced_deploy_mean=_mean([r["balanced_deploy"] for r in accepted]),
+        )
     return summary
 
 
@@ -101,6 +110,13 @@ def summary_markdown(summary: dict, *, title: str, settings: dict | None = None)
         ("dictionary size", _fmt(s["dict_size_mean"], 4)),
         ("wall time (s)", _fmt(s["wall_s_max"], 4)),
     ]
+    if "deploy_env" in s:
+        rows += [
+            (f"accepted (balanced every test state) and deployed on {s['deploy_env']}", f"{100 * s['accepted_rate']:.0f}%"),
+            (f"J on {s['deploy_env']}, accepted runs", _fmt(s["J_deploy_mean"])),
+            (f"J_lqr on {s['deploy_env']}", _fmt(s["J_lqr_deploy"])),
+            (f"test states balanced on {s['deploy_env']}", _fmt(s["balanced_deploy_mean"])),
+        ]
     lines = [f"## {title}", "", "| measure | value |", "| --- | --- |"]
     lines += [f"| {k} | {v} |" for k, v in rows]
     if settings:
