@@ -53,7 +53,7 @@ def main() -> None:
     ax.set_yscale("symlog", linthresh=100)
     ax.set_ylim(0, 1.5 * args.max_steps)
     ax.set_title("Single-link pendulum (nominal): first balance for 10,000 steps")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
