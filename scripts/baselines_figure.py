@@ -19,7 +19,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-COLORS = {"sac": "tab:blue", "td3": "tab:orange", "ddpg": "tab:green"}
+COLORS = {"sac": "tab:blue", "td3": "tab:orange", "ddpg": "tab:green", "td3-scaled": "tab:purple"}
 
 
 def records(run_dir: str) -> list[dict]:
@@ -33,7 +33,7 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=10_000, help="env.max_steps: the success length")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
-    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    fig, ax = plt.subplots(figsize=(10, 4.2))
     for spec in args.runs:
         name, run_dir = spec.split("=", 1)
         for i, r in enumerate(sorted(records(run_dir), key=lambda r: r["run"])):
@@ -53,7 +53,7 @@ def main() -> None:
     ax.set_yscale("symlog", linthresh=100)
     ax.set_ylim(0, 1.5 * args.max_steps)
     ax.set_title("Single-link pendulum (nominal): first balance for 10,000 steps")
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(alpha=0.3)
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
