@@ -10,6 +10,7 @@ continue) under ``--out/<group>/<setting>``, then writes the table to ``docs/res
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from hydra import compose, initialize_config_module
@@ -72,10 +73,10 @@ def main() -> None:
             continue
         s = summarize(records)
         trials = "-" if not s["trials_min"] else f"{s['trials_mean']:.1f} ({s['trials_min']}-{s['trials_max']})"
-        ratio = "-" if s["J_over_J_lqr"] != s["J_over_J_lqr"] else f"{s['J_over_J_lqr']:.3f}"
+        ratio = "-" if math.isnan(s["J_over_J_lqr"]) else f"{s['J_over_J_lqr']:.3f}"
         rows.append(
             f"| {name} | {what} | {100 * s['success_rate']:.0f}% | {trials} | {ratio} | "
-            f"{s['dict_size_mean']:.0f} | {s['wall_s_max']:.0f} |"
+            f"{'-' if math.isnan(s['dict_size_mean']) else round(s['dict_size_mean'])} | {s['wall_s_max']:.0f} |"
         )
     header = (
         f"# {title}\n\n"
