@@ -25,9 +25,10 @@ def config(*overrides: str):
         return compose(config_name="config", overrides=["progress=false", *overrides])
 
 
-@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
-def test_baseline_trains_end_to_end_and_writes_complete_records(tmp_path, algo):
-    cfg = config(f"algo={algo}", *TINY)
+@pytest.mark.parametrize("algo, env", [("ddpg", "cartpole"), ("td3", "cartpole"), ("sac", "cartpole"), ("td3", "double_cartpole")])
+def test_baseline_trains_end_to_end_and_writes_complete_records(tmp_path, algo, env):
+    # the double link's linear plant needs the float64 state it is given: the networks cast, not the env
+    cfg = config(f"algo={algo}", f"env={env}", *TINY)
     env = build_env(cfg, [0])
     agent = build_baseline(cfg, training_env(cfg, env).action_spec[0], env.plant.state_dim)
     assert isinstance(agent.loss, LOSSES[algo]) and isinstance(agent.target_updater, SoftUpdate)

@@ -25,9 +25,10 @@ BASELINES = ("ddpg", "td3", "sac")
 
 
 class InputScale(nn.Module):
-    """``x / scale``: a fixed per-component divisor in front of a network, ``(*batch, n)`` -> ``(*batch, n)``.
+    """``x / scale`` in the network's float32: a fixed divisor in front of a network, ``(*batch, n)`` -> ``(*batch, n)``.
 
-    Only the observation part is scaled when the network also takes the action (a Q-network).
+    The env's float64 observation is cast here, not by an env transform, because the env steps the plant
+    from the observation it is given. Only the observation is scaled when the network also takes the action.
     """
 
     def __init__(self, scale: Sequence[float] | None, n: int) -> None:
@@ -35,7 +36,7 @@ class InputScale(nn.Module):
         self.register_buffer("inv", torch.ones(n) if scale is None else 1.0 / torch.tensor(list(scale)))
 
     def forward(self, observation: torch.Tensor, *rest: torch.Tensor) -> torch.Tensor:
-        return torch.cat([observation * self.inv, *rest], -1)
+        return torch.cat([observation.to(self.inv.dtype) * self.inv, *rest], -1)
 
 
 class _Scaled(nn.Module):
@@ -93,7 +94,7 @@ class Baseline:
 
 
 def build_baseline(cfg: DictConfig, action_spec: TensorSpec, state_dim: int) -> Baseline:
-    """The TorchRL agent of ``cfg.algo`` (``ddpg | td3 | sac``) for float32 observations of ``state_dim``.
+    """The TorchRL agent of ``cfg.algo`` (``ddpg | td3 | sac``), float32 networks, for states of ``state_dim``.
 
     ``action_spec`` is the (float32, bounded) action spec of the training env; actions are squashed into
     its bounds by ``tanh``. With ``algo.scale_inputs`` the networks divide the state by ``env.actor_scale``.

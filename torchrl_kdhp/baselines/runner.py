@@ -31,7 +31,10 @@ from torchrl_kdhp.training.results import ResultsFile
 
 
 def training_env(cfg: DictConfig, env: PendulumEnv) -> TransformedEnv:
-    """``env`` as the baselines see it in training: float32, reward ``scale * (-c) + alive_bonus``, episodes cut.
+    """``env`` as the baselines see it in training: reward ``scale * (-c) + alive_bonus``, episodes cut.
+
+    Reward and action are float32 (``DoubleToFloat``, like the networks); the observation stays float64,
+    the plant's own state, and the networks cast it (:class:`~torchrl_kdhp.baselines.agents.InputScale`).
 
     ``algo.alive_bonus`` (default 1.0: reward ``1 - c``, DESIGN's SAC prototype) pays for every step
     alive, so failing early costs return; ``algo.episode_steps`` truncates training episodes (the env's own
@@ -40,7 +43,7 @@ def training_env(cfg: DictConfig, env: PendulumEnv) -> TransformedEnv:
     a = cfg.algo
     return TransformedEnv(env, Compose(
         StepCounter(max_steps=a.episode_steps, step_count_key="episode_step_count"),
-        DoubleToFloat(),
+        DoubleToFloat(in_keys=["reward"], in_keys_inv=["action"]),
         RewardScaling(loc=a.alive_bonus, scale=a.reward_scale),
     ))  # fmt: skip
 
@@ -51,7 +54,7 @@ def deterministic_policy(actor: torch.nn.Module, dtype: torch.dtype):
     @torch.no_grad()
     def policy(x: torch.Tensor) -> torch.Tensor:
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            td = actor(TensorDict(observation=x.float(), batch_size=x.shape[:-1]))
+            td = actor(TensorDict(observation=x, batch_size=x.shape[:-1]))
         return td["action"].to(dtype)
 
     return policy
