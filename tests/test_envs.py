@@ -112,6 +112,9 @@ def test_double_link_fails_on_either_pole():
     x[0, 1], x[1, 2] = 1.01 * limit, -1.01 * limit
     assert env.failed(x).tolist() == [True, True]
     assert not env.failed(torch.zeros(2, 6, dtype=F64)).any()
+    diverged = torch.zeros(2, 6, dtype=F64)
+    diverged[0, 4], diverged[1, 0] = float("nan"), float("inf")
+    assert env.failed(diverged).tolist() == [True, True]
 
 
 def test_action_is_clipped_to_bound():

@@ -115,9 +115,11 @@ class PendulumEnv(EnvBase):
             g.manual_seed(int(s))
 
     def failed(self, x: torch.Tensor) -> torch.Tensor:
-        """``True`` where a pole or the cart is beyond its limit: ``x (*batch, n)`` -> ``(*batch,)``."""
+        """``True`` where a pole or the cart is beyond its limit, or the state is not finite (a diverged
+        state compares False against any limit): ``x (*batch, n)`` -> ``(*batch,)``."""
         angles = x[..., list(self.plant.angle_indices)]
-        return (angles.abs() > self.theta_limit).any(-1) | (x[..., self.plant.position_index].abs() > self.x_limit)
+        beyond = (angles.abs() > self.theta_limit).any(-1) | (x[..., self.plant.position_index].abs() > self.x_limit)
+        return beyond | ~torch.isfinite(x).all(-1)
 
     def _draw_initial_states(self, mask: torch.Tensor) -> torch.Tensor:
         """Fresh states for the masked elements, each from its own generator (a loop over resets only)."""

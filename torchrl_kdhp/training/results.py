@@ -47,8 +47,8 @@ class ResultsFile:
         return {r["run"] for r in self.read()}
 
 
-def _mean(values: Sequence[float]) -> float:
-    values = [v for v in values if v is not None and not math.isnan(v)]
+def _mean(values: Sequence[float | None]) -> float:
+    values = [v for v in values if v is not None]  # fields a record does not have (dict_size for DHP)
     return sum(values) / len(values) if values else float("nan")
 
 
@@ -56,6 +56,8 @@ def summarize(records: Sequence[dict]) -> dict:
     """Table III's aggregates: success rate; min, max and mean trials over successful runs; mean J and ratios."""
     ok = [r for r in records if r["success"]]
     trials = [r["trials"] for r in ok]
+    # a frozen policy that drives some test state to a non-finite value has no J; count those apart
+    finite = [r for r in ok if math.isfinite(r["J"])]
     summary = {
         "runs": len(records),
         "success_rate": len(ok) / len(records) if records else float("nan"),
@@ -63,17 +65,18 @@ def summarize(records: Sequence[dict]) -> dict:
         "trials_min": min(trials) if trials else None,
         "trials_max": max(trials) if trials else None,
         "steps_mean": _mean([r["steps"] for r in ok]),
-        "J_mean": _mean([r["J"] for r in ok]),
-        "J_lqr": _mean([r["J_lqr"] for r in ok]),
-        "J_over_J_lqr": _mean([r["J"] / r["J_lqr"] for r in ok if r.get("J_lqr")]),
-        "J_theta_mean": _mean([r.get("J_theta") for r in ok]),
-        "balanced_mean": _mean([r.get("balanced") for r in ok]),
-        "drift_mean": _mean([r.get("drift") for r in ok]),
+        "diverged": len(ok) - len(finite),
+        "J_mean": _mean([r["J"] for r in finite]),
+        "J_lqr": _mean([r["J_lqr"] for r in records]),
+        "J_over_J_lqr": _mean([r["J"] / r["J_lqr"] for r in finite if r.get("J_lqr")]),
+        "J_theta_mean": _mean([r.get("J_theta") for r in finite]),
+        "balanced_mean": _mean([r.get("balanced") for r in finite]),
+        "drift_mean": _mean([r.get("drift") for r in finite]),
         "dict_size_mean": _mean([r.get("dict_size") for r in records]),
         "wall_s_max": max((r["wall_s"] for r in records), default=float("nan")),
     }
     if any("J_deploy" in r for r in records):  # scheme 1: frozen policies deployed on eval.deploy
-        accepted = [r for r in records if r.get("accepted")]
+        accepted = [r for r in records if r.get("accepted") and math.isfinite(r["J"])]
         summary.update(
             deploy_env=records[0].get("deploy_env"),
             accepted_rate=len(accepted) / len(records),
@@ -101,7 +104,8 @@ def summary_markdown(summary: dict, *, title: str, settings: dict | None = None)
         ("success rate", f"{100 * s['success_rate']:.0f}%" if s["runs"] else "-"),
         ("avg trials (min-max), successful runs", trials),
         ("avg interaction steps, successful runs", _fmt(s["steps_mean"], 6)),
-        ("J (frozen policy)", _fmt(s["J_mean"])),
+        ("frozen policies that diverge from a test state (J not finite)", _fmt(s["diverged"])),
+        ("J (frozen policy; successful runs with a finite J)", _fmt(s["J_mean"])),
         ("J_lqr (same test states)", _fmt(s["J_lqr"])),
         ("J / J_lqr", _fmt(s["J_over_J_lqr"])),
         ("J_theta (cart at rest)", _fmt(s["J_theta_mean"])),
