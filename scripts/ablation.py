@@ -63,26 +63,28 @@ def main() -> None:
             cfg = compose(config_name="config", overrides=overrides)
         run_experiment(cfg, out / name)
     rows = [
-        "| setting | differs from the default | success | avg trials (min-max) | J / J_lqr | dictionary | wall (s) |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| setting | differs from the default | success | avg trials (min-max) | J / J_lqr (finite J) | diverged | dictionary | wall (s) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, (what, _) in settings.items():
         records = ResultsFile(out / name / "results.jsonl").read()
         if len(records) < args.runs:
-            rows.append(f"| {name} | {what} | not run | | | | |")
+            rows.append(f"| {name} | {what} | not run | | | | | |")
             continue
         s = summarize(records)
         trials = "-" if not s["trials_min"] else f"{s['trials_mean']:.1f} ({s['trials_min']}-{s['trials_max']})"
         ratio = "-" if math.isnan(s["J_over_J_lqr"]) else f"{s['J_over_J_lqr']:.3f}"
         rows.append(
-            f"| {name} | {what} | {100 * s['success_rate']:.0f}% | {trials} | {ratio} | "
+            f"| {name} | {what} | {100 * s['success_rate']:.0f}% | {trials} | {ratio} | {s['diverged']} | "
             f"{'-' if math.isnan(s['dict_size_mean']) else round(s['dict_size_mean'])} | {s['wall_s_max']:.0f} |"
         )
     header = (
         f"# {title}\n\n"
         f"Single-link pendulum, {args.runs} runs per setting, seeds {args.seed} to {args.seed + args.runs - 1} "
         f"(no test uses them). Command: `python scripts/ablation.py --group {args.group} --runs {args.runs} "
-        f"--seed {args.seed}`. Wall time is the batched experiment's, on a shared 2-core machine.\n\n"
+        f"--seed {args.seed}`. Wall time is the batched experiment's, on a shared 2-core machine. \"diverged\": "
+        f"successful runs whose frozen policy drives some test state to a non-finite value (no J; left out of "
+        f"J / J_lqr).\n\n"
     )
     table.parent.mkdir(parents=True, exist_ok=True)
     table.write_text(header + "\n".join(rows) + "\n")
