@@ -8,9 +8,8 @@ from collections.abc import Sequence
 import torch
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
-from torch import nn
 
-from torchrl_kdhp.nets import BatchedMLP
+from torchrl_kdhp.nets import BatchedMLP, WrapsBatchedMLP
 
 __all__ = ["MLPActor", "make_actor_policy", "BOUND_MODES"]
 
@@ -39,7 +38,7 @@ class _StraightThroughClamp(torch.autograd.Function):
         return x_tangent
 
 
-class MLPActor(nn.Module):
+class MLPActor(WrapsBatchedMLP):
     """The paper's action network u(s), eq. (8): ``in_dim -> hidden sigmoid -> out_dim linear``.
 
     One independent net per element of ``batch_shape`` (see :class:`~torchrl_kdhp.nets.BatchedMLP`),
@@ -126,18 +125,6 @@ class MLPActor(nn.Module):
             device=device,
             generator=generator,
         )
-
-    @property
-    def in_dim(self) -> int:
-        return self.net.in_dim
-
-    @property
-    def out_dim(self) -> int:
-        return self.net.out_dim
-
-    @property
-    def batch_shape(self) -> torch.Size:
-        return self.net.batch_shape
 
     def select_runs(self, index: torch.Tensor) -> MLPActor:
         """A new actor holding copies of the runs ``index`` (e.g. to test finished runs frozen)."""

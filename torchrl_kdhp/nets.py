@@ -196,3 +196,21 @@ class BatchedMLP(nn.Module):
             f"batch_shape={tuple(self.batch_shape)}, activation={self.activation!r}, "
             f"output_bias={self.b2 is not None}, input_scale={self.input_scale is not None}"
         )
+
+
+class WrapsBatchedMLP(nn.Module):
+    """Base of the modules built on one :class:`BatchedMLP` held as ``self.net``: its sizes, read through."""
+
+    net: BatchedMLP
+
+    @property
+    def in_dim(self) -> int:
+        return self.net.in_dim
+
+    @property
+    def out_dim(self) -> int:
+        return self.net.out_dim
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.net.batch_shape

@@ -4,14 +4,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-from torch import nn
 
-from torchrl_kdhp.nets import BatchedMLP
+from torchrl_kdhp.nets import BatchedMLP, WrapsBatchedMLP
 
 __all__ = ["MLPCritic"]
 
 
-class MLPCritic(nn.Module):
+class MLPCritic(WrapsBatchedMLP):
     """The paper's DHP critic network ``lambda(x) ~ dV/dx``: ``in_dim -> hidden sigmoid -> out_dim linear``.
 
     For the pendulums it is 4-5-4 (single link) and 6-5-6 (double link): the output is the
@@ -75,18 +74,6 @@ class MLPCritic(nn.Module):
             device=device,
             generator=generator,
         )
-
-    @property
-    def in_dim(self) -> int:
-        return self.net.in_dim
-
-    @property
-    def out_dim(self) -> int:
-        return self.net.out_dim
-
-    @property
-    def batch_shape(self) -> torch.Size:
-        return self.net.batch_shape
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``lambda(x)``: ``x (*S, *B, in_dim) -> (*S, *B, out_dim)``."""
