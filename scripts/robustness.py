@@ -80,8 +80,9 @@ def report(args, algos) -> None:
                 trials = "-" if s["trials_min"] is None else f"{s['trials_mean']:.1f}"
                 rows.append(f"| {axis} | {level} | {algo} | {100 * s['success_rate']:.0f}% | {trials} | "
                             f"{s['J_mean']:.4g} | {s['diverged']} | {s['balanced_mean']:.2f} |")  # fmt: skip
-            axs[0][col].plot(levels, success, "o-", label=algo)
-            axs[1][col].plot(levels, J, "o-", label=algo)
+            style = {"kdhp": dict(marker="o", ms=9, lw=2.5), "dhp": dict(marker="s"), "lqr": dict(marker="^", ls="--")}
+            axs[0][col].plot(levels, success, label=algo, **style.get(algo, {}))
+            axs[1][col].plot(levels, J, label=algo, **style.get(algo, {}))
         axs[0][col].set_ylabel("success rate (%)")
         axs[1][col].set_ylabel("J of frozen policies on the rig")
         axs[1][col].set_xlabel(label)
@@ -95,7 +96,10 @@ def report(args, algos) -> None:
         "# Robustness on the emulated rig\n\n"
         f"`python scripts/robustness.py --runs {args.runs} --seed {args.seed}`: KDHP and DHP learn online on "
         "`env=cartpole_real` (scheme 2) with one preset value changed; LQR runs on it. J is the frozen "
-        "policies' on the rig (successful runs with a finite J), beside the success rate.\n\n"
+        "policies' on the rig (successful runs with a finite J, so DHP's J is over its few successes), beside "
+        "the success rate; the preset's other imperfections (friction, servo lag, action noise, encoders, "
+        "impulses) stay on. \"balanced\": the fraction of the 20 test states the frozen policies keep within "
+        "the limits for 2,000 steps on the rig. 5 runs per point: a coarse picture.\n\n"
         + "\n".join(rows) + "\n\n![robustness](figures/robustness.png)\n"
     )
     Path("docs/results/robustness.md").write_text(text)
