@@ -145,7 +145,17 @@ def test_scheme_1_deploys_the_frozen_policy_on_the_rig(tmp_path):
     )  # fmt: skip
     run_experiment(cfg, tmp_path)
     record = ResultsFile(tmp_path / "results.jsonl").read()[0]
-    assert record["deploy_env"] == "cartpole_real" and record["accepted"]
+    assert record["deploy_env"] == "cartpole_real" and record["accepted"] and record["balanced_disturbed"] == 1.0
     assert record["J_deploy"] == record["J_lqr_deploy"] != record["J"]  # LQR itself, on the rig's dynamics
     with pytest.raises(ValueError, match="config key eval.deploy must be null or one of"):
         validate(config("eval.deploy=double_cartpole_real"))
+
+
+def test_scheme_1_rejects_a_policy_that_falls_under_disturbances(tmp_path):
+    cfg = config(
+        "algo=lqr", "runs=1", "env.max_steps=100", "eval.balance_steps=300", "eval.states=2",
+        "eval.deploy=cartpole_real", "eval.validate_impulses.rate=50", "eval.validate_impulses.std=20",
+    )  # fmt: skip
+    run_experiment(cfg, tmp_path)
+    record = ResultsFile(tmp_path / "results.jsonl").read()[0]
+    assert record["success"] and record["balanced_disturbed"] < 1.0 and not record["accepted"]

@@ -23,6 +23,9 @@ eval:                    # frozen-policy test of each finished run (DESIGN: J)
   seed: 20140101         # their seed (no training run uses it: runs use seed + i from `seed`)
   balance_steps: 2000    # frozen steps from each test state for "balanced" and cart drift (>= 270)
   deploy: null           # scheme 1: also test each frozen policy on this env (e.g. cartpole_real, its preset)
+  validate_impulses:     # scheme 1's acceptance also needs every test state balanced under these impulses
+    rate: 0.5            # impulses per s on the nominal model
+    std: 0.05            # rad/s jump of each pole's angular velocity per impulse (std)
 
 hydra:
   run:

@@ -31,18 +31,20 @@ class Agent:
     critic: nn.Module | None
 
 
-def build_env(cfg: DictConfig, seeds: Sequence[int], *, name: str | None = None) -> PendulumEnv:
+def build_env(cfg: DictConfig, seeds: Sequence[int], *, name: str | None = None, real: dict | None = None) -> PendulumEnv:
     """The env of ``cfg.env`` with one batch element per run, element ``i`` seeded ``seeds[i]``.
 
     An emulated rig (``env=cartpole_real``, ...) takes its imperfections from the ``env.real`` block.
     ``name`` builds another env of the same plant with ``cfg.env``'s limits instead (a rig then takes
-    its preset), e.g. the rig a policy learned in simulation is deployed on.
+    its preset, or the imperfections ``real``), e.g. the rig a policy learned in simulation is deployed on.
     """
-    real = OmegaConf.select(cfg, "env.real") if name is None else None
+    if name is None:
+        block = OmegaConf.select(cfg, "env.real")
+        real = None if block is None else OmegaConf.to_container(block)
     env = make_env(
         cfg.env.name if name is None else name,
         batch_size=[len(seeds)],
-        real=None if real is None else OmegaConf.to_container(real),
+        real=real,
         action_bound=cfg.env.action_bound,
         theta_limit=math.radians(cfg.env.theta_limit_deg),
         x_limit=cfg.env.x_limit,

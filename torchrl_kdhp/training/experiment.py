@@ -11,6 +11,7 @@ from tqdm.auto import tqdm
 
 from torchrl_kdhp.control import LQRPolicy
 from torchrl_kdhp.critics import KernelCritic
+from torchrl_kdhp.envs import ENV_PLANTS
 from torchrl_kdhp.training.agents import build_agent, build_env
 from torchrl_kdhp.training.config import BASELINE_ALGOS, validate
 from torchrl_kdhp.training.evaluate import evaluate_policy, test_states
@@ -70,6 +71,12 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
     # scheme 1 (learn in simulation, deploy frozen): the same frozen test on another env, e.g. the rig
     deploy = None if cfg.eval.deploy is None else build_env(cfg, [cfg.eval.seed], name=cfg.eval.deploy)
     lqr_deploy = None if deploy is None else evaluate(lqr.module, (), deploy)
+    # ... accepted only if it also balances every test state in a disturbed simulation: the nominal model
+    # (no mismatch, ideal sensors) hit by random impulses, a condition the designer can simulate
+    disturbed = None
+    if deploy is not None:
+        impulses = {"impulse_rate": cfg.eval.validate_impulses.rate, "impulse_std": cfg.eval.validate_impulses.std}
+        disturbed = build_env(cfg, [cfg.eval.seed], name=f"{ENV_PLANTS[cfg.env.name]}_real", real=impulses)
     logger = CSVLogger(exp_name="csv", log_dir=str(out_dir))
     bar = tqdm(total=len(todo), desc=f"{cfg.algo.name} {cfg.env.name}", unit="run", disable=not cfg.progress)
 
@@ -80,6 +87,7 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
             frozen, shape = agent.actor.select_runs(idx), (len(idx),)
         ev = {k: v.expand(len(idx)) for k, v in evaluate(frozen, shape).items()}
         dep = None if deploy is None else {k: v.expand(len(idx)) for k, v in evaluate(frozen, shape, deploy).items()}
+        val = None if disturbed is None else evaluate(frozen, shape, disturbed)["balanced"].expand(len(idx))
         sizes = agent.critic.size[idx] if isinstance(agent.critic, KernelCritic) else None
         records = []
         for j, i in enumerate(idx.tolist()):
@@ -102,7 +110,8 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
             if dep is not None:
                 records[-1].update(
                     deploy_env=cfg.eval.deploy,
-                    accepted=bool(state.success[i]) and float(ev["balanced"][j]) == 1.0,
+                    balanced_disturbed=float(val[j]),
+                    accepted=bool(state.success[i]) and float(ev["balanced"][j]) == 1.0 and float(val[j]) == 1.0,
                     J_deploy=float(dep["J"][j]),
                     J_lqr_deploy=float(lqr_deploy["J"]),
                     balanced_deploy=float(dep["balanced"][j]),
