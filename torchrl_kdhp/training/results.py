@@ -83,6 +83,7 @@ def summarize(records: Sequence[dict]) -> dict:
             J_deploy_mean=_mean([r["J_deploy"] for r in accepted]),
             J_lqr_deploy=_mean([r["J_lqr_deploy"] for r in records]),
             balanced_deploy_mean=_mean([r["balanced_deploy"] for r in accepted]),
+            balanced_disturbed_mean=_mean([r.get("balanced_disturbed") for r in ok]),
         )
     return summary
 
@@ -116,7 +117,9 @@ def summary_markdown(summary: dict, *, title: str, settings: dict | None = None)
     ]
     if "deploy_env" in s:
         rows += [
-            (f"accepted (balanced every test state) and deployed on {s['deploy_env']}", f"{100 * s['accepted_rate']:.0f}%"),
+            ("test states balanced under simulated impulses (successful runs)", _fmt(s["balanced_disturbed_mean"])),
+            (f"accepted (balanced every test state, plain and disturbed) and deployed on {s['deploy_env']}",
+             f"{100 * s['accepted_rate']:.0f}%"),
             (f"J on {s['deploy_env']}, accepted runs", _fmt(s["J_deploy_mean"])),
             (f"J_lqr on {s['deploy_env']}", _fmt(s["J_lqr_deploy"])),
             (f"test states balanced on {s['deploy_env']}", _fmt(s["balanced_deploy_mean"])),
