@@ -53,3 +53,21 @@ def test_rig_evaluation_sees_the_imperfections():
     again = rollout_cost(rig, lqr.module, x0, gamma=0.95, steps=300, seed=5)
     assert torch.equal(real["J"], again["J"])  # seeded
     assert math.isfinite(float(real["drift"].max()))
+
+
+def test_returned_trajectories_reproduce_the_cost_on_both_envs():
+    nominal = make_env("cartpole", batch_size=[1], seed=0)
+    rig = make_env("cartpole_real", batch_size=[1], seed=0)
+    lqr = LQRPolicy(nominal.plant, R=1e-3, action_bound=nominal.action_bound)
+    x0 = ev.test_states(nominal, 3, seed=4)
+    for env in (nominal, rig):
+        out = rollout_cost(env, lqr.module, x0, gamma=0.9, steps=40, seed=5, return_states=True)
+        assert out["states"].shape == (3, 41, 4) and out["actions"].shape == (3, 40, 1)
+        torch.testing.assert_close(out["states"][:, 0], x0)
+        discount = 0.9 ** torch.arange(40, dtype=x0.dtype)
+        J = (discount * env.plant.cost(out["states"][:, :-1], out["actions"])).sum(-1)
+        torch.testing.assert_close(out["J"], J)
+        plain = rollout_cost(env, lqr.module, x0, gamma=0.9, steps=40, seed=5)
+        torch.testing.assert_close(plain["J"], out["J"], rtol=0, atol=0)  # recording changes nothing
+        if env is nominal:  # the nominal trajectory is the plant's own
+            torch.testing.assert_close(out["states"][:, 1], env.plant(x0, out["actions"][:, 0]))

@@ -39,6 +39,7 @@ def rollout_cost(
     gamma: float,
     steps: int,
     seed: int = 0,
+    return_states: bool = False,
 ) -> dict[str, torch.Tensor]:
     """Run ``policy`` frozen from ``x0 (S, *B, n)`` for ``steps`` steps, no resets.
 
@@ -49,11 +50,13 @@ def rollout_cost(
 
     Returns, each ``(S, *B)``: ``J`` the discounted cost ``sum_t gamma^t c_t`` over the horizon,
     ``failed`` whether the state ever left the env's limits, ``drift`` the largest ``|x|`` of the cart.
-    The action is clipped to the env's bound, as the env does.
+    The action is clipped to the env's bound, as the env does. ``return_states=True`` adds ``states``
+    ``(S, *B, steps + 1, n)``, the (true) state trajectory, and ``actions`` ``(S, *B, steps, m)``.
     """
     if hasattr(env, "true_plant"):
-        return _rig_rollout(env, policy, x0, gamma=gamma, steps=steps, seed=seed)
+        return _rig_rollout(env, policy, x0, gamma=gamma, steps=steps, seed=seed, return_states=return_states)
     plant, x = env.plant, x0
+    states, actions = [x], []
     J = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
     failed = torch.zeros_like(J, dtype=torch.bool)
     drift = x[..., plant.position_index].abs()
@@ -65,10 +68,18 @@ def rollout_cost(
         failed |= env.failed(x)
         drift = torch.maximum(drift, x[..., plant.position_index].abs())
         discount *= gamma
-    return {"J": J, "failed": failed, "drift": drift}
+        if return_states:
+            states.append(x)
+            actions.append(u)
+    out = {"J": J, "failed": failed, "drift": drift}
+    if return_states:
+        out.update(states=torch.stack(states, dim=-2), actions=torch.stack(actions, dim=-2))
+    return out
 
 
-def _rig_rollout(env: RealPendulumEnv, policy: Policy, x0: torch.Tensor, *, gamma: float, steps: int, seed: int) -> dict[str, torch.Tensor]:
+def _rig_rollout(
+    env: RealPendulumEnv, policy: Policy, x0: torch.Tensor, *, gamma: float, steps: int, seed: int, return_states: bool
+) -> dict[str, torch.Tensor]:
     shape, n = x0.shape[:-1], x0.shape[-1]
     N = shape.numel()
     rig = RealPendulumEnv(
@@ -82,6 +93,7 @@ def _rig_rollout(env: RealPendulumEnv, policy: Policy, x0: torch.Tensor, *, gamm
     failed = torch.zeros_like(J, dtype=torch.bool)
     drift = td["true_state"][:, pos].abs()
     discount = 1.0
+    states, actions = [td["true_state"]], []
     for _ in range(steps):
         u = policy(td["observation"].reshape(*shape, n)).reshape(N, -1).clamp(-env.action_bound, env.action_bound)
         J += discount * plant.cost(td["true_state"], u)
@@ -89,7 +101,16 @@ def _rig_rollout(env: RealPendulumEnv, policy: Policy, x0: torch.Tensor, *, gamm
         failed |= env.failed(td["true_state"])
         drift = torch.maximum(drift, td["true_state"][:, pos].abs())
         discount *= gamma
-    return {"J": J.reshape(shape), "failed": failed.reshape(shape), "drift": drift.reshape(shape)}
+        if return_states:
+            states.append(td["true_state"])
+            actions.append(u)
+    out = {"J": J.reshape(shape), "failed": failed.reshape(shape), "drift": drift.reshape(shape)}
+    if return_states:
+        out.update(
+            states=torch.stack(states, dim=-2).reshape(*shape, steps + 1, n),
+            actions=torch.stack(actions, dim=-2).reshape(*shape, steps, -1),
+        )
+    return out
 
 
 def evaluate_policy(

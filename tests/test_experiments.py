@@ -1,0 +1,43 @@
+"""The paper's experiment configs (conf/experiment): every row composes, validates and matches its sweep."""
+from __future__ import annotations
+
+import itertools
+from importlib.resources import files
+
+import pytest
+from hydra import compose, initialize_config_module
+from omegaconf import OmegaConf
+
+from torchrl_kdhp.training.config import validate
+
+EXPERIMENTS = sorted(p.name[:-5] for p in files("torchrl_kdhp.conf").joinpath("experiment").iterdir() if p.name.endswith(".yaml"))
+
+
+def _compose(overrides):
+    with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+        return compose(config_name="config", overrides=overrides)
+
+
+def test_every_table_has_a_config():
+    assert EXPERIMENTS == ["kernels", "table1", "table2", "table3", "table4", "table5"]
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_rows_compose_validate_and_match_the_hydra_sweep(name):
+    raw = OmegaConf.load(files("torchrl_kdhp.conf").joinpath(f"experiment/{name}.yaml"))
+    spec = raw.experiment
+    assert spec.name == name and spec.title
+    rows = []
+    for cell in spec.cells:
+        cfg = _compose([f"+experiment={name}", *cell.overrides])
+        validate(cfg)
+        assert set(cell.paper) <= set(spec.paper_columns)  # each paper number has a column
+        rows.append(cfg)
+    assert len({OmegaConf.to_yaml(c) for c in rows}) == len(rows)  # no two rows are the same experiment
+    params = OmegaConf.select(raw, "hydra.sweeper.params")
+    if params is None:
+        return
+    # `kdhp-train -m +experiment=<name>` sweeps exactly the rows of the table
+    grid = [[f"{k}={v.strip()}" for v in str(vals).split(",")] for k, vals in params.items()]
+    swept = {OmegaConf.to_yaml(_compose([f"+experiment={name}", *combo])) for combo in itertools.product(*grid)}
+    assert swept == {OmegaConf.to_yaml(c) for c in rows}

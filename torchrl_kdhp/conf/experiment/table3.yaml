@@ -1,0 +1,28 @@
+# @package _global_
+# Table III: MLP DHP and KDHP, single link, simulated data, 100 runs each.
+#   python scripts/reproduce_paper.py --tables table3        (writes docs/results/table3.md)
+#   kdhp-train -m +experiment=table3
+defaults:
+  - override /env: cartpole
+  - override /kernel: gaussian
+  - _self_
+
+runs: 100
+seed: 5000
+
+experiment:
+  name: table3
+  title: "Table III: DHP and KDHP in 100 runs (single link, simulated data)"
+  paper_columns: [trials_min, trials_max, trials_mean, success]
+  cells:
+    - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 10, trials_max: 44, trials_mean: 25.3, success: 67}}
+    - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
+    - {name: LQR, overrides: [algo=lqr], paper: {}}
+
+hydra:
+  sweeper:
+    params:
+      algo: dhp,kdhp,lqr
+  sweep:
+    dir: outputs/paper/table3
+    subdir: ${algo.name}

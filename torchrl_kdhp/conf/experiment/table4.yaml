@@ -1,0 +1,30 @@
+# @package _global_
+# Table IV: DHP and KDHP learning online on the emulated real plant (scheme 2), single link.
+# The paper ran 10 runs; we run 100 and report the first 10 (the paper's count) beside all 100.
+#   python scripts/reproduce_paper.py --tables table4        (writes docs/results/table4.md)
+#   kdhp-train -m +experiment=table4
+defaults:
+  - override /env: cartpole_real
+  - override /kernel: gaussian
+  - _self_
+
+runs: 100
+seed: 8000                  # runs 8000-8009 are README's scheme-2 runs
+
+experiment:
+  name: table4
+  title: "Table IV: DHP and KDHP learning online on the emulated real plant (single link, scheme 2)"
+  paper_columns: [trials_min, trials_max, trials_mean, success]
+  subsets: [10, 100]        # report the first 10 runs (the paper's count) and all 100
+  cells:
+    - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 46, trials_max: 82, trials_mean: 61.8, success: 40}}
+    - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 31, trials_max: 68, trials_mean: 44.3, success: 70}}
+    - {name: LQR, overrides: [algo=lqr], paper: {}}
+
+hydra:
+  sweeper:
+    params:
+      algo: dhp,kdhp,lqr
+  sweep:
+    dir: outputs/paper/table4
+    subdir: ${algo.name}
