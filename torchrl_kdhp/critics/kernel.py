@@ -67,7 +67,7 @@ class KernelCritic(nn.Module):
         td_mode (str): ``"bootstrap"`` (RLS regression of lambda(x_t) onto the target
             computed with the current weights, one d x d P shared by the n outputs) or
             ``"lstd"`` (exact recursive LSTD of the vector TD equation, unknown
-            vec(alpha) of size d n, features I_n kron k(x)^T, P of size (d n)^2).
+            vec(alpha^T) of size d n, features k(x)^T kron I_n, P of size (d n)^2).
             Defaults to ``"bootstrap"``.
         ridge (float): added to the gram diagonal for the inverse used by the ALD
             test, >= 0. Defaults to 1e-8.
@@ -283,8 +283,8 @@ class KernelCritic(nn.Module):
         else:
             divisor = torch.ones(self.batch_shape, dtype=self.P.dtype, device=self.P.device)
             self.P.div_(divisor.masked_fill_(mask, self.forgetting).view(*self.batch_shape, 1, 1))
-        reps = self.P.shape[-1] // self.capacity  # 1 ("bootstrap") or n ("lstd", theta index j d + i)
-        empty = (self._fill == 0).repeat(*(1,) * len(self.batch_shape), reps)
+        reps = self.P.shape[-1] // self.capacity  # 1 ("bootstrap") or n ("lstd", theta index i n + j)
+        empty = (self._fill == 0).repeat_interleave(reps, dim=-1)
         self.P.diagonal(dim1=-2, dim2=-1).masked_fill_(empty, self.p0)
 
     def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None) -> None:
@@ -309,36 +309,40 @@ class KernelCritic(nn.Module):
     ) -> None:
         """Exact recursive LSTD of the vector TD equation, rank-n Woodbury update of P = A^-1.
 
-        theta = vec(alpha) (column-major, index j d + i for output j, slot i), features
-        Phi(x) = I_n kron k(x)^T (n x dn), V^T = Phi(x) - gamma D^T Phi(x').
+        theta = vec(alpha^T) (slot-major, index i n + j for slot i, output j), features
+        Phi(x) = k(x)^T kron I_n (n x dn), V^T = Phi(x) - gamma D^T Phi(x'). Runs on the leading
+        ``w = phi.shape[-1]`` slots, the block ``P[:w n, :w n]``: an unfilled slot's features are 0,
+        so its rows and columns of P stay p0 I with no coupling and the update leaves them alone.
         """
-        d, n = self.capacity, self.out_dim
-        N = d * n
-        B = self.batch_shape
-        # V^T[l, (j, i)] = delta_lj k_i(x) - gamma D[j, l] k_i(x')
-        Vt = self._eye_n.unsqueeze(-1) * phi.unsqueeze(-2).unsqueeze(-2)
+        n, w = self.out_dim, phi.shape[-1]
+        N, B = w * n, self.batch_shape
+        block = self.P[..., :N, :N]
+        P = block.contiguous()  # one copy in and one out: the matmuls below then run on dense blocks
+        # Phi^T[(i, j), l] = k_i(x) delta_jl; V^T[l, (i, j)] = k_i(x) delta_lj - gamma k_i(x') D[j, l]
+        PhiT = (phi.unsqueeze(-1).unsqueeze(-1) * self._eye_n).reshape(*B, N, n)
+        Vt = phi.unsqueeze(-2).unsqueeze(-1) * self._eye_n.unsqueeze(-2)  # (*B, n, w, n)
         if phi_next is not None:
-            Dt = self._eye_n.expand(*B, n, n) if D is None else D.mT
-            Vt = Vt - gamma * Dt.unsqueeze(-1) * phi_next.unsqueeze(-2).unsqueeze(-2)
+            Dt = self._eye_n if D is None else D.mT.unsqueeze(-2)
+            Vt = Vt - gamma * phi_next.unsqueeze(-2).unsqueeze(-1) * Dt
         Vt = Vt.reshape(*B, n, N)
-        PU = (self.P.view(*B, N * n, d) @ phi.unsqueeze(-1)).view(*B, N, n)  # P Phi(x)^T
+        PU = P @ PhiT  # (*B, N, n)
         S = self.forgetting * self._eye_n + Vt @ PU  # eq. (15) denominator, n x n
         Gt = torch.linalg.solve(S.mT, PU.mT)  # gain G^T = (P U S^-1)^T, (n, N)
         if mask is not None:
             Gt = torch.where(mask.view(*B, 1, 1), Gt, 0.0)
             Vt = torch.where(mask.view(*B, 1, 1), Vt, 0.0)
             err = torch.where(mask.unsqueeze(-1), err, 0.0)
-        upd = (err.unsqueeze(-2) @ Gt).view(*B, n, d)  # eq. (16): theta += G err
-        self.alpha.add_(upd.mT)
-        VtP = Vt @ self.P
-        self.P.view(-1, N, N).baddbmm_(Gt.mT.reshape(-1, N, n), VtP.reshape(-1, n, N), alpha=-1.0)  # eq. (17)
+        self.alpha[..., :w, :].add_((err.unsqueeze(-2) @ Gt).view(*B, w, n))  # eq. (16): theta += G err
+        VtP = Vt @ P
+        P.view(-1, N, N).baddbmm_(Gt.mT.reshape(-1, N, n), VtP.reshape(-1, n, N), alpha=-1.0)  # eq. (17)
+        block.copy_(P)
 
     @torch.no_grad()
     def rls_update(self, x: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """One RLS step of lambda(x) towards ``target`` on the current dictionary.
 
-        In "lstd" mode the same step runs on the (d n)^2 P (block diagonal I_n kron P
-        while only this method is used), so both modes give the same weights.
+        In "lstd" mode the same step runs on the (d n)^2 P (P kron I_n while only this
+        method is used), so both modes give the same weights.
 
         Args:
             x (torch.Tensor): ``(*batch_shape, in_dim)``.
@@ -351,7 +355,7 @@ class KernelCritic(nn.Module):
         self._check("x", x, self.in_dim)
         self._check("target", target, self.out_dim)
         self._check_mask(mask)
-        w = self._width() if self.td_mode == "bootstrap" else self.capacity
+        w = self._width()
         phi = self.features(x, w)
         err = target - (phi.unsqueeze(-2) @ self.alpha[..., :w, :]).squeeze(-2)
         if self.td_mode == "bootstrap":
@@ -393,7 +397,7 @@ class KernelCritic(nn.Module):
         if D is not None:
             self._check("D", D, self.out_dim, self.out_dim)
         self._check_mask(mask)
-        w = self._width() if self.td_mode == "bootstrap" else self.capacity  # lstd's P mixes all slots
+        w = self._width()
         both = self.kernel(torch.stack((x, x_next), -2), self.points[..., :w, :]) * self._fill[..., :w].unsqueeze(-2)
         phi, phi_next = both.unbind(-2)
         alpha = self.alpha[..., :w, :]
