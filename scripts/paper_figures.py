@@ -2,7 +2,9 @@
 
 - learning process (Figs. 3, 4 and 6, 7): the pole angle over every trial of one run, DHP above KDHP. The
   run is the successful one whose trial count is the median; it is learned again alone from its seed
-  (a run does not depend on the others in its batch) and the figure says whether it took the same trials.
+  and the figure says whether it took the same trials as in its batch (on the nominal plant it does; on
+  the rig the encoders' quantization can turn the last-bit differences of batched arithmetic into other
+  counts, and the relearned run then takes its own course).
 - frozen responses (Figs. 5, 9, 10): DHP's, KDHP's (the same runs' final policies, from the checkpoints)
   and LQR's response from the first test state: on the rig (Fig. 5: learned in simulation, deployed),
   the double link in simulation (Fig. 9) and on its rig (Fig. 10).
@@ -100,10 +102,10 @@ def learning_process(table: str, path: Path, show_s: float = 20.0) -> None:
             ax.axvline(start * env.plant.dt, color="k", lw=0.3, alpha=0.3)
         ax.axvline(sum(lengths[:-1]) * env.plant.dt, color="k", lw=1.0)
         ax.text(sum(lengths[:-1]) * env.plant.dt, ax.get_ylim()[1] * 0.8, f" trial {len(lengths)}: balanced", fontsize=8)
+        batch = "the same trials as" if same else f"{record['trials']} trials"
         ax.set(ylabel="pole angle (deg)", title=(
-            f"{name} on {cfg.env.name}: run {record['run']} (seed {record['seed']}), {len(lengths)} trials"
-            + ("" if same else " (relearned alone: trials differ from the batched run's)")
-            + f"; the last trial shown for its first {show_s:.0f} s"
+            f"{name} on {cfg.env.name}: seed {record['seed']} learned alone, {len(lengths)} trials "
+            f"({batch} in the {len(records)}-run batch); the last trial's first {show_s:.0f} s"
         ))  # fmt: skip
     axes[-1, 0].set_xlabel("time over the run's trials (s); thin lines: a trial starts after a failure")
     fig.tight_layout()
@@ -151,7 +153,7 @@ def responses(table: str, on: str | None, path: Path, seconds: float = 10.0) -> 
             ax.plot(t, traj[:, i] * scale, color=COLORS[name], lw=1.0, label=f"{label}, J = {float(out['J'].flatten()[0]):.4g}")
             ax.set_ylabel(ylabel)
     axes[0].legend(fontsize=8)
-    axes[0].set_title(f"Frozen policies from the first test state on {env_name(env, on, cfg)}")
+    axes[0].set_title(f"Policies learned on {cfg.env.name}, frozen, from the first test state on {env_name(env, on, cfg)}")
     axes[-1].set_xlabel("time (s)")
     for ax in axes:
         ax.grid(alpha=0.3)

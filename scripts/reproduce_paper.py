@@ -80,6 +80,7 @@ def j_opt(cfg: DictConfig, out: Path) -> dict:
         "J_opt_per_state": opt.J.tolist(),
         "J_warm_start": float(opt.J_init.mean()),
         "plant": type(plant).__name__,
+        "rig": hasattr(env, "true_plant"),
         "iterations": opt.iterations,
         "wall_s": time.perf_counter() - start,
     }
@@ -119,10 +120,13 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
     head = ["row", "runs"] + [f"paper: {names[c]}" for c in cols]
     head += ["ours: success", "avg trials (min-max)", "J", "J / J_opt", "J / J_lqr", "diverged", "dictionary", "wall (s)"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
-    measured, lqr_ratio, seeds = {}, None, (base.seed, base.seed + base.runs - 1)
+    measured, lqr_ratio, seeds, commits = {}, None, (base.seed, base.seed + base.runs - 1), set()
     for cell in spec.cells:
         cfg = cell_config(table, list(cell.overrides), runs)
-        records = sorted(ResultsFile(run_dir(out, cfg) / "results.jsonl").read(), key=lambda r: r["run"])
+        directory = run_dir(out, cfg)
+        records = sorted(ResultsFile(directory / "results.jsonl").read(), key=lambda r: r["run"])
+        if (directory / "commit").exists():
+            commits.add((directory / "commit").read_text().strip())
         for n in subsets:
             subset = [r for r in records if r["run"] < n]
             paper = [_f(cell.paper.get(c), "g") + ("%" if c == "success" and c in cell.paper else "") for c in cols]
@@ -148,6 +152,9 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
         "ratios and ranks across rows, not its values with ours.",
         "Wall time: the longest run's time in the batched experiment on a 2-core CPU shared with other work.",
     ]
+    if ref.get("rig"):
+        notes.append("On the rig, J is measured on the true state with the rig's noise, lag and impulses; J_opt is "
+                     "the optimum of its true plant (mismatch and friction) without them, a lower bound.")
     if table in ("table1", "table2"):
         notes.append("Our kernel sees states divided by env.kernel_scale (README), so its parameters are in those units.")
     for key, goal in TARGETS.get(table, {}).items():
@@ -161,7 +168,8 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
         f"# {spec.title}\n\n"
         f"Command: `python scripts/reproduce_paper.py --tables {table}"
         + ("" if runs is None else f" --runs {runs}")
-        + f"` (config `torchrl_kdhp/conf/experiment/{table}.yaml`), commit {_commit()}.\n\n"
+        + f"` (config `torchrl_kdhp/conf/experiment/{table}.yaml`); runs made on commit "
+        + (", ".join(sorted(commits)) or "unknown") + f", table written on {_commit()}.\n\n"
         + "\n".join(lines) + "\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
     )  # fmt: skip
     path = docs / f"{table}.md"
@@ -192,6 +200,8 @@ def main() -> None:
             directory = run_dir(args.out, cfg)
             directory.mkdir(parents=True, exist_ok=True)
             (directory / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+            if not (directory / "commit").exists():  # the code the runs start on (a resume keeps the first)
+                (directory / "commit").write_text(_commit() + "\n")
             print(f"== {table}: {cfg.algo.name} on {cfg.env.name} -> {directory}", flush=True)
             run_experiment(cfg, directory)
     for table in tables:
