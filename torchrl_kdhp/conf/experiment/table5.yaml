@@ -16,13 +16,17 @@ experiment:
   paper_columns: [trials_min, trials_max, trials_mean, success]
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 56, trials_max: 143, trials_mean: 95.2, success: 31}}
-    - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
+    # the double link's KDHP settings: a wider kernel (sigma 3.6 in kernel_scale units: the dictionary stays
+    # near 90 elements instead of filling its 300), a looser RLS prior and a sparser dictionary; chosen on
+    # seeds 11000-11019 (9 of 20 succeeded, against 1 of 10 with the single link's settings)
+    - {name: KDHP, overrides: [algo=kdhp, kernel.sigma=3.6, algo.critic.p0=100.0, algo.critic.ald_threshold=0.05],
+       paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
     - {name: LQR, overrides: [algo=lqr], paper: {}}
 
 hydra:
   sweeper:
     params:
-      algo: dhp,kdhp,lqr
+      algo: dhp,lqr          # the KDHP row has overrides of its own: kdhp-train +experiment=table5 algo=kdhp kernel.sigma=3.6 ...
   sweep:
     dir: outputs/paper/table5
     subdir: ${algo.name}
