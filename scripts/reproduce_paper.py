@@ -105,7 +105,8 @@ def _ours(s: dict, ref: dict) -> list[str]:
     trials = "-" if s["trials_min"] is None else f"{s['trials_mean']:.1f} ({s['trials_min']}-{s['trials_max']})"
     return [
         f"{100 * ok:.0f}%", trials, _f(s["J_mean"], ".4g"), _f(s["J_mean"] / ref["J_opt"], ".3f"),
-        _f(s["J_over_J_lqr"], ".3f"), str(s["diverged"]), _f(s["dict_size_mean"], ".0f"), _f(s["wall_s_max"], ".0f"),
+        _f(s["J_over_J_lqr"], ".3f"), _f(s["balanced_mean"], ".3f"), str(s["diverged"]), _f(s["dict_size_mean"], ".0f"),
+        _f(s["wall_s_max"], ".0f"),
     ]  # fmt: skip
 
 
@@ -118,7 +119,7 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
     names = {"trials_min": "min trials", "trials_max": "max trials", "trials_mean": "avg trials",
              "success": "success", "J": "J"}  # fmt: skip
     head = ["row", "runs"] + [f"paper: {names[c]}" for c in cols]
-    head += ["ours: success", "avg trials (min-max)", "J", "J / J_opt", "J / J_lqr", "diverged", "dictionary", "wall (s)"]
+    head += ["ours: success", "avg trials (min-max)", "J", "J / J_opt", "J / J_lqr", "balanced", "diverged", "dictionary", "wall (s)"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     measured, lqr_ratio, seeds, commits = {}, None, (base.seed, base.seed + base.runs - 1), set()
     for cell in spec.cells:
@@ -131,7 +132,7 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
             subset = [r for r in records if r["run"] < n]
             paper = [_f(cell.paper.get(c), "g") + ("%" if c == "success" and c in cell.paper else "") for c in cols]
             if not subset:
-                lines.append("| " + " | ".join([cell.name, f"0 of {n}", *paper] + ["not run"] + [""] * 7) + " |")
+                lines.append("| " + " | ".join([cell.name, f"0 of {n}", *paper] + ["not run"] + [""] * 8) + " |")
                 continue
             s = summarize(subset)
             if cfg.algo.name == "lqr":
@@ -144,7 +145,8 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
         f"{base.max_trials} trials at most per run, a success is one trial of {base.env.max_steps} steps balanced.",
         f"J: the frozen final policy's discounted cost (gamma = {base.gamma}) from {base.eval.states} test states "
         f"(seed {base.eval.seed}), mean over successful runs whose frozen policy stays finite (\"diverged\" counts "
-        f"the others). J_opt = {ref['J_opt']:.5g}: the minimum over control sequences within the action bound from "
+        f"the others); \"balanced\": the fraction of test states the frozen policy keeps within the limits for "
+        f"{base.eval.balance_steps} steps, mean over the same runs. J_opt = {ref['J_opt']:.5g}: the minimum over control sequences within the action bound from "
         f"the same states, by trajectory optimization through the {ref['plant']} model "
         f"(`torchrl_kdhp.control.optimal_cost`, {ref['iterations']} L-BFGS iterations, warm-started at LQR's "
         f"{ref['J_warm_start']:.5g})" + (f"; LQR's J / J_opt = {lqr_ratio:.3f}." if lqr_ratio else "."),
@@ -154,7 +156,9 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
     ]
     if ref.get("rig"):
         notes.append("On the rig, J is measured on the true state with the rig's noise, lag and impulses; J_opt is "
-                     "the optimum of its true plant (mismatch and friction) without them, a lower bound.")
+                     "the optimum of its true plant (mismatch and friction) without them. Its Coulomb friction "
+                     "(a sign function) stalls the line search early, so this J_opt estimates that optimum from "
+                     "above (it is below LQR's cost on the same noise-free plant, where it started).")
     if table in ("table1", "table2"):
         notes.append("Our kernel sees states divided by env.kernel_scale (README), so its parameters are in those units.")
     for key, goal in TARGETS.get(table, {}).items():

@@ -19,7 +19,8 @@ class OptimalControl:
         J (Tensor): ``(S,)`` the discounted cost ``sum_{t<T} gamma^t c(x_t, u_t)`` of ``actions``.
         actions (Tensor): ``(S, T, m)`` the optimized control sequence, within the action bound.
         states (Tensor): ``(S, T + 1, n)`` the trajectory it produces from ``x0``.
-        J_init (Tensor): ``(S,)`` the cost of the initial guess (the warm-start policy's open-loop sequence).
+        J_init (Tensor): ``(S,)`` the cost of the warm start: the feedback policy in closed loop, its
+            saturated actions pulled in to 0.995 of the bound.
         iterations (int): L-BFGS iterations used.
     """
 
