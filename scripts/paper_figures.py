@@ -103,10 +103,11 @@ def learning_process(table: str, path: Path, show_s: float = 20.0) -> None:
         ax.axvline(sum(lengths[:-1]) * env.plant.dt, color="k", lw=1.0)
         ax.text(sum(lengths[:-1]) * env.plant.dt, ax.get_ylim()[1] * 0.8, f" trial {len(lengths)}: balanced", fontsize=8)
         batch = "the same trials as" if same else f"{record['trials']} trials"
-        ax.set(ylabel="pole angle (deg)", title=(
+        ax.set_ylabel("pole angle (deg)")
+        ax.set_title(
             f"{name} on {cfg.env.name}: seed {record['seed']} learned alone, {len(lengths)} trials "
-            f"({batch} in the {len(records)}-run batch); the last trial's first {show_s:.0f} s"
-        ))  # fmt: skip
+            f"({batch} in the {len(records)}-run batch); the last trial's first {show_s:.0f} s", fontsize=9,
+        )
     axes[-1, 0].set_xlabel("time over the run's trials (s); thin lines: a trial starts after a failure")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -153,7 +154,7 @@ def responses(table: str, on: str | None, path: Path, seconds: float = 10.0) -> 
             ax.plot(t, traj[:, i] * scale, color=COLORS[name], lw=1.0, label=f"{label}, J = {float(out['J'].flatten()[0]):.4g}")
             ax.set_ylabel(ylabel)
     axes[0].legend(fontsize=8)
-    axes[0].set_title(f"Policies learned on {cfg.env.name}, frozen, from the first test state on {env_name(env, on, cfg)}")
+    axes[0].set_title(f"Learned on {cfg.env.name}, frozen, from the first test state\non {env_name(env, on, cfg)}", fontsize=10)
     axes[-1].set_xlabel("time (s)")
     for ax in axes:
         ax.grid(alpha=0.3)

@@ -154,6 +154,7 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
         "ratios and ranks across rows, not its values with ours.",
         "Wall time: the longest run's time in the batched experiment on a 2-core CPU shared with other work.",
     ]
+    notes += list(spec.get("notes", []))
     if ref.get("rig"):
         notes.append("On the rig, J is measured on the true state with the rig's noise, lag and impulses; J_opt is "
                      "the optimum of its true plant (mismatch and friction) without them. Its Coulomb friction "

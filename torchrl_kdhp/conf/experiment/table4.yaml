@@ -16,6 +16,10 @@ experiment:
   title: "Table IV: DHP and KDHP learning online on the emulated real plant (single link, scheme 2)"
   paper_columns: [trials_min, trials_max, trials_mean, success]
   subsets: [10, 100]        # report the first 10 runs (the paper's count) and all 100
+  notes:
+    - "Scheme 2: every run learns online on the emulated rig (`env=cartpole_real`, docs/real_plant.md) and its
+      frozen policy is tested on the rig. The rig's runs depend on their batch through the encoders'
+      quantization (README), so the first 10 of these runs are not a 10-run experiment's."
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 46, trials_max: 82, trials_mean: 61.8, success: 40}}
     - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 31, trials_max: 68, trials_mean: 44.3, success: 70}}
