@@ -14,6 +14,9 @@ experiment:
   name: kernels
   title: "Kernel choice: linear and polynomial kernels against the Gaussian (single link, simulated data)"
   paper_columns: []         # the paper reports no numbers, only that they fail
+  notes:
+    - "The paper reports only that the linear and polynomial kernels fail here. A linear kernel's span holds
+      the costate of the linearized problem (lambda = 2 P x), which may be why a third of its runs learn."
   cells:
     - {name: linear, overrides: [kernel=linear], paper: {}}
     - {name: "polynomial, degree 2", overrides: [kernel=polynomial], paper: {}}
