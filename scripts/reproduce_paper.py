@@ -157,9 +157,10 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
     notes += list(spec.get("notes", []))
     if ref.get("rig"):
         notes.append("On the rig, J is measured on the true state with the rig's noise, lag and impulses; J_opt is "
-                     "the optimum of its true plant (mismatch and friction) without them. Its Coulomb friction "
-                     "(a sign function) stalls the line search early, so this J_opt estimates that optimum from "
-                     "above (it is below LQR's cost on the same noise-free plant, where it started).")
+                     "the optimum of its true plant (mismatch and friction) without them. Coulomb friction (a sign "
+                     f"function) makes that cost non-smooth and L-BFGS stopped after {ref['iterations']} iterations, "
+                     "so this J_opt estimates the optimum from above (it is below LQR's cost on the same noise-free "
+                     "plant, where it started).")
     if table in ("table1", "table2"):
         notes.append("Our kernel sees states divided by env.kernel_scale (README), so its parameters are in those units.")
     for key, goal in TARGETS.get(table, {}).items():
