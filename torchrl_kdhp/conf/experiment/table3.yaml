@@ -17,12 +17,13 @@ experiment:
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 10, trials_max: 44, trials_mean: 25.3, success: 67}}
     - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
+    - {name: "KDHP, LSTD critic", overrides: [algo=kdhp, algo.critic.td_mode=lstd, algo.critic.capacity=100], paper: {}}
     - {name: LQR, overrides: [algo=lqr], paper: {}}
 
 hydra:
   sweeper:
     params:
-      algo: dhp,kdhp,lqr
+      algo: dhp,kdhp,lqr    # the LSTD row: kdhp-train +experiment=table3 algo.critic.td_mode=lstd algo.critic.capacity=100
   sweep:
     dir: outputs/paper/table3
     subdir: ${algo.name}
