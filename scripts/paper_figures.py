@@ -39,9 +39,11 @@ COLORS = {"DHP": "tab:orange", "KDHP": "tab:blue", "LQR": "tab:gray"}
 
 
 def _cells(table: str) -> dict:
-    """Row name -> (config, records sorted by run) for the learned rows of ``table``."""
+    """Row name -> (config, records sorted by run) for the rows the figures show (DHP, KDHP, LQR)."""
     rows = {}
     for cell in rp.experiment_spec(table).cells:
+        if cell.name not in COLORS:  # e.g. Table III's LSTD variant: the figures compare the paper's rows
+            continue
         cfg = rp.cell_config(table, list(cell.overrides), None)
         records = sorted(ResultsFile(rp.run_dir(OUT, cfg) / "results.jsonl").read(), key=lambda r: r["run"])
         rows[cell.name] = (cfg, [r for r in records if r["run"] < cfg.runs])
