@@ -14,6 +14,10 @@ experiment:
   name: table3
   title: "Table III: DHP and KDHP in 100 runs (single link, simulated data)"
   paper_columns: [trials_min, trials_max, trials_mean, success]
+  notes:
+    - "\"KDHP, LSTD critic\": our default with the exact vector LSTD critic (`algo.critic.td_mode=lstd
+      algo.critic.capacity=100`) instead of the bootstrap RLS-TD one; fewer trials, lower success, far worse
+      frozen policies, so it is not the default."
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 10, trials_max: 44, trials_mean: 25.3, success: 67}}
     - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
