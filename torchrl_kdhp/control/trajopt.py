@@ -43,15 +43,17 @@ def discounted_cost(plant: PlantModel, x0: torch.Tensor, actions: torch.Tensor, 
 
 
 def _closed_loop(plant, x0, v, feedback, bound, gamma):
-    """Roll out ``u_t = bound * tanh(atanh(pi(x_t) / bound) + v_t)``: ``(J (S,), actions (S, T, m))``."""
-    x, J, actions = x0, x0.new_zeros(x0.shape[:-1]), []
+    """Roll out ``u_t = bound * tanh(atanh(pi(x_t) / bound) + v_t)``: ``J (S,)``, ``actions (S, T, m)``,
+    ``states (S, T + 1, n)``; the same arithmetic as :func:`discounted_cost` of those actions."""
+    x, J, actions, states = x0, x0.new_zeros(x0.shape[:-1]), [], [x0]
     for t in range(v.shape[-2]):
         base = torch.atanh((feedback(x) / bound).clamp(-0.995, 0.995))  # off tanh's flat tails
         u = bound * torch.tanh(base + v[..., t, :])
         J = J + gamma**t * plant.cost(x, u)
         x = plant(x, u)
         actions.append(u)
-    return J, torch.stack(actions, dim=-2)
+        states.append(x)
+    return J, torch.stack(actions, dim=-2), torch.stack(states, dim=-2)
 
 
 def optimal_cost(
@@ -114,7 +116,7 @@ def optimal_cost(
     x0 = x0.detach()
     v = x0.new_zeros(x0.shape[0], T, plant.action_dim, requires_grad=True)
     with torch.no_grad():
-        J_init, _ = _closed_loop(plant, x0, v, feedback, bound, gamma)
+        J_init = _closed_loop(plant, x0, v, feedback, bound, gamma)[0]
     scale = J_init.clamp_min(torch.finfo(J_init.dtype).tiny)
     opt = torch.optim.LBFGS(
         [v], lr=1.0, max_iter=max_iter, history_size=50, line_search_fn="strong_wolfe",
@@ -123,14 +125,15 @@ def optimal_cost(
 
     def closure() -> torch.Tensor:
         opt.zero_grad()
-        J, _ = _closed_loop(plant, x0, v, feedback, bound, gamma)
+        J = _closed_loop(plant, x0, v, feedback, bound, gamma)[0]
         loss = (J / scale).sum()
         loss.backward()
         return loss
 
     opt.step(closure)
     with torch.no_grad():
-        v_best = torch.where((_closed_loop(plant, x0, v, feedback, bound, gamma)[0] > J_init)[:, None, None], 0.0, v)
-        _, actions = _closed_loop(plant, x0, v_best, feedback, bound, gamma)
-        J, states = discounted_cost(plant, x0, actions, gamma)
+        J, actions, states = _closed_loop(plant, x0, v, feedback, bound, gamma)
+        worse = J > J_init  # never report more than the warm start
+        if bool(worse.any()):
+            J, actions, states = _closed_loop(plant, x0, torch.where(worse[:, None, None], 0.0, v), feedback, bound, gamma)
     return OptimalControl(J=J, actions=actions, states=states, J_init=J_init, iterations=int(opt.state[v].get("n_iter", 0)))
