@@ -38,14 +38,14 @@ DEG = 180.0 / math.pi
 COLORS = {"DHP": "tab:orange", "KDHP": "tab:blue", "LQR": "tab:gray"}
 
 
-def _cells(table: str) -> dict:
+def _cells(table: str, out: Path) -> dict:
     """Row name -> (config, records sorted by run) for the rows the figures show (DHP, KDHP, LQR)."""
     rows = {}
     for cell in rp.experiment_spec(table).cells:
         if cell.name not in COLORS:  # e.g. Table III's LSTD variant: the figures compare the paper's rows
             continue
         cfg = rp.cell_config(table, list(cell.overrides), None)
-        records = sorted(ResultsFile(rp.run_dir(OUT, cfg) / "results.jsonl").read(), key=lambda r: r["run"])
+        records = sorted(ResultsFile(rp.run_dir(out, cfg) / "results.jsonl").read(), key=lambda r: r["run"])
         rows[cell.name] = (cfg, [r for r in records if r["run"] < cfg.runs])
     return rows
 
@@ -56,9 +56,9 @@ def median_run(records: list[dict]) -> dict | None:
     return ok[(len(ok) - 1) // 2] if ok else None
 
 
-def learning_curves(table: str, path: Path) -> None:
+def learning_curves(table: str, out: Path, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
-    for name, (cfg, records) in _cells(table).items():
+    for name, (cfg, records) in _cells(table, out).items():
         if cfg.algo.name == "lqr" or not records:
             continue
         longest = max(len(r["trial_lengths"]) for r in records)
@@ -77,8 +77,8 @@ def learning_curves(table: str, path: Path) -> None:
     plt.close(fig)
 
 
-def learning_process(table: str, path: Path, show_s: float = 20.0) -> None:
-    rows = {n: v for n, v in _cells(table).items() if v[0].algo.name != "lqr"}
+def learning_process(table: str, out: Path, path: Path, show_s: float = 20.0) -> None:
+    rows = {n: v for n, v in _cells(table, out).items() if v[0].algo.name != "lqr"}
     fig, axes = plt.subplots(len(rows), 1, figsize=(10, 2.8 * len(rows)), squeeze=False)
     for ax, (name, (cfg, records)) in zip(axes[:, 0], rows.items()):
         record = median_run(records)
@@ -116,9 +116,9 @@ def learning_process(table: str, path: Path, show_s: float = 20.0) -> None:
     plt.close(fig)
 
 
-def frozen_actor(cfg, record: dict):
+def frozen_actor(cfg, record: dict, out: Path):
     """The final actor of ``record``'s run, from its experiment's checkpoint."""
-    directory = rp.run_dir(OUT, cfg) / "checkpoints"
+    directory = rp.run_dir(out, cfg) / "checkpoints"
     for ckpt in sorted(directory.iterdir()):
         values = Checkpoint(runs=None, seeds=None).load(ckpt, components=["runs", "seeds"]).values
         if record["run"] in values["runs"]:
@@ -129,8 +129,8 @@ def frozen_actor(cfg, record: dict):
     raise FileNotFoundError(f"no checkpoint in {directory} holds run {record['run']}")
 
 
-def responses(table: str, on: str | None, path: Path, seconds: float = 10.0) -> None:
-    rows = _cells(table)
+def responses(table: str, on: str | None, out: Path, path: Path, seconds: float = 10.0) -> None:
+    rows = _cells(table, out)
     cfg = next(iter(rows.values()))[0]
     env = build_env(cfg, [cfg.eval.seed], name=on)
     x0 = test_states(env, 1, seed=cfg.eval.seed)
@@ -148,12 +148,12 @@ def responses(table: str, on: str | None, path: Path, seconds: float = 10.0) -> 
             record = median_run(records)
             if record is None:
                 continue
-            policy, shape = frozen_actor(cfg_row, record), (1, 1)
+            policy, shape = frozen_actor(cfg_row, record, out), (1, 1)
             label = f"{name} (run {record['run']}, frozen)"
-        out = rollout_cost(env, policy, x0.reshape(*shape, -1), gamma=cfg.gamma, steps=steps, seed=cfg.eval.seed, return_states=True)
-        traj = out["states"].reshape(steps + 1, -1).numpy()
+        roll = rollout_cost(env, policy, x0.reshape(*shape, -1), gamma=cfg.gamma, steps=steps, seed=cfg.eval.seed, return_states=True)
+        traj = roll["states"].reshape(steps + 1, -1).numpy()
         for ax, (i, ylabel, scale) in zip(axes, panels):
-            ax.plot(t, traj[:, i] * scale, color=COLORS[name], lw=1.0, label=f"{label}, J = {float(out['J'].flatten()[0]):.4g}")
+            ax.plot(t, traj[:, i] * scale, color=COLORS[name], lw=1.0, label=f"{label}, J = {float(roll['J'].flatten()[0]):.4g}")
             ax.set_ylabel(ylabel)
     axes[0].legend(fontsize=8)
     axes[0].set_title(f"Learned on {cfg.env.name}, frozen, from the first test state\non {env_name(env, on, cfg)}", fontsize=10)
@@ -170,26 +170,23 @@ def env_name(env, on: str | None, cfg) -> str:
 
 
 FIGURES = {
-    "learning_curves_table3": lambda p: learning_curves("table3", p),
-    "learning_curves_table4": lambda p: learning_curves("table4", p),
-    "learning_curves_table5": lambda p: learning_curves("table5", p),
-    "fig3_4_learning_process_single_link": lambda p: learning_process("table3", p),
-    "fig6_7_learning_process_real_plant": lambda p: learning_process("table4", p),
-    "fig5_responses_single_link_rig": lambda p: responses("table3", "cartpole_real", p),
-    "fig9_responses_double_link_simulation": lambda p: responses("table5", None, p),
-    "fig10_responses_double_link_rig": lambda p: responses("table5", "double_cartpole_real", p),
+    "learning_curves_table3": lambda o, p: learning_curves("table3", o, p),
+    "learning_curves_table4": lambda o, p: learning_curves("table4", o, p),
+    "learning_curves_table5": lambda o, p: learning_curves("table5", o, p),
+    "fig3_4_learning_process_single_link": lambda o, p: learning_process("table3", o, p),
+    "fig6_7_learning_process_real_plant": lambda o, p: learning_process("table4", o, p),
+    "fig5_responses_single_link_rig": lambda o, p: responses("table3", "cartpole_real", o, p),
+    "fig9_responses_double_link_simulation": lambda o, p: responses("table5", None, o, p),
+    "fig10_responses_double_link_rig": lambda o, p: responses("table5", "double_cartpole_real", o, p),
 }
-OUT = Path("outputs/paper")
 
 
 def main() -> None:
-    global OUT
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--out", type=Path, default=Path("outputs/paper"))
     parser.add_argument("--figures", type=Path, default=Path("docs/results/figures"))
     parser.add_argument("--only", type=str, default=None, help=f"comma-separated, among {list(FIGURES)}")
     args = parser.parse_args()
-    OUT = args.out
     names = list(FIGURES) if args.only is None else args.only.split(",")
     unknown = sorted(set(names) - set(FIGURES))
     if unknown:
@@ -198,7 +195,7 @@ def main() -> None:
     args.figures.mkdir(parents=True, exist_ok=True)
     for name in names:
         path = args.figures / f"{name}.png"
-        FIGURES[name](path)
+        FIGURES[name](args.out, path)
         print(f"wrote {path}", flush=True)
 
 
