@@ -267,3 +267,26 @@ def test_bad_input_shape():
         actor(torch.zeros(R, N + 1, dtype=F64))
     with pytest.raises(ValueError, match=r"\(\*S, 4, 3\)"):
         actor.input_jacobian(torch.zeros(2, N, dtype=F64))
+
+
+@pytest.mark.parametrize("bound_mode", ["straight_through", "clamp", "tanh"])
+def test_act_gives_forward_values_without_the_autograd_function(bound_mode):
+    # act() is forward's value in plain tensor ops (what compiled acting and the fused step use)
+    actor = MLPActor(in_dim=N, out_dim=2, action_bound=0.1, odd=True, bound_mode=bound_mode, generator=_gen())
+    x = _x(8, N, scale=5.0)
+    assert bool((actor.unbounded(x).abs() > 0.1).any())  # some saturated
+    with torch.no_grad():
+        assert torch.equal(actor.act(x), actor(x))
+    # the surrogate is what the actor differentiates: its Jacobian is input_jacobian's
+    jac = torch.func.vmap(torch.func.jacrev(lambda s: actor(s, surrogate=True)))(x)
+    torch.testing.assert_close(actor.input_jacobian(x), jac, rtol=1e-12, atol=1e-12)
+
+
+def test_compiled_policy_acts_like_the_eager_one():
+    actor = MLPActor(in_dim=N, batch_shape=(3,), odd=True, generator=_gen())
+    td = TensorDict(observation=_x(3, N, scale=2.0), batch_size=[3])
+    eager, compiled = make_actor_policy(actor), make_actor_policy(actor, compile=True)
+    with torch.no_grad():
+        assert torch.equal(compiled(td.clone())["action"], eager(td.clone())["action"])
+    out = compiled(td.clone())["action"]  # grad on: the eager, differentiable actor
+    assert out.requires_grad

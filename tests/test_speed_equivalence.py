@@ -8,6 +8,7 @@ lengths and the env state. The optimized code must reproduce them within 1e-10.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -17,18 +18,20 @@ from hydra import compose, initialize_config_module
 
 from torchrl_kdhp import make_plant
 from torchrl_kdhp.training.agents import build_agent, build_env
-from torchrl_kdhp.training.protocol import run_protocol
+from torchrl_kdhp.training.protocol import OnlineLearner, run_protocol
 
 REFERENCE = json.loads((Path(__file__).parent / "data" / "speed_reference.json").read_text())
 F64 = torch.float64
 
 
-def fingerprint(algo: str) -> dict:
+def fingerprint(algo: str, *overrides: str, fused: bool = False) -> dict:
     with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
-        cfg = compose(config_name="config", overrides=[f"algo={algo}", "progress=false"])
+        cfg = compose(config_name="config", overrides=[f"algo={algo}", "progress=false", *overrides])
     seeds = [0, 1, 2]
     env = build_env(cfg, seeds)
     agent = build_agent(cfg, env, seeds)
+    if fused:  # the one-function step of compile=true, run eagerly
+        agent.learner = OnlineLearner(agent.learner.loss, agent.learner.optimizer, fused=True)
     state = run_protocol(env, agent.policy, agent.learner, max_total_steps=300)
     rec = {
         "actor": [p.detach().flatten().tolist() for p in agent.actor.parameters()],
@@ -44,9 +47,8 @@ def fingerprint(algo: str) -> dict:
     return rec
 
 
-@pytest.mark.parametrize("algo", ["kdhp", "dhp"])
-def test_short_learning_run_matches_the_reference_implementation(algo):
-    ours, ref = fingerprint(algo), REFERENCE[algo]
+def assert_matches_reference(ours: dict, algo: str) -> None:
+    ref = REFERENCE[algo]
     assert ours["trial_lengths"] == ref["trial_lengths"]
     for key in ("actor", "env_state"):
         for a, b in zip(ours[key], ref[key], strict=True):
@@ -60,6 +62,21 @@ def test_short_learning_run_matches_the_reference_implementation(algo):
         else:
             torch.testing.assert_close(torch.tensor(ours["critic"][key], dtype=F64), torch.tensor(value, dtype=F64),
                                        rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("algo", ["kdhp", "dhp"])
+def test_short_learning_run_matches_the_reference_implementation(algo):
+    assert_matches_reference(fingerprint(algo), algo)
+
+
+def test_fused_kdhp_step_matches_the_reference_implementation():
+    # KDHPLoss.fused_step (torch.func vjp for du/dx and the actor's gradient, the critic on width fill + 1)
+    assert_matches_reference(fingerprint("kdhp", fused=True), "kdhp")
+
+
+def test_compiled_learning_matches_the_reference_implementation():
+    # compile=true: the fused step, the acting policy and the env's dynamics through torch.compile
+    assert_matches_reference(fingerprint("kdhp", "compile=true"), "kdhp")
 
 
 def reference_derivatives(plant, x, u):
@@ -91,7 +108,7 @@ def test_compiled_derivatives_fall_back_to_eager_when_compilation_fails():
     expected = plant.derivatives(x, u)
 
     def broken(*args):
-        raise RuntimeError("no compiler here")
+        raise torch._dynamo.exc.BackendCompilerFailed("inductor", RuntimeError("no compiler here"), None)
 
     plant._compiled_derivatives = broken
     with pytest.warns(UserWarning, match="falling back to eager"):
@@ -110,3 +127,27 @@ def test_compiled_derivatives_equal_eager():
     assert plant._compiled_derivatives is not None  # compiled, no fallback
     for a, b in zip(got, expected, strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=1e-14)
+
+
+def test_compiled_learner_falls_back_to_the_two_calls_when_compilation_fails():
+    with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+        cfg = compose(config_name="config", overrides=["algo=kdhp", "progress=false"])
+    runs = []
+    for broken_compiler in (False, True):
+        env = build_env(cfg, [0, 1])
+        agent = build_agent(cfg, env, [0, 1])
+        if broken_compiler:
+            learner = OnlineLearner(agent.learner.loss, agent.learner.optimizer, fused=True)
+
+            def broken(*args):
+                raise torch._dynamo.exc.BackendCompilerFailed("inductor", RuntimeError("no compiler here"), None)
+
+            learner._fused = broken
+            agent.learner = learner
+        with pytest.warns(UserWarning, match="falling back to eager") if broken_compiler else contextlib.nullcontext():
+            run_protocol(env, agent.policy, agent.learner, max_total_steps=20)
+        if broken_compiler:
+            assert agent.learner._fused is None
+        runs.append([p.detach().clone() for p in agent.actor.parameters()] + [agent.critic.alpha.clone()])
+    for a, b in zip(*runs, strict=True):
+        assert torch.equal(a, b)

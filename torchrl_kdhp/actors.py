@@ -9,6 +9,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 
+from torchrl_kdhp._compile import call_compiled, compile_step
 from torchrl_kdhp.nets import BatchedMLP, WrapsBatchedMLP
 
 __all__ = ["MLPActor", "make_actor_policy", "BOUND_MODES"]
@@ -138,17 +139,31 @@ class MLPActor(WrapsBatchedMLP):
             return self.net(x) - self.net(-x)
         return self.net(x)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """``u(x)``, eq. (8): ``x (*S, *B, in_dim) -> (*S, *B, out_dim)``."""
+    def forward(self, x: torch.Tensor, *, surrogate: bool = False) -> torch.Tensor:
+        """``u(x)``, eq. (8): ``x (*S, *B, in_dim) -> (*S, *B, out_dim)``.
+
+        ``surrogate=True`` returns the function whose derivatives the actor learns with, in plain tensor
+        operations (for ``torch.func`` transforms under ``torch.compile``): with ``bound_mode=
+        "straight_through"`` the unbounded net (its derivatives are the straight-through ones, its value
+        is not clamped), otherwise ``u(x)`` itself.
+        """
         u = self.unbounded(x)
         bound = self.action_bound
-        if bound is None:
+        if bound is None or (surrogate and self.bound_mode == "straight_through"):
             return u
         if self.bound_mode == "straight_through":
             return _StraightThroughClamp.apply(u, bound)
         if self.bound_mode == "clamp":
             return u.clamp(-bound, bound)
         return bound * torch.tanh(u / bound)
+
+    def act(self, x: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward`'s values in plain tensor operations (no custom autograd function), for acting
+        under ``no_grad`` and for ``torch.compile``; gradients through it would not be straight-through."""
+        u = self.forward(x, surrogate=True)
+        if self.action_bound is not None and self.bound_mode == "straight_through":
+            u = u.clamp(-self.action_bound, self.action_bound)
+        return u
 
     def input_jacobian(self, x: torch.Tensor, *, create_graph: bool = False) -> torch.Tensor:
         """``du/dx (*S, *B, out_dim, in_dim)`` at ``x (*S, *B, in_dim)``, for eq. (14).
@@ -190,7 +205,7 @@ class MLPActor(WrapsBatchedMLP):
 
 
 def make_actor_policy(
-    actor: MLPActor, *, in_key: NestedKey = "observation", out_key: NestedKey = "action"
+    actor: MLPActor, *, in_key: NestedKey = "observation", out_key: NestedKey = "action", compile: bool = False
 ) -> TensorDictModule:
     """Wrap an actor as a TensorDict policy for ``env.rollout(...)`` and ``torchrl.collectors.Collector``.
 
@@ -205,7 +220,8 @@ def make_actor_policy(
     policy is stateless: pass ``auto_register_policy_transforms=False`` to the ``Collector``
     to silence torchrl 0.15's ``InitTracker`` ``FutureWarning`` (nothing needs registering).
     Collectors run the policy under ``no_grad``; :meth:`MLPActor.input_jacobian` still works
-    there (it enables grad locally).
+    there (it enables grad locally). ``compile=True`` runs :meth:`MLPActor.act` through
+    ``torch.compile`` whenever grad is off (the same actions; eager, differentiable, when grad is on).
 
     Examples:
         >>> import torch
@@ -217,4 +233,20 @@ def make_actor_policy(
         >>> policy(td)["action"].shape
         torch.Size([3, 1])
     """
-    return TensorDictModule(actor, in_keys=[in_key], out_keys=[out_key])
+    module = _CompiledActing(actor) if compile else actor
+    return TensorDictModule(module, in_keys=[in_key], out_keys=[out_key])
+
+
+class _CompiledActing(torch.nn.Module):
+    """The actor's forward through ``torch.compile`` when no gradient is asked for (acting), eager otherwise;
+    falls back to eager with a warning if compilation fails. Holds the actor as its only submodule."""
+
+    def __init__(self, actor: MLPActor) -> None:
+        super().__init__()
+        self.actor = actor
+        self._compiled = compile_step(actor.act)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.is_grad_enabled():
+            return self.actor(x)
+        return call_compiled(self, "_compiled", self.actor, x)

@@ -203,7 +203,12 @@ class KernelCritic(nn.Module):
                 f"x must have shape (*S, *batch_shape, in_dim) = (*S, {tuple(self.batch_shape)}, {self.in_dim}), "
                 f"got {tuple(x.shape)}"
             )
-        w = self._width()
+        return self.evaluate(x, self._width())
+
+    def evaluate(self, x: torch.Tensor, width: int) -> torch.Tensor:
+        """:meth:`forward` over the leading ``width`` slots (at least the fill), without shape checks: the
+        tensor-only form :meth:`forward` and a compiled learning step share."""
+        w = width
         return (self.kernel(x.unsqueeze(-2), self.points[..., :w, :]) @ self.alpha[..., :w, :]).squeeze(-2)
 
     # --------------------------------------------------------- ALD, eqs. (9)-(12)
@@ -239,11 +244,28 @@ class KernelCritic(nn.Module):
         self._check_mask(mask)
         w = self._width(extra=1)  # the filled block and the one new slot it may take
         delta, c = self._ald(x, w)
-        added = ((delta > self.ald_threshold) | (self.count == 0)) & (self.count < self.capacity)
-        if mask is not None:
-            added &= mask
+        added = self._ald_accepts(delta, mask)
         if not bool(added.any()):
             return added
+        self._ald_insert(x, delta, c, added)
+        return added
+
+    def ald_step(self, x: torch.Tensor, width: int, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`add_to_dictionary` over the leading ``width`` slots (at least the fill + 1, or the capacity),
+        without shape checks or a data-dependent branch: the tensor-only form a compiled learning step
+        uses (a learner that adds nothing leaves its buffers bitwise unchanged)."""
+        delta, c = self._ald(x, width)
+        added = self._ald_accepts(delta, mask)
+        self._ald_insert(x, delta, c, added)
+        return added
+
+    def _ald_accepts(self, delta: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        added = ((delta > self.ald_threshold) | (self.count == 0)) & (self.count < self.capacity)
+        return added if mask is None else added & mask
+
+    def _ald_insert(self, x: torch.Tensor, delta: torch.Tensor, c: torch.Tensor, added: torch.Tensor) -> None:
+        """Write ``x`` into the next slot of the learners where ``added``, updating ``K^-1`` (eqs. 9-12)."""
+        w = c.shape[-1]
         # inverse of [[K, k], [k^T, k_tt + ridge]]: K^-1 += v v^T / s, v = c - e_new, s = delta + ridge
         new_slot = self._slots[:w] == self.count.unsqueeze(-1)  # (*B, w)
         v = c - new_slot.to(c.dtype)
@@ -254,7 +276,6 @@ class KernelCritic(nn.Module):
         points.copy_(torch.where(write, x.unsqueeze(-2), points))
         self.count += added
         self._refresh_fill()
-        return added
 
     @torch.no_grad()
     def build_dictionary(self, samples: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -397,7 +418,16 @@ class KernelCritic(nn.Module):
         if D is not None:
             self._check("D", D, self.out_dim, self.out_dim)
         self._check_mask(mask)
-        w = self._width()
+        return self.td_step(x, x_next, grad_cost, D, gamma, mask, self._width())
+
+    def td_step(
+        self, x: torch.Tensor, x_next: torch.Tensor, grad_cost: torch.Tensor, D: torch.Tensor | None,
+        gamma: float, mask: torch.Tensor | None, width: int,
+    ) -> torch.Tensor:
+        """:meth:`td_update` over the leading ``width`` slots (at least the fill), without shape checks: the
+        tensor-only form a compiled learning step uses. Slots beyond the fill have zero features, so a
+        wider block gives the same update."""
+        w = width
         both = self.kernel(torch.stack((x, x_next), -2), self.points[..., :w, :]) * self._fill[..., :w].unsqueeze(-2)
         phi, phi_next = both.unbind(-2)
         alpha = self.alpha[..., :w, :]

@@ -9,6 +9,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data.tensor_specs import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_kdhp._compile import call_compiled, compile_step
 from torchrl_kdhp.plants import PlantModel
 from torchrl_kdhp.plants.model import check_positive
 
@@ -82,6 +83,7 @@ class PendulumEnv(EnvBase):
         self._state = torch.zeros(*B, n, dtype=dtype, device=device)
         self._step_count = torch.zeros(*B, 1, dtype=torch.int64, device=device)
         self._generators = [torch.Generator(device=device) for _ in range(max(self.batch_size.numel(), 1))]
+        self._compiled_dynamics = None
         if seed is not None:
             self.set_seed(seed)
 
@@ -159,17 +161,35 @@ class PendulumEnv(EnvBase):
         expected = (*self.batch_size, self.plant.action_dim)
         if u.shape != expected:
             raise ValueError(f"action must have shape {expected}, got {tuple(u.shape)}")
+        if self._compiled_dynamics is not None and not (torch.is_grad_enabled() and (x.requires_grad or u.requires_grad)):
+            x_next, cost, failed = call_compiled(self, "_compiled_dynamics", self._dynamics, x, u)
+        else:  # differentiable: a model-based learner may differentiate the transition
+            x_next, cost, failed = self._dynamics(x, u)
+        self._state = x_next.detach()
+        return self._transition(tensordict, observation=x_next, cost=cost, true_next=x_next, failed=failed)
+
+    def _dynamics(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``x_{t+1}``, ``c(x_t, u_t)`` and the failure of ``x_{t+1}``, with ``u`` clipped to the bound."""
         u = u.clamp(-self.action_bound, self.action_bound)
         x_next = self.plant.step(x, u)
-        self._state = x_next.detach()
-        return self._transition(tensordict, observation=x_next, cost=self.plant.cost(x, u), true_next=x_next)
+        return x_next, self.plant.cost(x, u), self.failed(x_next)
+
+    def compile_dynamics(self) -> PendulumEnv:
+        """Run the plant step, cost and failure test of :meth:`_step` as one ``torch.compile``d function when
+        no gradient is asked for (TorchRL's step bookkeeping stays eager). Seconds to compile, then about
+        0.5 ms less per step on the 2-core CPU (docs/benchmarks.md); falls back to eager with a warning if
+        compilation fails. The nominal plant only: an emulated rig steps its own way. Returns ``self``."""
+        self._compiled_dynamics = compile_step(self._dynamics)
+        return self
 
     def _transition(
-        self, tensordict: TensorDictBase, *, observation: torch.Tensor, cost: torch.Tensor, true_next: torch.Tensor, **extra
+        self, tensordict: TensorDictBase, *, observation: torch.Tensor, cost: torch.Tensor, true_next: torch.Tensor,
+        failed: torch.Tensor | None = None, **extra,
     ) -> TensorDictBase:
-        """The step's output: counts the step, judges failure on ``true_next`` and truncation on the count."""
+        """The step's output: counts the step, judges failure on ``true_next`` (unless given as ``failed``)
+        and truncation on the count."""
         self._step_count = tensordict.get("step_count", self._step_count) + 1
-        terminated = self.failed(true_next).unsqueeze(-1)
+        terminated = (self.failed(true_next) if failed is None else failed).unsqueeze(-1)
         truncated = (self._step_count >= self.max_steps) & ~terminated
         return TensorDict(
             observation=observation,

@@ -1,11 +1,12 @@
 """PlantModel: a plant as a differentiable ``nn.Module`` with autograd Jacobians."""
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 
 import torch
 from torch import nn
+
+from torchrl_kdhp._compile import call_compiled
 
 
 def check_positive(name: str, value: float) -> float:
@@ -95,14 +96,7 @@ class PlantModel(nn.Module):
         self.check_inputs(x, u)
         x, u = x.detach(), u.detach()
         with torch.no_grad():  # torch.func.vjp ignores it; one grad mode means one compiled graph
-            compiled = self._compiled_derivatives
-            if compiled is not None:
-                try:
-                    return compiled(x, u)
-                except Exception as err:  # e.g. no C++ compiler: warn once, then stay eager
-                    warnings.warn(f"compiled plant derivatives failed, falling back to eager: {err}", stacklevel=2)
-                    self._compiled_derivatives = None
-            return self._derivatives(x, u)
+            return call_compiled(self, "_compiled_derivatives", self._derivatives, x, u)
 
     def _derivatives(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
         n, m, batch = self.state_dim, self.action_dim, x.shape[:-1]

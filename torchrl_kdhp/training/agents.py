@@ -79,8 +79,11 @@ def build_agent(cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> Agen
     if a.name == "lqr":
         policy = LQRPolicy(plant, R=a.R, action_bound=env.action_bound)
         return Agent(policy=policy, learner=None, actor=policy.module, critic=None)
-    if OmegaConf.select(cfg, "compile", default=False):
-        plant.compile_derivatives()  # the learner's Jacobians; the env's own step stays eager
+    compiled = bool(OmegaConf.select(cfg, "compile", default=False))
+    if compiled:  # KDHP's fused step calls the plant itself; DHP's loss uses these
+        plant.compile_derivatives()
+        if type(env) is PendulumEnv:  # an emulated rig steps its own way
+            env.compile_dynamics()
     R, n = len(seeds), plant.state_dim
     actor = MLPActor(
         in_dim=n,
@@ -132,4 +135,5 @@ def build_agent(cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> Agen
         optimizer = torch.optim.SGD(
             [{"params": actor.parameters(), "lr": a.actor_lr}, {"params": critic.parameters(), "lr": a.critic_lr}]
         )
-    return Agent(policy=make_actor_policy(actor), learner=OnlineLearner(loss, optimizer), actor=actor, critic=critic)
+    learner = OnlineLearner(loss, optimizer, compile=compiled)
+    return Agent(policy=make_actor_policy(actor, compile=compiled), learner=learner, actor=actor, critic=critic)

@@ -9,6 +9,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from torchrl_kdhp._compile import call_compiled, compile_step
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.objectives import DualHeuristicLoss
 
@@ -20,15 +21,33 @@ class OnlineLearner:
     on the sum of the loss's ``loss_*`` entries (KDHP: ``loss_actor``; DHP: ``loss_actor + loss_critic``).
     Use an elementwise optimizer (SGD, Adam) so runs stay independent; runs masked out by the loss's mask
     key get zero gradients and, with plain SGD, stay bitwise unchanged.
+
+    With ``compile=True`` and a loss that has a ``fused_step`` (:class:`~torchrl_kdhp.objectives.KDHPLoss`),
+    the critic's step and the actor's gradient run as one ``torch.compile``d function instead (the same
+    numbers to rounding, tests/test_speed_equivalence.py); the optimizer still steps eagerly. ``fused``
+    (default: ``compile``) picks that function without compiling it when ``compile=False`` (slower than the
+    two calls in eager mode; for tests and debugging). The width of the critic's block is a dynamic size, so
+    the graph is compiled about three times in a run (widths 1, 2, then any), each a few seconds. If
+    compilation fails the learner warns once and stays eager. The compiled step does not re-check the
+    loss's attributes (gamma, the critic's capacity, ...) on each call: build a new learner after changing
+    them.
     """
 
-    def __init__(self, loss: DualHeuristicLoss, optimizer: torch.optim.Optimizer) -> None:
+    def __init__(
+        self, loss: DualHeuristicLoss, optimizer: torch.optim.Optimizer, *, compile: bool = False, fused: bool | None = None
+    ) -> None:
         self.loss = loss
         self.optimizer = optimizer
+        step = getattr(loss, "fused_step", None) if (compile if fused is None else fused) else None
+        self._fused = compile_step(step) if step is not None and compile else step
 
     def learn(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor]:
         """One learning step on a transition; returns the loss's metrics and ``actor_grad_norm``, the
         mean over learning runs of each run's actor-parameter gradient norm (eq. 19's step before the rate)."""
+        if self._fused is not None:
+            metrics = self._learn_fused(tensordict)
+            if metrics is not None:
+                return metrics
         metrics = dict(self.loss.update_critic(tensordict).items())
         out = self.loss(tensordict)
         total = sum(v for k, v in out.items() if k.startswith("loss_"))
@@ -41,6 +60,25 @@ class OnlineLearner:
         sq = sum(p.grad.pow(2).flatten(nb).sum(-1) for p in actor.parameters())
         mask = self.loss.learn_mask(tensordict)
         metrics["actor_grad_norm"] = self.loss.masked_mean(sq.sqrt(), mask)
+        return metrics
+
+    def _learn_fused(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor] | None:
+        loss, keys = self.loss, self.loss.tensor_keys
+        args = (
+            tensordict.get(keys.observation).detach(),
+            tensordict.get(keys.action).detach(),
+            tensordict.get(("next", keys.observation)).detach(),
+            loss.learn_mask(tensordict),
+            loss.critic_network._width(extra=1),
+        )
+        with torch.no_grad():
+            out = call_compiled(self, "_fused", lambda *a: None, *args)
+        if out is None:  # compiling failed: this and later steps run the two calls
+            return None
+        grads, metrics = out
+        for name, p in loss.actor_network.named_parameters():
+            p.grad = grads[name]
+        self.optimizer.step()
         return metrics
 
 
