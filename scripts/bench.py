@@ -6,7 +6,7 @@
     python scripts/bench.py learner step      # one complete online learning step, one run, d = 25/100/400
     python scripts/bench.py learner throughput  # learner-steps/s for R = 1, 10, 100, 1000 batched runs, memory
     python scripts/bench.py learner bound     # flops per step, this CPU's flop rate, our ratio to the bound
-    python scripts/bench.py --quick           # a short step + throughput; last line: one JSON object
+    python scripts/bench.py --quick           # a short step + throughput, compile=true and false; last line: JSON
 
 Each section prints a markdown table; ``--write`` replaces that section of
 docs/benchmarks.md (its ``## <title>`` heading up to the next ``## ``), leaving the
@@ -234,7 +234,7 @@ def bench_step(args: argparse.Namespace) -> str:
     modes = (False, True) if args.compiled else (False,)
     steps = 300 if args.quick else args.steps
     header = (
-        "| dtype | plant derivatives | d | p10 (ms) | median (ms) | p99 (ms) | steps |\n"
+        "| dtype | compile | d | p10 (ms) | median (ms) | p99 (ms) | steps |\n"
         "| --- | --- | ---: | ---: | ---: | ---: | ---: |"
     )
     rows, results = [], {}
@@ -246,7 +246,7 @@ def bench_step(args: argparse.Namespace) -> str:
                 dts = time_protocol(env, agent, steps) * 1e3
                 p10, med, p99 = (float(v) for v in np.percentile(dts, [10, 50, 99]))
                 results[(dtype, compiled, d)] = (med, p99)
-                row = (f"| {dtype} | {'compiled' if compiled else 'eager'} | {d} | {p10:.3f} | {med:.3f} | {p99:.3f} "
+                row = (f"| {dtype} | {'true' if compiled else 'false'} | {d} | {p10:.3f} | {med:.3f} | {p99:.3f} "
                        f"| {len(dts)} |")
                 print(row if rows else header + "\n" + row, flush=True)
                 rows.append(row)
@@ -257,6 +257,9 @@ def bench_step(args: argparse.Namespace) -> str:
         "the kernel RLS-TD step, the actor's forward/backward and SGD step, the trial bookkeeping. KDHP, default "
         "config (`algo=kdhp`: Gaussian sigma 1.8, bootstrap critic, odd 4-5-1 actor) with the dictionary "
         "prefilled by ALD to its capacity d (so every step runs the full ALD test, without insertion). "
+        "compile = true: the same step with `compile=true` (the critic's step and the actor's gradient fused "
+        "in `KDHPLoss.fused_step` through `torch.compile`, the acting policy and the env's dynamics compiled; "
+        "TorchRL's step bookkeeping and the SGD step eager). "
         "Wall time between consecutive protocol steps after 30 warm-up steps; one torch thread. On the shared "
         "2-core machine the distribution is bimodal: steps that kept the CPU (about p10 to the median) and "
         "steps preempted by the other jobs for a few ms (the upper quartile and p99).",
@@ -290,7 +293,7 @@ def bench_throughput(args: argparse.Namespace) -> str:
     modes = (False, True) if args.compiled else (False,)
     steps = 200 if args.quick else args.steps
     header = (
-        "| algo | plant derivatives | R | ms per batched step (median) | learner-steps/s | mean dictionary "
+        "| algo | compile | R | ms per batched step (median) | learner-steps/s | mean dictionary "
         "| learner state (MB) | steps |\n| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"
     )
     rows, results = [], {}
@@ -304,7 +307,7 @@ def bench_throughput(args: argparse.Namespace) -> str:
                 rate = R / med
                 results[(algo, compiled, R)] = rate
                 size = f"{float(agent.critic.size.double().mean()):.0f}" if algo == "kdhp" else "-"
-                row = (f"| {algo} | {'compiled' if compiled else 'eager'} | {R} | {med * 1e3:.3f} | {rate:,.0f} "
+                row = (f"| {algo} | {'true' if compiled else 'false'} | {R} | {med * 1e3:.3f} | {rate:,.0f} "
                        f"| {size} | {state_bytes(env, agent) / 1e6:.2f} | {len(dts)} |")
                 print(row if rows else header + "\n" + row, flush=True)
                 rows.append(row)
@@ -314,7 +317,9 @@ def bench_throughput(args: argparse.Namespace) -> str:
         "Learner-steps per second (runs x steps / s) of R runs batched in one learner (one env of batch size R, "
         "one actor/critic of batch shape (R,)), default config, dictionaries growing online from empty as in "
         f"`kdhp-train` (capacity 300); timed over steps 100 to 100 + n of a fresh learner (n = {steps}, "
-        f"{max(50, steps // 10)} for R = 1000), median time per batched step; one torch thread. \"learner state\" counts the actor's "
+        f"{max(50, steps // 10)} for R = 1000), median time per batched step; one torch thread; compile = true as "
+        "in \"Complete learning step\" (DHP: its plant derivatives, acting and env dynamics compiled). "
+        "\"learner state\" counts the actor's "
         "parameters and gradients, the critic's parameters and buffers (the padded dictionary, K^-1, alpha, "
         "P: capacity-sized) and the env state.",
         "",
@@ -421,7 +426,8 @@ SECTIONS = {"step": bench_step, "throughput": bench_throughput, "bound": bench_b
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true",
-                        help="short step (d = 100) and throughput (R = 1, 100) runs; last line: JSON")
+                        help="short step (d = 100) and throughput (R = 1, 100) runs, compile=true (the JSON's "
+                             "headline keys) and false (keys ending _eager); last line: JSON")
     sub = parser.add_subparsers(dest="section")
     p = sub.add_parser("critic", help="kernel critic: one ALD test + one RLS-TD step")
     p.add_argument("--repeats", type=int, default=1000, help="most repeats per configuration")
@@ -432,7 +438,7 @@ def main(argv: list[str] | None = None) -> None:
     p = sub.add_parser("learner", help="complete learning step, throughput and the lower bound")
     p.add_argument("parts", nargs="*", metavar="part", help=f"any of {list(SECTIONS)}; default: all")
     p.add_argument("--steps", type=int, default=1000, help="timed steps per configuration")
-    p.add_argument("--compiled", action="store_true", help="also the rows with compile=true")
+    p.add_argument("--compiled", action="store_true", help="also the rows with compile=true (the fused, compiled step)")
     p.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
     p.set_defaults(run=None)
     args = parser.parse_args(argv)
@@ -444,7 +450,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     args.results = {}
     if args.quick:
-        args.parts, args.steps, args.compiled, args.write = ["step", "throughput"], 300, False, False
+        args.parts, args.steps, args.compiled, args.write = ["step", "throughput"], 300, True, False
     else:
         unknown = [p for p in args.parts if p not in SECTIONS]
         if unknown:
@@ -454,13 +460,15 @@ def main(argv: list[str] | None = None) -> None:
         SECTIONS[part](args)
     if args.quick:
         step, thr = args.results["step"], args.results["throughput"]
-        print(json.dumps({
-            "step_median_ms_d100": round(step[("float64", False, 100)][0], 4),
-            "step_p99_ms_d100": round(step[("float64", False, 100)][1], 4),
-            "batched_steps_per_s_R1": round(thr[("kdhp", False, 1)], 1),
-            "batched_steps_per_s_R100": round(thr[("kdhp", False, 100)], 1),
-            "load_average": round(os.getloadavg()[0], 2),
-        }))
+        out = {}  # the headline keys: compile=true (the fast path); "_eager": the default compile=false
+        for compiled, suffix in ((True, ""), (False, "_eager")):
+            out |= {
+                f"step_median_ms_d100{suffix}": round(step[("float64", compiled, 100)][0], 4),
+                f"step_p99_ms_d100{suffix}": round(step[("float64", compiled, 100)][1], 4),
+                f"batched_steps_per_s_R1{suffix}": round(thr[("kdhp", compiled, 1)], 1),
+                f"batched_steps_per_s_R100{suffix}": round(thr[("kdhp", compiled, 100)], 1),
+            }
+        print(json.dumps(out | {"load_average": round(os.getloadavg()[0], 2)}))
 
 
 if __name__ == "__main__":

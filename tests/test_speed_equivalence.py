@@ -17,6 +17,7 @@ import torch
 from hydra import compose, initialize_config_module
 
 from torchrl_kdhp import make_plant
+from torchrl_kdhp._compile import compile_step
 from torchrl_kdhp.training.agents import build_agent, build_env
 from torchrl_kdhp.training.protocol import OnlineLearner, run_protocol
 
@@ -151,3 +152,22 @@ def test_compiled_learner_falls_back_to_the_two_calls_when_compilation_fails():
         runs.append([p.detach().clone() for p in agent.actor.parameters()] + [agent.critic.alpha.clone()])
     for a, b in zip(*runs, strict=True):
         assert torch.equal(a, b)
+
+
+class _Scaled(torch.nn.Module):
+    def __init__(self, a: float) -> None:
+        super().__init__()
+        self.a = a
+
+    def step(self, x: torch.Tensor) -> torch.Tensor:
+        return self.a * x + 1.0
+
+
+def test_compiled_steps_never_share_graphs_or_the_recompile_limit():
+    # compile_step drops the guards on module attributes: two modules of equal shapes must still get their
+    # own graphs (their constants differ), and many compiled steps in one process must all compile
+    x = torch.arange(3.0, dtype=F64)
+    f2, f3 = compile_step(_Scaled(2.0).step), compile_step(_Scaled(3.0).step)
+    assert torch.equal(f2(x), 2.0 * x + 1.0) and torch.equal(f3(x), 3.0 * x + 1.0)
+    for k in range(10):  # more than dynamo's default recompile_limit (8) of one code object
+        assert torch.equal(compile_step(_Scaled(float(k)).step)(x), k * x + 1.0)

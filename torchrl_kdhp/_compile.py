@@ -1,6 +1,8 @@
 """``torch.compile`` for the per-step functions of a built learner: fewer guards, a clean fallback."""
 from __future__ import annotations
 
+import inspect
+import types
 import warnings
 from collections.abc import Callable
 
@@ -19,10 +21,19 @@ def _step_guards(entries) -> list[bool]:
 
 
 def compile_step(fn: Callable) -> Callable:
-    """``torch.compile(fn)`` keeping only the guards of :func:`_step_guards`: the compiled function does not
-    re-check the attributes of the modules it reads (a rate, a capacity, a bound) on each call, so build
-    a new one after changing them."""
-    return torch.compile(fn, options={"guard_filter_fn": _step_guards})
+    """``torch.compile(fn)`` keeping only the guards of :func:`_step_guards`, with a cache of its own.
+
+    The compiled function does not re-check the attributes of the modules it reads (a rate, a capacity, a
+    bound) on each call, so build a new one after changing them. Dynamo keeps its compiled graphs, and
+    counts recompilations against ``recompile_limit``, per code object: ``fn`` (a function or a bound
+    method) is compiled through a copy of its code object, so learners built in one process (a table's
+    rows, a benchmark's sizes) never share graphs, whose constants would be another learner's, nor the limit.
+    """
+    func, owner = (fn.__func__, fn.__self__) if inspect.ismethod(fn) else (fn, None)
+    own = types.FunctionType(func.__code__.replace(), func.__globals__, func.__name__, func.__defaults__, func.__closure__)
+    own.__kwdefaults__ = func.__kwdefaults__
+    own = own if owner is None else types.MethodType(own, owner)
+    return torch.compile(own, options={"guard_filter_fn": _step_guards})
 
 
 def call_compiled(owner: object, attr: str, eager: Callable, *args):
