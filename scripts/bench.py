@@ -384,24 +384,25 @@ def bench_bound(args: argparse.Namespace) -> str:
     rate64, rate32 = matmul_rate(torch.float64), matmul_rate(torch.float32)
     measured = args.results.get("step", {})
     header = (
-        "| d | flops per step (critic / plant / actor / total) | bound f64 (us) | measured median f64 (ms) "
-        "| ratio measured / bound |\n| ---: | --- | ---: | ---: | ---: |"
+        "| d | flops per step (critic / plant / actor / total) | bound f64 (us) | measured median f64, compile "
+        "false / true (ms) | ratio measured / bound, false / true |\n| ---: | --- | ---: | ---: | ---: |"
     )
     rows = []
     for d in (25, 100, 400):
         f = step_flops(d)
         bound_us = f["total"] / rate64 * 1e6
-        med = measured.get(("float64", False, d), (float("nan"),))[0]
-        ratio = med * 1e3 / bound_us
+        med = [measured.get(("float64", c, d), (float("nan"),))[0] for c in (False, True)]
+        ratio = [m * 1e3 / bound_us for m in med]
         rows.append(f"| {d} | {f['critic']:,} / {f['plant']:,} / {f['actor']:,} / {f['total']:,} | {bound_us:.2f} "
-                    f"| {med:.3f} | {ratio:,.0f} |")
+                    f"| {med[0]:.3f} / {med[1]:.3f} | {ratio[0]:,.0f} / {ratio[1]:,.0f} |")
     print(header + "\n" + "\n".join(rows), flush=True)
     body = "\n".join([
         "The arithmetic lower bound of one learning step of one run: its flops (counted from the formulas, "
         "`step_flops` in scripts/bench.py; KDHP bootstrap critic at dictionary d, the RK4 plant, its "
         "Jacobians by one replicated reverse pass, the 4-5-1 odd actor) over this CPU's flop rate on a "
         f"1024 x 1024 matmul, one thread: {rate64 / 1e9:.1f} GFLOP/s float64, {rate32 / 1e9:.1f} GFLOP/s float32. "
-        "The measured medians are the eager float64 rows of \"Complete learning step\" (same process).",
+        "The measured medians are the float64 rows of \"Complete learning step\" (same process; nan where "
+        "that part ran without `--compiled`).",
         "",
         "- command: `python scripts/bench.py learner step bound`",
         f"- date: {datetime.date.today().isoformat()}",
@@ -412,8 +413,9 @@ def bench_bound(args: argparse.Namespace) -> str:
         "",
         "At these sizes a step is a few hundred small tensor operations of 4 to 400 elements: the time goes to "
         "the per-operation cost of eager PyTorch (Python, dispatch, autograd bookkeeping, about 2 to 10 us per "
-        "operation on this CPU), not to arithmetic; the bound is reachable only by fusing the step "
-        "(`compile=true` fuses the plant part).",
+        "operation on this CPU), not to arithmetic. `compile=true` fuses the learner's part of the step into "
+        "one generated function; what is left is TorchRL's env-step bookkeeping, the SGD step, the protocol's "
+        "counters and the compiled functions' call overhead (\"Learning step: profile and optimizations\").",
     ])
     if args.write:
         write_section("Arithmetic lower bound", body)

@@ -25,7 +25,7 @@ REFERENCE = json.loads((Path(__file__).parent / "data" / "speed_reference.json")
 F64 = torch.float64
 
 
-def fingerprint(algo: str, *overrides: str, fused: bool = False) -> dict:
+def fingerprint(algo: str, *overrides: str, fused: bool = False, steps: int = 300) -> dict:
     with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
         cfg = compose(config_name="config", overrides=[f"algo={algo}", "progress=false", *overrides])
     seeds = [0, 1, 2]
@@ -33,7 +33,7 @@ def fingerprint(algo: str, *overrides: str, fused: bool = False) -> dict:
     agent = build_agent(cfg, env, seeds)
     if fused:  # the one-function step of compile=true, run eagerly
         agent.learner = OnlineLearner(agent.learner.loss, agent.learner.optimizer, fused=True)
-    state = run_protocol(env, agent.policy, agent.learner, max_total_steps=300)
+    state = run_protocol(env, agent.policy, agent.learner, max_total_steps=steps)
     rec = {
         "actor": [p.detach().flatten().tolist() for p in agent.actor.parameters()],
         "trial_lengths": state.trial_lengths,
@@ -48,21 +48,21 @@ def fingerprint(algo: str, *overrides: str, fused: bool = False) -> dict:
     return rec
 
 
-def assert_matches_reference(ours: dict, algo: str) -> None:
-    ref = REFERENCE[algo]
+def assert_matches_reference(ours: dict, algo: str, ref: dict | None = None, rtol: float = 0.0) -> None:
+    ref = REFERENCE[algo] if ref is None else ref
     assert ours["trial_lengths"] == ref["trial_lengths"]
     for key in ("actor", "env_state"):
         for a, b in zip(ours[key], ref[key], strict=True):
-            torch.testing.assert_close(torch.tensor(a, dtype=F64), torch.tensor(b, dtype=F64), rtol=0, atol=1e-10)
+            torch.testing.assert_close(torch.tensor(a, dtype=F64), torch.tensor(b, dtype=F64), rtol=rtol, atol=1e-10)
     for key, value in ref["critic"].items():
         if key == "count":
             assert ours["critic"][key] == value
         elif key == "params":
             for a, b in zip(ours["critic"][key], value, strict=True):
-                torch.testing.assert_close(torch.tensor(a, dtype=F64), torch.tensor(b, dtype=F64), rtol=0, atol=1e-10)
+                torch.testing.assert_close(torch.tensor(a, dtype=F64), torch.tensor(b, dtype=F64), rtol=rtol, atol=1e-10)
         else:
             torch.testing.assert_close(torch.tensor(ours["critic"][key], dtype=F64), torch.tensor(value, dtype=F64),
-                                       rtol=0, atol=1e-10)
+                                       rtol=rtol, atol=1e-10)
 
 
 @pytest.mark.parametrize("algo", ["kdhp", "dhp"])
@@ -70,14 +70,24 @@ def test_short_learning_run_matches_the_reference_implementation(algo):
     assert_matches_reference(fingerprint(algo), algo)
 
 
-def test_fused_kdhp_step_matches_the_reference_implementation():
-    # KDHPLoss.fused_step (torch.func vjp for du/dx and the actor's gradient, the critic on width fill + 1)
-    assert_matches_reference(fingerprint("kdhp", fused=True), "kdhp")
+@pytest.mark.parametrize("algo", ["kdhp", "dhp"])
+def test_fused_step_matches_the_reference_implementation(algo):
+    # fused_step: torch.func vjp for du/dx and the gradients; KDHP's critic on width fill + 1
+    assert_matches_reference(fingerprint(algo, fused=True), algo)
 
 
 def test_compiled_learning_matches_the_reference_implementation():
     # compile=true: the fused step, the acting policy and the env's dynamics through torch.compile
     assert_matches_reference(fingerprint("kdhp", "compile=true"), "kdhp")
+
+
+def test_compiled_dhp_matches_eager_dhp():
+    # DHP's gradient-trained critic amplifies rounding differences (generated code rounds differently from
+    # eager's kernels, ~1e-17 at the first step) by about 10% a step: 3e-13 after 90 steps, 1e-3 after 300
+    # (measured); so the comparison with the eager run is over 100 steps, relative to the values (a DHP run
+    # whose cart runs away reaches ~1e6 m in that time)
+    eager = fingerprint("dhp", steps=100)
+    assert_matches_reference(fingerprint("dhp", "compile=true", steps=100), "dhp", ref=eager, rtol=1e-7)
 
 
 def reference_derivatives(plant, x, u):

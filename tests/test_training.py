@@ -95,6 +95,23 @@ def test_interrupted_experiment_keeps_finished_runs_and_resumes(tmp_path, monkey
     assert any((tmp_path / "checkpoints").iterdir())
 
 
+def test_finished_runs_tested_together_get_the_records_of_runs_tested_alone(tmp_path):
+    # eval.batch_runs: finished runs wait and are tested in one batch; their records must not depend on it
+    records = []
+    for batch in (1, 100):
+        cfg = config("runs=4", "env.max_steps=100", "eval.balance_steps=300", "eval.states=3", f"eval.batch_runs={batch}")
+        run_experiment(cfg, tmp_path / str(batch))
+        records.append(sorted(ResultsFile(tmp_path / str(batch) / "results.jsonl").read(), key=lambda r: r["run"]))
+    alone, together = records
+    assert len(alone) == len(together) == 4
+    for a, b in zip(alone, together, strict=True):
+        assert {k: v for k, v in a.items() if k != "wall_s"}.keys() == {k: v for k, v in b.items() if k != "wall_s"}.keys()
+        for key in ("run", "seed", "success", "trials", "steps", "dict_size", "trial_lengths", "balanced"):
+            assert a[key] == b[key], key
+        for key in ("J", "J_theta", "drift", "J_lqr"):
+            assert a[key] == pytest.approx(b[key], rel=1e-12, abs=1e-15), key
+
+
 @pytest.mark.parametrize(
     "override, key",
     [

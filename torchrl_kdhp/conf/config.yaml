@@ -22,6 +22,8 @@ eval:                    # frozen-policy test of each finished run (DESIGN: J)
   states: 20             # test initial states, drawn once from the paper's distribution
   seed: 20140101         # their seed (no training run uses it: runs use seed + i from `seed`)
   balance_steps: 2000    # frozen steps from each test state for "balanced" and cart drift (>= 270)
+  batch_runs: 10         # finished runs wait to be tested together (a test costs the same for 1 or 100 runs) ...
+  max_wait_s: 60.0       # ... until this many wait, or this long after the first; all at the end
   deploy: null           # scheme 1: also test each frozen policy on this env (e.g. cartpole_real, its preset)
   validate_impulses:     # scheme 1's acceptance also needs every test state balanced under these impulses
     rate: 0.5            # impulses per s on the nominal model

@@ -1,6 +1,7 @@
 """What DHP and KDHP share: the total derivatives of eqs. (13)-(14) and the actor's loss, eq. (19)."""
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -8,6 +9,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
+from torch.func import functional_call, vjp, vmap
 from torchrl.objectives.common import LossModule
 
 from torchrl_kdhp.actors import MLPActor
@@ -141,6 +143,45 @@ class DualHeuristicLoss(LossModule):
         D = F + G @ dudx  # eq. (14)
         grad_cost = dcdx + (dcdu.unsqueeze(-2) @ dudx).squeeze(-2)  # total dc/dx_t through u(x_t)
         return TransitionTerms(u=u, D=D, G=G, grad_cost=grad_cost, dcost_du=dcdu)
+
+    def fused_transition(
+        self, x: torch.Tensor, u_applied: torch.Tensor
+    ) -> tuple[TransitionTerms, Callable[[torch.Tensor], dict[str, torch.Tensor]]]:
+        """:meth:`transition_terms` in plain tensor operations for a ``fused_step`` (``torch.compile``).
+
+        ``du/dx`` and the actor's parameter gradient come from one ``torch.func.vjp`` of the actor's
+        :meth:`~torchrl_kdhp.actors.MLPActor.forward` ``(surrogate=True)`` (the straight-through derivative);
+        ``u`` holds ``u(x_t)``'s value, without a graph. Returns the terms and the pullback that maps a
+        cotangent ``dL/du (*B, m)`` to the gradient of each named actor parameter (``"actor_network." + name``).
+        """
+        actor = self.actor_network
+        F, G, dcdx, dcdu = self.plant._derivatives(x, u_applied)
+        params = {k: p.detach() for k, p in actor.named_parameters()}
+        u, pullback = vjp(lambda p, s: functional_call(actor, p, (s,), {"surrogate": True}), params, x)
+        m = u.shape[-1]
+        basis = torch.eye(m, dtype=u.dtype, device=u.device).view(m, *(1,) * (u.ndim - 1), m).expand(m, *u.shape)
+        dudx = vmap(lambda cot: pullback(cot)[1])(basis).movedim(0, -2)  # (*B, m, n)
+        D = F + G @ dudx  # eq. (14)
+        grad_cost = dcdx + (dcdu.unsqueeze(-2) @ dudx).squeeze(-2)
+        if actor.action_bound is not None and actor.bound_mode == "straight_through":
+            u = u.clamp(-actor.action_bound, actor.action_bound)  # the value of forward(x), as in actor.act
+        terms = TransitionTerms(u=u, D=D, G=G, grad_cost=grad_cost, dcost_du=dcdu)
+        return terms, lambda cot: {f"actor_network.{k}": g for k, g in pullback(cot)[0].items()}
+
+    def fused_actor_gradient(
+        self, terms: TransitionTerms, pullback: Callable, lam_next: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
+        """The gradient of :meth:`actor_loss` by ``pullback`` (of :meth:`fused_transition`): returns it, the
+        loss's value and ``dJ/du``."""
+        loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
+        return pullback(torch.where(mask.unsqueeze(-1), dJdu, 0.0)), loss_actor, dJdu
+
+    def grad_norm(self, grads: dict[str, torch.Tensor], mask: torch.Tensor, prefix: str = "actor_network.") -> torch.Tensor:
+        """``actor_grad_norm``: the mean over learning runs of each run's gradient norm over the parameters
+        named ``prefix...`` in ``grads``."""
+        nb = mask.ndim
+        sq = sum(g.pow(2).flatten(nb).sum(-1) for k, g in grads.items() if k.startswith(prefix))
+        return self.masked_mean(sq.sqrt(), mask)
 
     def _actor_versions(self) -> tuple[int, ...]:
         return tuple(p._version for p in self.actor_network.parameters())

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torch.func import functional_call, vjp
 
 from torchrl_kdhp.objectives.common import DualHeuristicLoss
 
@@ -57,3 +58,32 @@ class DHPLoss(DualHeuristicLoss):
             dJ_du=self.masked_mean(dJdu.norm(dim=-1).detach(), mask),
             batch_size=[],
         )
+
+    def fused_step(
+        self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int = 0
+    ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+        """The gradients of :meth:`forward`'s ``loss_actor + loss_critic`` in one tensor-only function (for
+        ``torch.compile``; see :meth:`KDHPLoss.fused_step`): the critic's by a ``torch.func.vjp`` of its
+        forward at ``x_t``, the actor's by :meth:`fused_transition`'s pullback. ``width`` is unused (the
+        learner's common signature). Returns the gradient of each named parameter of the loss and the
+        metrics of :meth:`forward` with ``actor_grad_norm``."""
+        critic = self.critic_network
+        terms, actor_pullback = self.fused_transition(x, u_applied)
+        params = {k: p.detach() for k, p in critic.named_parameters()}
+        lam, critic_pullback = vjp(lambda p: functional_call(critic, p, (x,)), params)
+        lam_next = critic(x_next)
+        target = terms.grad_cost + self.gamma * (lam_next.unsqueeze(-2) @ terms.D).squeeze(-2)  # eq. (13)
+        residual = target - lam
+        per_run = 0.5 * residual.pow(2).sum(-1)
+        loss_critic = torch.where(mask, per_run, torch.zeros_like(per_run)).sum()
+        grads, loss_actor, dJdu = self.fused_actor_gradient(terms, actor_pullback, lam_next, mask)
+        critic_grads = critic_pullback(torch.where(mask.unsqueeze(-1), -residual, 0.0))[0]
+        grads |= {f"critic_network.{k}": g for k, g in critic_grads.items()}
+        metrics = {
+            "loss_actor": loss_actor,
+            "loss_critic": loss_critic,
+            "td_residual": self.masked_mean(residual.norm(dim=-1), mask),
+            "dJ_du": self.masked_mean(dJdu.norm(dim=-1), mask),
+            "actor_grad_norm": self.grad_norm(grads, mask),
+        }
+        return grads, metrics

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torch.func import functional_call, vjp, vmap
 from tensordict.nn import TensorDictModule
 
 from torchrl_kdhp.actors import MLPActor
@@ -106,9 +105,9 @@ class KDHPLoss(DualHeuristicLoss):
         """:meth:`update_critic` and the actor's gradient of :meth:`forward` in one tensor-only function.
 
         The same step as the two calls, written for ``torch.compile`` to fuse (no TensorDicts, no autograd
-        engine, no data-dependent branch): the actor's input Jacobian and parameter gradient come from one
-        ``torch.func.vjp``, the critic runs :meth:`KernelCritic.ald_step` and :meth:`KernelCritic.td_step`
-        on the leading ``width`` slots (``critic._width(extra=1)``, read before the call), in place.
+        engine, no data-dependent branch): :meth:`fused_transition` gives the terms and the actor's pullback,
+        the critic runs :meth:`KernelCritic.ald_step` and :meth:`KernelCritic.td_step` on the leading
+        ``width`` slots (``critic._width(extra=1)``, read before the call), in place.
         :class:`~torchrl_kdhp.training.OnlineLearner` uses it with ``compile=True``; tests compare it with
         the two-call path.
 
@@ -118,36 +117,21 @@ class KDHPLoss(DualHeuristicLoss):
             width: the critic slots to work on.
 
         Returns:
-            The gradient of ``loss_actor`` for each of the actor's named parameters, and the metrics of
-            :meth:`update_critic` and :meth:`forward` (``td_residual``, ``dict_size``, ``loss_actor``,
-            ``dJ_du``) with ``actor_grad_norm``.
+            The gradient of ``loss_actor`` for each named parameter of the loss (``"actor_network.W1"``, ...),
+            and the metrics of :meth:`update_critic` and :meth:`forward` (``td_residual``, ``dict_size``,
+            ``loss_actor``, ``dJ_du``) with ``actor_grad_norm``.
         """
-        actor, critic, gamma = self.actor_network, self.critic_network, self.gamma
-        F, G, dcdx, dcdu = self.plant._derivatives(x, u_applied)
-        params = {k: p.detach() for k, p in actor.named_parameters()}
-        u, pullback = vjp(lambda p, s: functional_call(actor, p, (s,), {"surrogate": True}), params, x)
-        m = u.shape[-1]
-        basis = torch.eye(m, dtype=u.dtype, device=u.device).view(m, *(1,) * (u.ndim - 1), m).expand(m, *u.shape)
-        dudx = vmap(lambda cot: pullback(cot)[1])(basis).movedim(0, -2)  # (*B, m, n)
-        D = F + G @ dudx  # eq. (14)
-        grad_cost = dcdx + (dcdu.unsqueeze(-2) @ dudx).squeeze(-2)
+        critic = self.critic_network
+        terms, pullback = self.fused_transition(x, u_applied)
         if self.grow_dictionary:
             critic.ald_step(x, width, mask)  # eqs. (9)-(12)
-        residual = critic.td_step(x, x_next, grad_cost, D, gamma, mask, width)  # eqs. (13)-(17)
-        lam_next = critic.evaluate(x_next, width)
-        dJdu = dcdu + gamma * (lam_next.unsqueeze(-2) @ G).squeeze(-2)  # eq. (19)
-        cot = torch.where(mask.unsqueeze(-1), dJdu, 0.0)
-        grads = pullback(cot)[0]
-        if actor.action_bound is not None and actor.bound_mode == "straight_through":
-            u = u.clamp(-actor.action_bound, actor.action_bound)  # the value of forward(x), as in actor.act
-        nb = mask.ndim
-        grad_norm = sum(g.pow(2).flatten(nb).sum(-1) for g in grads.values()).sqrt()
-        size = critic.size.to(dJdu.dtype)
+        residual = critic.td_step(x, x_next, terms.grad_cost, terms.D, self.gamma, mask, width)  # eqs. (13)-(17)
+        grads, loss_actor, dJdu = self.fused_actor_gradient(terms, pullback, critic.evaluate(x_next, width), mask)
         metrics = {
             "td_residual": self.masked_mean(residual.norm(dim=-1), mask),
-            "dict_size": self.masked_mean(size, mask),
-            "loss_actor": (u * cot).sum(),
+            "dict_size": self.masked_mean(critic.size.to(dJdu.dtype), mask),
+            "loss_actor": loss_actor,
             "dJ_du": self.masked_mean(dJdu.norm(dim=-1), mask),
-            "actor_grad_norm": self.masked_mean(grad_norm, mask),
+            "actor_grad_norm": self.grad_norm(grads, mask),
         }
         return grads, metrics

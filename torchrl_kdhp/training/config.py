@@ -52,6 +52,8 @@ COMMON = {
     "eval.states": POSITIVE_INT,
     "eval.seed": ((lambda v: isinstance(v, int) and v >= 0), "an integer >= 0"),
     "eval.balance_steps": ((lambda v: _positive_int(v) and v >= 270), "an integer >= 270 (gamma^T < 1e-6)"),
+    "eval.batch_runs": POSITIVE_INT,
+    "eval.max_wait_s": ((lambda v: _real(v) and v >= 0), "a number of seconds >= 0"),
     "eval.validate_impulses.rate": ((lambda v: _real(v) and 0 <= v <= 50), "a number in [0, 50] (per s, at most 1/dt)"),
     "eval.validate_impulses.std": ((lambda v: _real(v) and v >= 0), "a number >= 0"),
     "env.name": _choice(ENV_NAMES),

@@ -1,6 +1,7 @@
 """One experiment: the protocol over ``cfg.runs`` runs, each run's record written as it ends, then the summary."""
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import torch
@@ -80,7 +81,28 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
     logger = CSVLogger(exp_name="csv", log_dir=str(out_dir))
     bar = tqdm(total=len(todo), desc=f"{cfg.algo.name} {cfg.env.name}", unit="run", disable=not cfg.progress)
 
+    pending: list[torch.Tensor] = []  # finished runs not evaluated yet, when the first of them finished, the state
+    first_pending, protocol_state = [0.0], []
+
     def on_finished(idx: torch.Tensor, state: ProtocolState) -> None:
+        # a frozen test costs ~2,300 steps whatever the number of runs it tests: finished runs wait (their
+        # weights, counters and dictionaries no longer change) and are tested together, at most
+        # eval.batch_runs of them or eval.max_wait_s after the first, and at the end
+        if not pending:
+            first_pending[0] = time.perf_counter()
+        pending.append(idx)
+        protocol_state[:] = [state]
+        waiting = sum(len(i) for i in pending)
+        if waiting >= cfg.eval.batch_runs or time.perf_counter() - first_pending[0] >= cfg.eval.max_wait_s:
+            flush(state)
+
+    def flush(state: ProtocolState) -> None:
+        if pending:
+            idx = torch.cat(pending)
+            pending.clear()
+            evaluate_finished(idx, state)
+
+    def evaluate_finished(idx: torch.Tensor, state: ProtocolState) -> None:
         if agent.learner is None:  # a fixed controller: every run's frozen policy is the same
             frozen, shape = agent.actor, ()
         else:
@@ -132,7 +154,9 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
             env, agent.policy, agent.learner, max_trials=cfg.max_trials,
             max_total_steps=cfg.max_total_steps, on_finished=on_finished, on_step=on_step,
         )  # fmt: skip
-    finally:
+    finally:  # also when the protocol stopped early: the runs that finished keep their records
+        if protocol_state:
+            flush(protocol_state[0])
         bar.close()
         if cfg.checkpoint:
             components = {"actor": agent.actor, "runs": todo, "seeds": seeds}

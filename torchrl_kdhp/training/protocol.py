@@ -10,6 +10,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from torchrl_kdhp._compile import call_compiled, compile_step
+from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.objectives import DualHeuristicLoss
 
@@ -22,8 +23,9 @@ class OnlineLearner:
     Use an elementwise optimizer (SGD, Adam) so runs stay independent; runs masked out by the loss's mask
     key get zero gradients and, with plain SGD, stay bitwise unchanged.
 
-    With ``compile=True`` and a loss that has a ``fused_step`` (:class:`~torchrl_kdhp.objectives.KDHPLoss`),
-    the critic's step and the actor's gradient run as one ``torch.compile``d function instead (the same
+    With ``compile=True`` and a loss that has a ``fused_step`` (:class:`~torchrl_kdhp.objectives.KDHPLoss`,
+    :class:`~torchrl_kdhp.objectives.DHPLoss`), the critic's step (DHP: its gradient) and the actor's
+    gradient run as one ``torch.compile``d function instead (the same
     numbers to rounding, tests/test_speed_equivalence.py); the optimizer still steps eagerly. ``fused``
     (default: ``compile``) picks that function without compiling it when ``compile=False`` (slower than the
     two calls in eager mode; for tests and debugging). The width of the critic's block is a dynamic size, so
@@ -69,14 +71,14 @@ class OnlineLearner:
             tensordict.get(keys.action).detach(),
             tensordict.get(("next", keys.observation)).detach(),
             loss.learn_mask(tensordict),
-            loss.critic_network._width(extra=1),
+            loss.critic_network._width(extra=1) if isinstance(loss.critic_network, KernelCritic) else 0,
         )
         with torch.no_grad():
             out = call_compiled(self, "_fused", lambda *a: None, *args)
         if out is None:  # compiling failed: this and later steps run the two calls
             return None
         grads, metrics = out
-        for name, p in loss.actor_network.named_parameters():
+        for name, p in loss.named_parameters():
             p.grad = grads[name]
         self.optimizer.step()
         return metrics
