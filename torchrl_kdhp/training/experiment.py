@@ -143,6 +143,8 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
         bar.update(len(idx))
 
     def on_step(t: int, metrics: dict, state: ProtocolState) -> None:
+        if pending and time.perf_counter() - first_pending[0] >= cfg.eval.max_wait_s:
+            flush(state)
         if t % cfg.log_every == 0:
             row = {k: float(v) for k, v in metrics.items()}
             row.update(runs_finished=float(state.finished.sum()), trials_mean=float(state.trials.double().mean()))

@@ -25,8 +25,9 @@ class OnlineLearner:
 
     With ``compile=True`` and a loss that has a ``fused_step`` (:class:`~torchrl_kdhp.objectives.KDHPLoss`,
     :class:`~torchrl_kdhp.objectives.DHPLoss`), the critic's step (DHP: its gradient) and the actor's
-    gradient run as one ``torch.compile``d function instead (the same
-    numbers to rounding, tests/test_speed_equivalence.py); the optimizer still steps eagerly. ``fused``
+    gradient run as one ``torch.compile``d function instead; the optimizer still steps eagerly. KDHP's
+    numbers are the eager ones to rounding; DHP's critic amplifies rounding differences over thousands of
+    steps (tests/test_speed_equivalence.py, docs/benchmarks.md). ``fused``
     (default: ``compile``) picks that function without compiling it when ``compile=False`` (slower than the
     two calls in eager mode; for tests and debugging). The width of the critic's block is a dynamic size, so
     the graph is compiled about three times in a run (widths 1, 2, then any), each a few seconds. If
