@@ -80,7 +80,7 @@ def build_agent(cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> Agen
         policy = LQRPolicy(plant, R=a.R, action_bound=env.action_bound)
         return Agent(policy=policy, learner=None, actor=policy.module, critic=None)
     compiled = bool(OmegaConf.select(cfg, "compile", default=False))
-    if compiled:  # KDHP's fused step calls the plant itself; DHP's loss uses these
+    if compiled:  # the fused step calls the plant itself; these serve the two-call path it falls back to
         plant.compile_derivatives()
         if type(env) is PendulumEnv:  # an emulated rig steps its own way
             env.compile_dynamics()
