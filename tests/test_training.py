@@ -105,7 +105,7 @@ def test_finished_runs_tested_together_get_the_records_of_runs_tested_alone(tmp_
     alone, together = records
     assert len(alone) == len(together) == 4
     for a, b in zip(alone, together, strict=True):
-        assert {k: v for k, v in a.items() if k != "wall_s"}.keys() == {k: v for k, v in b.items() if k != "wall_s"}.keys()
+        assert a.keys() == b.keys()
         for key in ("run", "seed", "success", "trials", "steps", "dict_size", "trial_lengths", "balanced"):
             assert a[key] == b[key], key
         for key in ("J", "J_theta", "drift", "J_lqr"):

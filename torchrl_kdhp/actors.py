@@ -160,9 +160,12 @@ class MLPActor(WrapsBatchedMLP):
     def act(self, x: torch.Tensor) -> torch.Tensor:
         """:meth:`forward`'s values in plain tensor operations (no custom autograd function), for acting
         under ``no_grad`` and for ``torch.compile``; gradients through it would not be straight-through."""
-        u = self.forward(x, surrogate=True)
+        return self.surrogate_value(self.forward(x, surrogate=True))
+
+    def surrogate_value(self, u: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward`'s value from the output of ``forward(x, surrogate=True)`` (the clamp it leaves out)."""
         if self.action_bound is not None and self.bound_mode == "straight_through":
-            u = u.clamp(-self.action_bound, self.action_bound)
+            return u.clamp(-self.action_bound, self.action_bound)
         return u
 
     def input_jacobian(self, x: torch.Tensor, *, create_graph: bool = False) -> torch.Tensor:

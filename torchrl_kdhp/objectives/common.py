@@ -140,9 +140,13 @@ class DualHeuristicLoss(LossModule):
         u, dudx = self.actor_network.forward_and_input_jacobian(x)  # dudx (*B, m, n)
         if not need_u:  # a closed-form critic step: keep u(x_t) and its graph for the actor's step on this transition
             self._actor_cache, u = (x_t, self._actor_versions(), u), None
-        D = F + G @ dudx  # eq. (14)
-        grad_cost = dcdx + (dcdu.unsqueeze(-2) @ dudx).squeeze(-2)  # total dc/dx_t through u(x_t)
+        D, grad_cost = self._through_actor(F, G, dcdx, dcdu, dudx)
         return TransitionTerms(u=u, D=D, G=G, grad_cost=grad_cost, dcost_du=dcdu)
+
+    @staticmethod
+    def _through_actor(F, G, dcdx, dcdu, dudx) -> tuple[torch.Tensor, torch.Tensor]:
+        """``D = F + G du/dx`` (eq. 14) and the total ``dc/dx_t`` through ``u(x_t)``."""
+        return F + G @ dudx, dcdx + (dcdu.unsqueeze(-2) @ dudx).squeeze(-2)
 
     def fused_transition(
         self, x: torch.Tensor, u_applied: torch.Tensor
@@ -161,12 +165,14 @@ class DualHeuristicLoss(LossModule):
         m = u.shape[-1]
         basis = torch.eye(m, dtype=u.dtype, device=u.device).view(m, *(1,) * (u.ndim - 1), m).expand(m, *u.shape)
         dudx = vmap(lambda cot: pullback(cot)[1])(basis).movedim(0, -2)  # (*B, m, n)
-        D = F + G @ dudx  # eq. (14)
-        grad_cost = dcdx + (dcdu.unsqueeze(-2) @ dudx).squeeze(-2)
-        if actor.action_bound is not None and actor.bound_mode == "straight_through":
-            u = u.clamp(-actor.action_bound, actor.action_bound)  # the value of forward(x), as in actor.act
-        terms = TransitionTerms(u=u, D=D, G=G, grad_cost=grad_cost, dcost_du=dcdu)
+        D, grad_cost = self._through_actor(F, G, dcdx, dcdu, dudx)
+        terms = TransitionTerms(u=actor.surrogate_value(u), D=D, G=G, grad_cost=grad_cost, dcost_du=dcdu)
         return terms, lambda cot: {f"actor_network.{k}": g for k, g in pullback(cot)[0].items()}
+
+    def fused_width(self) -> int:
+        """The ``width`` argument of this loss's ``fused_step``, read before each call (a host sync): 0 here;
+        :class:`KDHPLoss` gives its kernel critic's working block."""
+        return 0
 
     def fused_actor_gradient(
         self, terms: TransitionTerms, pullback: Callable, lam_next: torch.Tensor, mask: torch.Tensor

@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torch.func import functional_call, vjp
 
-from torchrl_kdhp.objectives.common import DualHeuristicLoss
+from torchrl_kdhp.objectives.common import DualHeuristicLoss, TransitionTerms
 
 
 class DHPLoss(DualHeuristicLoss):
@@ -46,10 +46,7 @@ class DHPLoss(DualHeuristicLoss):
         lam = self.critic_network(x)
         with torch.no_grad():
             lam_next = self.critic_network(tensordict.get(("next", self.tensor_keys.observation)))
-            target = terms.grad_cost + self.gamma * (lam_next.unsqueeze(-2) @ terms.D).squeeze(-2)  # eq. (13)
-        residual = target - lam
-        per_run = 0.5 * residual.pow(2).sum(-1)
-        loss_critic = torch.where(mask, per_run, torch.zeros_like(per_run)).sum()
+        residual, loss_critic = self._critic_loss(terms, lam, lam_next, mask)
         loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
         return TensorDict(
             loss_actor=loss_actor,
@@ -59,23 +56,30 @@ class DHPLoss(DualHeuristicLoss):
             batch_size=[],
         )
 
+    def _critic_loss(
+        self, terms: TransitionTerms, lam: torch.Tensor, lam_next: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The residual ``target - lambda(x_t)`` with the fixed target of eq. (13) (``lam_next`` carries no
+        gradient), and ``loss_critic``, its half squared norm summed over the learning runs."""
+        target = terms.grad_cost.detach() + self.gamma * (lam_next.detach().unsqueeze(-2) @ terms.D.detach()).squeeze(-2)
+        residual = target - lam
+        per_run = 0.5 * residual.pow(2).sum(-1)
+        return residual, torch.where(mask, per_run, torch.zeros_like(per_run)).sum()
+
     def fused_step(
         self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int = 0
     ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
         """The gradients of :meth:`forward`'s ``loss_actor + loss_critic`` in one tensor-only function (for
         ``torch.compile``; see :meth:`KDHPLoss.fused_step`): the critic's by a ``torch.func.vjp`` of its
-        forward at ``x_t``, the actor's by :meth:`fused_transition`'s pullback. ``width`` is unused (the
-        learner's common signature). Returns the gradient of each named parameter of the loss and the
+        forward at ``x_t``, the actor's by :meth:`fused_transition`'s pullback. ``width`` is unused
+        (:meth:`fused_width`'s 0). Returns the gradient of each named parameter of the loss and the
         metrics of :meth:`forward` with ``actor_grad_norm``."""
         critic = self.critic_network
         terms, actor_pullback = self.fused_transition(x, u_applied)
         params = {k: p.detach() for k, p in critic.named_parameters()}
         lam, critic_pullback = vjp(lambda p: functional_call(critic, p, (x,)), params)
         lam_next = critic(x_next)
-        target = terms.grad_cost + self.gamma * (lam_next.unsqueeze(-2) @ terms.D).squeeze(-2)  # eq. (13)
-        residual = target - lam
-        per_run = 0.5 * residual.pow(2).sum(-1)
-        loss_critic = torch.where(mask, per_run, torch.zeros_like(per_run)).sum()
+        residual, loss_critic = self._critic_loss(terms, lam, lam_next, mask)
         grads, loss_actor, dJdu = self.fused_actor_gradient(terms, actor_pullback, lam_next, mask)
         critic_grads = critic_pullback(torch.where(mask.unsqueeze(-1), -residual, 0.0))[0]
         grads |= {f"critic_network.{k}": g for k, g in critic_grads.items()}

@@ -99,6 +99,10 @@ class KDHPLoss(DualHeuristicLoss):
             batch_size=[],
         )
 
+    def fused_width(self) -> int:
+        """The critic's filled block plus the one slot the ALD test may fill (the ``width`` of :meth:`fused_step`)."""
+        return self.critic_network._width(extra=1)
+
     def fused_step(
         self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int
     ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
@@ -107,7 +111,7 @@ class KDHPLoss(DualHeuristicLoss):
         The same step as the two calls, written for ``torch.compile`` to fuse (no TensorDicts, no autograd
         engine, no data-dependent branch): :meth:`fused_transition` gives the terms and the actor's pullback,
         the critic runs :meth:`KernelCritic.ald_step` and :meth:`KernelCritic.td_step` on the leading
-        ``width`` slots (``critic._width(extra=1)``, read before the call), in place.
+        ``width`` slots (:meth:`fused_width`, read before the call), in place.
         :class:`~torchrl_kdhp.training.OnlineLearner` uses it with ``compile=True``; tests compare it with
         the two-call path.
 

@@ -10,7 +10,6 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from torchrl_kdhp._compile import call_compiled, compile_step
-from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.objectives import DualHeuristicLoss
 
@@ -72,7 +71,7 @@ class OnlineLearner:
             tensordict.get(keys.action).detach(),
             tensordict.get(("next", keys.observation)).detach(),
             loss.learn_mask(tensordict),
-            loss.critic_network._width(extra=1) if isinstance(loss.critic_network, KernelCritic) else 0,
+            loss.fused_width(),
         )
         with torch.no_grad():
             out = call_compiled(self, "_fused", lambda *a: None, *args)
