@@ -71,3 +71,19 @@ def test_returned_trajectories_reproduce_the_cost_on_both_envs():
         torch.testing.assert_close(plain["J"], out["J"], rtol=0, atol=0)  # recording changes nothing
         if env is nominal:  # the nominal trajectory is the plant's own
             torch.testing.assert_close(out["states"][:, 1], env.plant(x0, out["actions"][:, 0]))
+
+
+def test_steps_balanced_reads_the_rigs_true_state():
+    """The success check runs on the rig (its true state), not on the learner's nominal model."""
+    nominal = make_env("cartpole", batch_size=[1], seed=0)
+    rig = make_env("cartpole_real", batch_size=[1], seed=0)
+    # feedback of the wrong sign: every state fails within tens of steps, on the rig a step or so later
+    gains = torch.tensor([1.0, 1.0, 30.0, 3.0], dtype=torch.float64)
+    push = lambda x: (gains * x).sum(-1, keepdim=True)
+    x0 = ev.test_states(nominal, 5, seed=6)
+    for env in (nominal, rig):
+        out = rollout_cost(env, push, x0, gamma=0.9, steps=300, seed=7, return_states=True)
+        failed = env.failed(out["states"][:, 1:])  # (S, T): after each step
+        first = torch.where(failed.any(-1), failed.int().argmax(-1), torch.full((5,), 300))
+        assert torch.equal(ev.steps_balanced(env, push, x0, 300, seed=7), first)
+    assert not torch.equal(ev.steps_balanced(nominal, push, x0, 300), ev.steps_balanced(rig, push, x0, 300, seed=7))

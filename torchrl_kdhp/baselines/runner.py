@@ -26,7 +26,7 @@ from torchrl_kdhp.baselines.agents import Baseline, build_baseline
 from torchrl_kdhp.control import LQRPolicy
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.training.agents import build_env
-from torchrl_kdhp.training.evaluate import evaluate_policy, test_states
+from torchrl_kdhp.training.evaluate import evaluate_policy, steps_balanced, test_states
 from torchrl_kdhp.training.results import ResultsFile
 
 
@@ -58,24 +58,6 @@ def deterministic_policy(actor: torch.nn.Module, dtype: torch.dtype):
         return td["action"].to(dtype)
 
     return policy
-
-
-@torch.no_grad()
-def steps_balanced(env: PendulumEnv, policy, x0: torch.Tensor, steps: int) -> torch.Tensor:
-    """Steps each of ``x0 (S, n)`` stays within ``env``'s limits under ``policy``, at most ``steps``: ``(S,)``.
-
-    Stops as soon as every state has failed, so checking a policy that does not balance is cheap.
-    """
-    plant, x = env.plant, x0
-    alive = torch.ones(x.shape[0], dtype=torch.bool)
-    survived = torch.zeros(x.shape[0], dtype=torch.int64)
-    for _ in range(steps):
-        x = plant(x, policy(x).clamp(-env.action_bound, env.action_bound))
-        alive &= ~env.failed(x)
-        if not bool(alive.any()):
-            break
-        survived += alive
-    return survived
 
 
 def train_run(cfg: DictConfig, seed: int, check_states: torch.Tensor, logger: CSVLogger | None = None) -> dict:
@@ -112,7 +94,7 @@ def train_run(cfg: DictConfig, seed: int, check_states: torch.Tensor, logger: CS
                 logger.log_metrics({f"seed{seed}/{k}": v for k, v in metrics.items()}, step=frames)
         if frames >= next_check:
             next_check += a.eval_every
-            survived = steps_balanced(env, policy, check_states, cfg.env.max_steps)
+            survived = steps_balanced(env, policy, check_states, cfg.env.max_steps, seed=cfg.eval.seed)
             curve.append([frames, float(survived.double().mean())])
             if bool((survived >= cfg.env.max_steps).all()):
                 success = True
@@ -144,7 +126,7 @@ def run_baselines(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: li
     states_theta = test_states(probe, cfg.eval.states, seed=cfg.eval.seed, zero_cart=True)
     evaluate = lambda env, policy: evaluate_policy(
         env, policy, batch_shape=(), gamma=cfg.gamma, states=states, states_theta=states_theta,
-        balance_steps=cfg.eval.balance_steps,
+        balance_steps=cfg.eval.balance_steps, seed=cfg.eval.seed,
     )  # fmt: skip
     lqr = LQRPolicy(probe.plant, R=cfg.env.lqr_R, action_bound=probe.action_bound)
     lqr_eval = evaluate(probe, lqr.module)

@@ -30,6 +30,38 @@ def test_states(env: PendulumEnv, count: int, *, seed: int, zero_cart: bool = Fa
     return x0
 
 
+def frozen_steps(env: PendulumEnv, policy: Policy, x0: torch.Tensor, *, steps: int, seed: int = 0):
+    """Run ``policy`` frozen from ``x0 (S, *B, n)`` for up to ``steps`` steps, no resets; yield ``(x, u, x_next)``.
+
+    ``x`` and ``x_next`` are the (true) states before and after the step, ``u`` the clipped action, each
+    ``(S, *B, ·)``. On a nominal env the loop integrates ``env.plant`` directly. On an emulated real plant
+    (an env with a ``true_plant``, :class:`~torchrl_kdhp.envs.real.RealPendulumEnv`) it runs a fresh copy of
+    that rig, one element per start state seeded ``seed + i``: the policy sees the measured state, the
+    yielded states are the hidden true ones. A caller may stop early (``break``).
+    """
+    shape, n = x0.shape[:-1], x0.shape[-1]
+    if not hasattr(env, "true_plant"):
+        x = x0
+        for _ in range(steps):
+            u = policy(x).clamp(-env.action_bound, env.action_bound)
+            x_next = env.plant(x, u)
+            yield x, u, x_next
+            x = x_next
+        return
+    N = shape.numel()
+    rig = RealPendulumEnv(
+        env.plant, imperfections=env.imperfections, batch_size=[N], action_bound=env.action_bound,
+        theta_limit=env.theta_limit, x_limit=env.x_limit, max_steps=steps + 1, dtype=env.dtype, device=env.device,
+    )  # fmt: skip
+    rig.seed_elements([seed + i for i in range(N)])
+    td = rig.reset(TensorDict(observation=x0.reshape(N, n), batch_size=[N]), set_state=True)
+    for _ in range(steps):
+        x = td["true_state"]
+        u = policy(td["observation"].reshape(*shape, n)).reshape(N, -1).clamp(-env.action_bound, env.action_bound)
+        td = step_mdp(rig.step(td.set("action", u)))
+        yield x.reshape(*shape, n), u.reshape(*shape, -1), td["true_state"].reshape(*shape, n)
+
+
 @torch.no_grad()
 def rollout_cost(
     env: PendulumEnv,
@@ -41,35 +73,28 @@ def rollout_cost(
     seed: int = 0,
     return_states: bool = False,
 ) -> dict[str, torch.Tensor]:
-    """Run ``policy`` frozen from ``x0 (S, *B, n)`` for ``steps`` steps, no resets.
+    """Run ``policy`` frozen from ``x0 (S, *B, n)`` for ``steps`` steps, no resets (:func:`frozen_steps`).
 
-    On a nominal env the rollout integrates ``env.plant`` directly. On an emulated real plant (an env
-    with a ``true_plant``, :class:`~torchrl_kdhp.envs.real.RealPendulumEnv`) it runs a fresh copy of that
-    rig, one element per start state seeded ``seed + i``: the policy sees the measured state, the cost and
-    the limits are read on the hidden true state.
+    On an emulated real plant the policy sees the measured state; the cost and the limits are read on
+    the hidden true state, the rig's element ``i`` seeded ``seed + i``.
 
     Returns, each ``(S, *B)``: ``J`` the discounted cost ``sum_t gamma^t c_t`` over the horizon,
     ``failed`` whether the state ever left the env's limits, ``drift`` the largest ``|x|`` of the cart.
     The action is clipped to the env's bound, as the env does. ``return_states=True`` adds ``states``
     ``(S, *B, steps + 1, n)``, the (true) state trajectory, and ``actions`` ``(S, *B, steps, m)``.
     """
-    if hasattr(env, "true_plant"):
-        return _rig_rollout(env, policy, x0, gamma=gamma, steps=steps, seed=seed, return_states=return_states)
-    plant, x = env.plant, x0
-    states, actions = [x], []
-    J = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
+    plant, pos = env.plant, env.plant.position_index
+    J = torch.zeros(x0.shape[:-1], dtype=x0.dtype, device=x0.device)
     failed = torch.zeros_like(J, dtype=torch.bool)
-    drift = x[..., plant.position_index].abs()
+    drift, states, actions = x0[..., pos].abs(), [x0], []  # a rig's true state starts at x0 (set_state)
     discount = 1.0
-    for _ in range(steps):
-        u = policy(x).clamp(-env.action_bound, env.action_bound)
+    for x, u, x_next in frozen_steps(env, policy, x0, steps=steps, seed=seed):
         J += discount * plant.cost(x, u)
-        x = plant(x, u)
-        failed |= env.failed(x)
-        drift = torch.maximum(drift, x[..., plant.position_index].abs())
+        failed |= env.failed(x_next)
+        drift = torch.maximum(drift, x_next[..., pos].abs())
         discount *= gamma
         if return_states:
-            states.append(x)
+            states.append(x_next)
             actions.append(u)
     out = {"J": J, "failed": failed, "drift": drift}
     if return_states:
@@ -77,40 +102,21 @@ def rollout_cost(
     return out
 
 
-def _rig_rollout(
-    env: RealPendulumEnv, policy: Policy, x0: torch.Tensor, *, gamma: float, steps: int, seed: int, return_states: bool
-) -> dict[str, torch.Tensor]:
-    shape, n = x0.shape[:-1], x0.shape[-1]
-    N = shape.numel()
-    rig = RealPendulumEnv(
-        env.plant, imperfections=env.imperfections, batch_size=[N], action_bound=env.action_bound,
-        theta_limit=env.theta_limit, x_limit=env.x_limit, max_steps=steps + 1, dtype=env.dtype, device=env.device,
-    )  # fmt: skip
-    rig.seed_elements([seed + i for i in range(N)])
-    td = rig.reset(TensorDict(observation=x0.reshape(N, n), batch_size=[N]), set_state=True)
-    plant, pos = env.plant, env.plant.position_index
-    J = torch.zeros(N, dtype=x0.dtype, device=x0.device)
-    failed = torch.zeros_like(J, dtype=torch.bool)
-    drift = td["true_state"][:, pos].abs()
-    discount = 1.0
-    states, actions = [td["true_state"]], []
-    for _ in range(steps):
-        u = policy(td["observation"].reshape(*shape, n)).reshape(N, -1).clamp(-env.action_bound, env.action_bound)
-        J += discount * plant.cost(td["true_state"], u)
-        td = step_mdp(rig.step(td.set("action", u)))
-        failed |= env.failed(td["true_state"])
-        drift = torch.maximum(drift, td["true_state"][:, pos].abs())
-        discount *= gamma
-        if return_states:
-            states.append(td["true_state"])
-            actions.append(u)
-    out = {"J": J.reshape(shape), "failed": failed.reshape(shape), "drift": drift.reshape(shape)}
-    if return_states:
-        out.update(
-            states=torch.stack(states, dim=-2).reshape(*shape, steps + 1, n),
-            actions=torch.stack(actions, dim=-2).reshape(*shape, steps, -1),
-        )
-    return out
+@torch.no_grad()
+def steps_balanced(env: PendulumEnv, policy: Policy, x0: torch.Tensor, steps: int, *, seed: int = 0) -> torch.Tensor:
+    """Steps each of ``x0 (S, n)`` stays within ``env``'s limits under ``policy``, at most ``steps``: ``(S,)``.
+
+    The same frozen rollout as :func:`rollout_cost` (on a rig, its true state), stopped as soon as every
+    state has failed, so checking a policy that does not balance is cheap.
+    """
+    alive = torch.ones(x0.shape[:-1], dtype=torch.bool, device=x0.device)
+    survived = torch.zeros(x0.shape[:-1], dtype=torch.int64, device=x0.device)
+    for _, _, x_next in frozen_steps(env, policy, x0, steps=steps, seed=seed):
+        alive &= ~env.failed(x_next)
+        if not bool(alive.any()):
+            break
+        survived += alive
+    return survived
 
 
 def evaluate_policy(
