@@ -14,7 +14,8 @@ batch_size: 256
 buffer_size: 100000
 hidden: 64                  # units per hidden layer (DESIGN prototype: 128; 64 is 1.7x cheaper on CPU)
 layers: 2
-scale_inputs: false         # divide states by env.actor_scale before the networks
+scale_inputs: true          # divide states by env.actor_scale before the networks (raw states: 1 of 3 single-link runs
+                            # succeeded, scaled 4 of 4: docs/results/baselines.md)
 lr_actor: 3.0e-4
 lr_critic: 3.0e-4
 tau: 0.005                  # SoftUpdate

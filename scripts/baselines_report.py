@@ -1,0 +1,264 @@
+"""Issue 7's comparison, from the run directories: the tables of docs/results/baselines.md and its figure.
+
+    python scripts/baselines_report.py [--root outputs/baselines] [--doc docs/results/baselines.md] \
+        [--figure docs/results/figures/baselines_learning.png]
+
+Reads every run directory under ``--root`` (any depth): a ``kdhp-train`` run directory holds
+``results.jsonl`` (one record per run), ``.hydra/config.yaml`` (the composed config: which algorithm, plant
+and settings) and a ``commit`` file (the commit the run was made on, written by the queue that started it).
+Baseline directories hold one seed each (``kdhp-train algo=ddpg|td3|sac runs=1 ...``); KDHP and DHP
+directories hold a batch of runs (``runs=100``). Nothing is typed in by hand: each number in the tables is
+read from a record. The tables replace the text between the ``<!-- baselines_report: begin -->`` and
+``<!-- baselines_report: end -->`` markers of ``--doc``; the figure has one panel per plant.
+
+Needs only matplotlib and omegaconf (no torch).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+BEGIN, END = "<!-- baselines_report: begin -->", "<!-- baselines_report: end -->"
+PLANTS = {  # env.name -> the heading of its table, in the order of the tables
+    "cartpole": "single link, nominal plant",
+    "cartpole_real": "single link, emulated real plant (learning online on it, scheme 2)",
+    "double_cartpole": "double link, nominal plant",
+    "double_cartpole_real": "double link, emulated real plant",
+}
+ORDER = ["kdhp", "dhp", "lqr", "ddpg", "td3", "td3 (scaled inputs)", "sac", "sac (scaled inputs)"]
+COLORS = {"ddpg": "tab:green", "td3": "tab:orange", "td3 (scaled inputs)": "tab:purple", "sac": "tab:blue",
+          "sac (scaled inputs)": "tab:cyan"}  # fmt: skip
+
+
+@dataclass
+class Group:
+    """The runs of one algorithm (with one setting) on one plant."""
+
+    plant: str
+    algo: str
+    budget: str
+    records: list[dict] = field(default_factory=list)
+    commits: set[str] = field(default_factory=set)
+    process_wall: list[float] = field(default_factory=list)  # batched directories: the whole process
+
+
+def label(cfg) -> str:
+    a = cfg.algo
+    name = str(a.name)
+    if name in ("ddpg", "td3", "sac") and bool(a.get("scale_inputs", False)):
+        name += " (scaled inputs)"
+    return name
+
+
+def budget(cfg) -> str:
+    a = cfg.algo
+    if "step_budget" in a:
+        return f"{int(a.step_budget):,} steps"
+    return f"{int(cfg.max_trials)} trials" if "max_trials" in cfg else "-"
+
+
+def elapsed_s(path: Path) -> float | None:
+    """The ``Elapsed (wall clock)`` of a ``/usr/bin/time`` report, in seconds."""
+    if not path.exists():
+        return None
+    for line in path.read_text().splitlines():
+        if "Elapsed (wall clock)" in line:
+            parts = [float(p) for p in line.rsplit(" ", 1)[-1].split(":")]
+            return sum(p * 60**i for i, p in enumerate(reversed(parts)))
+    return None
+
+
+def load(root: Path) -> list[Group]:
+    groups: dict[tuple, Group] = {}
+    for results in sorted(root.rglob("results.jsonl")):
+        run_dir = results.parent
+        cfg_file = run_dir / ".hydra" / "config.yaml"
+        if not cfg_file.exists():
+            raise SystemExit(f"{run_dir}: no .hydra/config.yaml, cannot tell which algorithm and plant it ran")
+        cfg = OmegaConf.load(cfg_file)
+        key = (str(cfg.env.name), label(cfg), budget(cfg))
+        g = groups.setdefault(key, Group(*key))
+        recs = [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
+        for r in recs:
+            r["_dir"] = str(run_dir)
+        g.records += recs
+        commit = run_dir / "commit"
+        g.commits.add(commit.read_text().strip() if commit.exists() else "?")
+        wall = elapsed_s(run_dir / "time.txt")
+        if wall is not None:
+            g.process_wall.append(wall)
+    return sorted(groups.values(), key=lambda g: (list(PLANTS).index(g.plant) if g.plant in PLANTS else 99,
+                                                  ORDER.index(g.algo) if g.algo in ORDER else 99, g.budget))  # fmt: skip
+
+
+def batched(g: Group) -> bool:
+    return g.algo in ("kdhp", "dhp", "lqr")
+
+
+def name(algo: str) -> str:
+    """``td3 (scaled inputs)`` -> ``TD3 (scaled inputs)``."""
+    head, _, tail = algo.partition(" ")
+    return head.upper() + (" " + tail if tail else "")
+
+
+def ratio(r: dict) -> float:
+    return r["J"] / r["J_lqr"] if r["J"] is not None and math.isfinite(r["J"]) else math.inf
+
+
+def fmt_steps(values: list[float]) -> str:
+    if not values:
+        return "-"
+    if len(values) == 1:
+        return f"{values[0]:,.0f}"
+    return f"{statistics.median(values):,.0f} median, {statistics.mean(values):,.0f} mean ({min(values):,.0f}-{max(values):,.0f})"
+
+
+def summary_table(groups: list[Group], plant: str) -> list[str]:
+    rows = [
+        "| algorithm | budget per run | runs | success | steps to success (successful runs) | steps before the successful trial | wall time to success (s) | J / J_lqr (successful runs): median (largest) | commits |",
+        "| --- | --- | ---: | --- | --- | --- | --- | ---: | --- |",
+    ]  # fmt: skip
+    for g in (g for g in groups if g.plant == plant):
+        ok = [r for r in g.records if r["success"]]
+        steps = [r["steps_to_success"] if not batched(g) else r["steps"] for r in ok]
+        before = "-"
+        if batched(g) and ok:  # the protocol's last trial is the successful 10,000-step one
+            before = fmt_steps([r["steps"] - r["trial_lengths"][-1] for r in ok])
+        elif ok:
+            before = "(no trials: checked frozen every 2,000 steps)"
+        if batched(g):
+            wall = f"{max(g.process_wall):,.0f} for all {len(g.records)} runs in one process" if g.process_wall else "-"
+        else:
+            wall = fmt_steps([r["wall_s"] for r in ok])
+        J = f"{statistics.median([ratio(r) for r in ok]):.3f} ({max(ratio(r) for r in ok):.3f})" if ok else "-"
+        seeds = "" if batched(g) else f" (seeds {', '.join(str(r['seed']) for r in sorted(g.records, key=lambda r: r['seed']))})"
+        rows.append(
+            f"| {name(g.algo)}{seeds} | {g.budget} | {len(g.records)} | {len(ok)} of {len(g.records)} | {fmt_steps(steps)} "
+            f"| {before} | {wall} | {J} | {', '.join(sorted(g.commits))} |"
+        )  # fmt: skip
+    return rows
+
+
+def run_table(groups: list[Group]) -> list[str]:
+    rows = [
+        "| plant | algorithm | seed | success | steps to success | steps used | wall (s) | training episodes | best check | final J / J_lqr | final balanced | cart drift (m) | commit |",
+        "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]  # fmt: skip
+    for g in groups:
+        if batched(g):
+            continue
+        for r in sorted(g.records, key=lambda r: r["seed"]):
+            curve = r["curve"] or [[0, 0.0]]
+            best = max(c[1] for c in curve)
+            at = next(c[0] for c in curve if c[1] == best)
+            commit = (Path(r["_dir"]) / "commit").read_text().strip() if (Path(r["_dir"]) / "commit").exists() else "?"
+            rows.append(
+                f"| {g.plant} | {name(g.algo)} | {r['seed']} | {'yes' if r['success'] else 'no'} "
+                f"| {format(r['steps_to_success'], ',') if r['success'] else '-'} | {r['steps']:,} | {r['wall_s']:.0f} "
+                f"| {r['trials']} | {best:,.0f}{'' if r['success'] else f' (at {at:,})'} | {ratio(r):.3f} "
+                f"| {r['balanced']:.2f} | {r['drift']:.3f} | {commit} |"
+            )  # fmt: skip
+    return rows
+
+
+def goal(groups: list[Group], plant: str) -> list[str]:
+    """The issue's goal on ``plant``: the best baseline run's steps over KDHP's mean, both ways of counting."""
+    kdhp = next((g for g in groups if g.plant == plant and g.algo == "kdhp"), None)
+    base = [r for g in groups if g.plant == plant and not batched(g) and g.algo != "lqr" for r in g.records if r["success"]]
+    if kdhp is None or not base:
+        return []
+    ok = [r for r in kdhp.records if r["success"]]
+    if not ok:
+        return [f"- {plant}: no KDHP run succeeded; no ratio."]
+    mean_all = statistics.mean(r["steps"] for r in ok)
+    mean_before = statistics.mean(r["steps"] - r["trial_lengths"][-1] for r in ok)
+    best = min(base, key=lambda r: r["steps_to_success"])
+    med = statistics.median(r["steps_to_success"] for r in base)
+    kdhp_J = statistics.median(ratio(r) for r in ok)
+    return [
+        f"- {PLANTS.get(plant, plant)}: fewest steps of any successful baseline run {best['steps_to_success']:,} "
+        f"({best['_dir'].split('/baselines/')[-1]}, J / J_lqr {ratio(best):.3f}); median of the {len(base)} successful "
+        f"baseline runs {med:,.0f}. KDHP ({len(ok)} of {len(kdhp.records)} runs successful): {mean_all:,.0f} steps mean "
+        f"including the successful trial, {mean_before:,.0f} before it, J / J_lqr {kdhp_J:.3f} (median). "
+        f"Best baseline / KDHP: {best['steps_to_success'] / mean_all:.2f}x (counting KDHP's successful trial) to "
+        f"{best['steps_to_success'] / max(mean_before, 1):.1f}x (not counting it); median baseline / KDHP: "
+        f"{med / mean_all:.1f}x to {med / max(mean_before, 1):.1f}x.",
+    ]  # fmt: skip
+
+
+def report(groups: list[Group]) -> str:
+    out = ["Generated by `python scripts/baselines_report.py` from the run directories under `outputs/baselines/`", ""]
+    for plant, heading in PLANTS.items():
+        if any(g.plant == plant for g in groups):
+            out += [f"### {heading[0].upper() + heading[1:]} (`env={plant}`)", "", *summary_table(groups, plant), ""]
+    lines = [line for plant in PLANTS for line in goal(groups, plant)]
+    if lines:
+        out += ["The goal (KDHP at least 10x fewer interaction steps than the best baseline):", "", *lines, ""]
+    out += ["Every baseline run:", "", *run_table(groups)]
+    return "\n".join(out)
+
+
+def figure(groups: list[Group], path: Path, max_steps: int = 10_000) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plants = [p for p in PLANTS if any(g.plant == p for g in groups)]
+    fig, axes = plt.subplots(1, len(plants), figsize=(5.2 * len(plants), 4.4), sharey=True, squeeze=False)
+    for ax, plant in zip(axes[0], plants):
+        for g in (g for g in groups if g.plant == plant):
+            if batched(g):
+                ok = [r["steps"] for r in g.records if r["success"]]
+                if ok and g.algo == "kdhp":
+                    ax.axvspan(min(ok), max(ok), color="tab:red", alpha=0.12, lw=0)
+                if ok:
+                    ax.axvline(statistics.mean(ok), color="tab:red" if g.algo == "kdhp" else "tab:brown",
+                               lw=1.5, ls="-" if g.algo == "kdhp" else "--",
+                               label=f"{name(g.algo)}: mean steps of {len(ok)}/{len(g.records)} successful runs")  # fmt: skip
+                continue
+            for i, r in enumerate(sorted(g.records, key=lambda r: r["seed"])):
+                steps, held = zip(*r["curve"]) if r["curve"] else ((), ())
+                ax.plot(steps, held, color=COLORS.get(g.algo), marker="o", ms=2.5, lw=1.1,
+                        ls=("-", "--", ":", "-.")[i % 4], label=f"{name(g.algo)} seed {r['seed']}")  # fmt: skip
+        ax.axhline(max_steps, color="gray", lw=0.8, ls=":")
+        ax.set_xlabel("interaction steps")
+        ax.set_title(PLANTS[plant], fontsize=9)
+        ax.set_yscale("symlog", linthresh=100)
+        ax.set_ylim(0, 1.5 * max_steps)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, loc="lower right")
+    axes[0][0].set_ylabel("steps balanced from the 20 test states (mean)")
+    fig.suptitle("TorchRL's baselines (frozen checks every 2,000 steps) and KDHP (red band: range of its successful runs)",
+                 fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--root", type=Path, default=Path("outputs/baselines"))
+    parser.add_argument("--doc", type=Path, default=Path("docs/results/baselines.md"))
+    parser.add_argument("--figure", type=Path, default=Path("docs/results/figures/baselines_learning.png"))
+    args = parser.parse_args()
+    groups = load(args.root)
+    if not groups:
+        raise SystemExit(f"no results.jsonl under {args.root}")
+    text = args.doc.read_text()
+    if BEGIN not in text or END not in text:
+        raise SystemExit(f"{args.doc} has no {BEGIN} ... {END} section to fill")
+    head, rest = text.split(BEGIN, 1)
+    args.doc.write_text(head + BEGIN + "\n" + report(groups) + "\n" + END + rest.split(END, 1)[1])
+    figure(groups, args.figure)
+    print(f"wrote {args.doc} and {args.figure} from {sum(len(g.records) for g in groups)} runs in {len(groups)} groups")
+
+
+if __name__ == "__main__":
+    main()
