@@ -242,12 +242,12 @@ def figure(groups: list[Group], path: Path, max_steps: int = 10_000) -> None:
     fig.savefig(path, dpi=130)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", type=Path, default=Path("outputs/baselines"))
     parser.add_argument("--doc", type=Path, default=Path("docs/results/baselines.md"))
     parser.add_argument("--figure", type=Path, default=Path("docs/results/figures/baselines_learning.png"))
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     groups = load(args.root)
     if not groups:
         raise SystemExit(f"no results.jsonl under {args.root}")

@@ -1,0 +1,90 @@
+"""scripts/baselines_report.py: the comparison tables are read from run directories, not typed in."""
+from __future__ import annotations
+
+import importlib.util
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_module
+from omegaconf import OmegaConf
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "baselines_report.py"
+spec = importlib.util.spec_from_file_location("baselines_report", SCRIPT)
+report = importlib.util.module_from_spec(spec)
+sys.modules[spec.name] = report  # dataclasses look their module up
+spec.loader.exec_module(report)
+
+
+def run_dir(root: Path, name: str, overrides: list[str], records: list[dict], commit: str) -> None:
+    d = root / name
+    (d / ".hydra").mkdir(parents=True)
+    with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+        OmegaConf.save(compose(config_name="config", overrides=overrides), d / ".hydra" / "config.yaml")
+    (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    (d / "commit").write_text(commit + "\n")
+
+
+def baseline(seed: int, success: bool, steps: int, J: float) -> dict:
+    curve = [[s, 10_000.0 if (success and s == steps) else 50.0] for s in range(2000, steps + 1, 2000)]
+    return {"run": 0, "seed": seed, "success": success, "trials": 7, "steps": steps,
+            "steps_to_success": steps if success else None, "J": J, "J_lqr": 0.02, "balanced": 1.0,
+            "drift": 0.1, "wall_s": 10.0 * seed, "curve": curve}  # fmt: skip
+
+
+def kdhp(run: int, lengths: list[int], J: float) -> dict:
+    return {"run": run, "seed": 100 + run, "success": lengths[-1] == 10_000, "trials": len(lengths),
+            "steps": sum(lengths), "J": J, "J_lqr": 0.02, "balanced": 1.0, "drift": 0.05, "wall_s": 5.0,
+            "trial_lengths": lengths}  # fmt: skip
+
+
+@pytest.fixture
+def runs(tmp_path):
+    root = tmp_path / "outputs"
+    run_dir(root, "single/kdhp", ["algo=kdhp", "runs=3"],
+            [kdhp(0, [30, 10_000], 0.021), kdhp(1, [40, 60, 10_000], 0.022), kdhp(2, [5] * 200, float("nan"))], "aaa")
+    run_dir(root, "single/ddpg/seed0", ["algo=ddpg", "seed=0"], [baseline(0, True, 24_000, 0.03)], "bbb")
+    run_dir(root, "single/ddpg/seed1", ["algo=ddpg", "seed=1"], [baseline(1, False, 60_000, 0.5)], "ccc")
+    run_dir(root, "single/td3/seed4", ["algo=td3", "seed=4"], [baseline(4, True, 6_000, 0.025)], "bbb")
+    run_dir(root, "single/td3raw/seed4", ["algo=td3", "seed=4", "algo.scale_inputs=false"],
+            [baseline(4, True, 50_000, 0.04)], "bbb")  # fmt: skip
+    return root
+
+
+def test_groups_by_algorithm_setting_and_plant(runs):
+    groups = {(g.plant, g.algo): g for g in report.load(runs)}
+    assert set(groups) == {("cartpole", "kdhp"), ("cartpole", "ddpg"), ("cartpole", "td3 (scaled inputs)"),
+                           ("cartpole", "td3")}  # fmt: skip
+    assert len(groups["cartpole", "ddpg"].records) == 2 and groups["cartpole", "ddpg"].commits == {"bbb", "ccc"}
+    assert groups["cartpole", "ddpg"].budget == "60,000 steps" and groups["cartpole", "kdhp"].budget == "200 trials"
+
+
+def test_tables_and_the_goal_are_the_records(runs, tmp_path):
+    doc = tmp_path / "doc.md"
+    doc.write_text(f"before\n{report.BEGIN}\nstale\n{report.END}\nafter\n")
+    fig = tmp_path / "fig.png"
+    report.main(["--root", str(runs), "--doc", str(doc), "--figure", str(fig)])
+    text = doc.read_text()
+    assert text.startswith("before\n") and text.endswith("after\n") and "stale" not in text and fig.stat().st_size > 0
+    # KDHP: 2 of 3 successful; steps 10,030 and 10,100, before the successful trial 30 and 100
+    assert "| KDHP | 200 trials | 3 | 2 of 3 | 10,065 median, 10,065 mean (10,030-10,100) | 65 median, 65 mean (30-100) |" in text
+    assert "| DDPG (seeds 0, 1) | 60,000 steps | 2 | 1 of 2 | 24,000 |" in text
+    # the goal: the best baseline run is TD3 (scaled inputs) seed 4 at 6,000 steps
+    mean_all, mean_before = statistics.mean([10_030, 10_100]), statistics.mean([30, 100])
+    assert f"Best baseline / KDHP: {6_000 / mean_all:.2f}x (counting KDHP's successful trial) to {6_000 / mean_before:.1f}x" in text
+    assert f"median of the 3 successful baseline runs {24_000:,}" in text
+    assert "| cartpole | TD3 (scaled inputs) | 4 | yes | 6,000 | 6,000 |" in text
+    assert "| cartpole | DDPG | 1 | no | - | 60,000 | 10 | 7 | 50 (at 2,000) | 25.000 |" in text
+
+
+def test_refuses_a_doc_without_the_markers_and_a_directory_without_its_config(runs, tmp_path):
+    doc = tmp_path / "doc.md"
+    doc.write_text("no markers\n")
+    with pytest.raises(SystemExit, match="no <!-- baselines_report: begin -->"):
+        report.main(["--root", str(runs), "--doc", str(doc), "--figure", str(tmp_path / "f.png")])
+    assert doc.read_text() == "no markers\n"
+    (runs / "single" / "ddpg" / "seed0" / ".hydra" / "config.yaml").unlink()
+    with pytest.raises(SystemExit, match="no .hydra/config.yaml"):
+        report.load(runs)
