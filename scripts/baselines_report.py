@@ -121,8 +121,8 @@ def fmt_steps(values: list[float]) -> str:
 
 def summary_table(groups: list[Group], plant: str) -> list[str]:
     rows = [
-        "| algorithm | budget per run | runs | success | steps to success (successful runs) | steps before the successful trial | wall time to success (s) | J / J_lqr (successful runs): median (largest) | commits |",
-        "| --- | --- | ---: | --- | --- | --- | --- | ---: | --- |",
+        "| algorithm | budget per run | runs | success | steps to success (successful runs) | steps before the successful trial | wall time to success (s) | J / J_lqr (successful runs): median (largest) | successful runs whose frozen policy keeps all test states within the limits (eval.balance_steps) | commits |",
+        "| --- | --- | ---: | --- | --- | --- | --- | ---: | --- | --- |",
     ]  # fmt: skip
     for g in (g for g in groups if g.plant == plant):
         ok = [r for r in g.records if r["success"]]
@@ -140,7 +140,7 @@ def summary_table(groups: list[Group], plant: str) -> list[str]:
         seeds = "" if batched(g) else f" (seeds {', '.join(str(r['seed']) for r in sorted(g.records, key=lambda r: r['seed']))})"
         rows.append(
             f"| {name(g.algo)}{seeds} | {g.budget} | {len(g.records)} | {len(ok)} of {len(g.records)} | {fmt_steps(steps)} "
-            f"| {before} | {wall} | {J} | {', '.join(sorted(g.commits))} |"
+            f"| {before} | {wall} | {J} | {sum(r['balanced'] == 1.0 for r in ok)} of {len(ok)} | {', '.join(sorted(g.commits))} |"
         )  # fmt: skip
     return rows
 

@@ -70,6 +70,7 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     assert text.startswith("before\n") and text.endswith("after\n") and "stale" not in text and fig.stat().st_size > 0
     # KDHP: 2 of 3 successful; steps 10,030 and 10,100, before the successful trial 30 and 100
     assert "| KDHP | 200 trials | 3 | 2 of 3 | 10,065 median, 10,065 mean (10,030-10,100) | 65 median, 65 mean (30-100) |" in text
+    assert "| 1.075 (1.100) | 2 of 2 | aaa |" in text  # J / J_lqr 1.05 and 1.1; both balance every state
     assert "| DDPG (seeds 0, 1) | 60,000 steps | 2 | 1 of 2 | 24,000 |" in text
     # the goal: the best baseline run is TD3 (scaled inputs) seed 4 at 6,000 steps
     mean_all, mean_before = statistics.mean([10_030, 10_100]), statistics.mean([30, 100])
