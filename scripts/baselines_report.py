@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,14 +65,15 @@ def budget(cfg) -> str:
 
 
 def elapsed_s(path: Path) -> float | None:
-    """The ``Elapsed (wall clock)`` of a ``/usr/bin/time`` report, in seconds."""
+    """The wall time of a ``/usr/bin/time`` report (``-v``'s ``Elapsed (wall clock) ...: m:ss`` or the default
+    ``...m:ss.ssselapsed``), in seconds."""
     if not path.exists():
         return None
-    for line in path.read_text().splitlines():
-        if "Elapsed (wall clock)" in line:
-            parts = [float(p) for p in line.rsplit(" ", 1)[-1].split(":")]
-            return sum(p * 60**i for i, p in enumerate(reversed(parts)))
-    return None
+    match = re.search(r"Elapsed \(wall clock\)[^\n]*\): *([\d:.]+)|([\d:.]+)elapsed", path.read_text())
+    if match is None:
+        return None
+    parts = [float(p) for p in (match.group(1) or match.group(2)).split(":")]
+    return sum(p * 60**i for i, p in enumerate(reversed(parts)))
 
 
 def load(root: Path) -> list[Group]:
@@ -121,7 +123,7 @@ def fmt_steps(values: list[float]) -> str:
 
 def summary_table(groups: list[Group], plant: str) -> list[str]:
     rows = [
-        "| algorithm | budget per run | runs | success | steps to success (successful runs) | steps before the successful trial | wall time to success (s) | J / J_lqr (successful runs): median (largest) | successful runs whose frozen policy keeps all test states within the limits (eval.balance_steps) | commits |",
+        "| algorithm | budget per run | runs | success | steps to success (successful runs) | steps before the successful trial | wall time to success (s) | J / J_lqr (successful runs): median (largest) | frozen test: successful runs keeping every test state within the limits | commits |",
         "| --- | --- | ---: | --- | --- | --- | --- | ---: | --- | --- |",
     ]  # fmt: skip
     for g in (g for g in groups if g.plant == plant):

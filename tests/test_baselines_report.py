@@ -25,6 +25,15 @@ def run_dir(root: Path, name: str, overrides: list[str], records: list[dict], co
         OmegaConf.save(compose(config_name="config", overrides=overrides), d / ".hydra" / "config.yaml")
     (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     (d / "commit").write_text(commit + "\n")
+    if len(records) > 1:  # a batched process, timed by /usr/bin/time
+        (d / "time.txt").write_text("1191.95user 3.82system 21:31.71elapsed 92%CPU (0avgtext+0avgdata 790568maxresident)k\n")
+
+
+def test_reads_both_formats_of_usr_bin_time(tmp_path):
+    (tmp_path / "a").write_text("1.0user 0.1system 1:02:03.50elapsed 99%CPU\n")
+    (tmp_path / "b").write_text("\tCommand being timed: ...\n\tElapsed (wall clock) time (h:mm:ss or m:ss): 7:32.07\n")
+    assert report.elapsed_s(tmp_path / "a") == pytest.approx(3723.5) and report.elapsed_s(tmp_path / "b") == pytest.approx(452.07)
+    assert report.elapsed_s(tmp_path / "missing") is None
 
 
 def baseline(seed: int, success: bool, steps: int, J: float) -> dict:
@@ -69,7 +78,7 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     text = doc.read_text()
     assert text.startswith("before\n") and text.endswith("after\n") and "stale" not in text and fig.stat().st_size > 0
     # KDHP: 2 of 3 successful; steps 10,030 and 10,100, before the successful trial 30 and 100
-    assert "| KDHP | 200 trials | 3 | 2 of 3 | 10,065 median, 10,065 mean (10,030-10,100) | 65 median, 65 mean (30-100) |" in text
+    assert "| KDHP | 200 trials | 3 | 2 of 3 | 10,065 median, 10,065 mean (10,030-10,100) | 65 median, 65 mean (30-100) | 1,292 for all 3 runs in one process |" in text
     assert "| 1.075 (1.100) | 2 of 2 | aaa |" in text  # J / J_lqr 1.05 and 1.1; both balance every state
     assert "| DDPG (seeds 0, 1) | 60,000 steps | 2 | 1 of 2 | 24,000 |" in text
     # the goal: the best baseline run is TD3 (scaled inputs) seed 4 at 6,000 steps
