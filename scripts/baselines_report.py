@@ -213,7 +213,7 @@ def figure(groups: list[Group], path: Path, max_steps: int = 10_000) -> None:
     import matplotlib.pyplot as plt
 
     plants = [p for p in PLANTS if any(g.plant == p for g in groups)]
-    fig, axes = plt.subplots(1, len(plants), figsize=(5.2 * len(plants), 4.4), sharey=True, squeeze=False)
+    fig, axes = plt.subplots(1, len(plants), figsize=(5.2 * len(plants), 5.6), sharey=True, squeeze=False)
     for ax, plant in zip(axes[0], plants):
         for g in (g for g in groups if g.plant == plant):
             if batched(g):
@@ -235,7 +235,7 @@ def figure(groups: list[Group], path: Path, max_steps: int = 10_000) -> None:
         ax.set_yscale("symlog", linthresh=100)
         ax.set_ylim(0, 1.5 * max_steps)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6, loc="lower right")
+        ax.legend(fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
     axes[0][0].set_ylabel("steps balanced from the 20 test states (mean)")
     fig.suptitle("TorchRL's baselines (frozen checks every 2,000 steps) and KDHP (red band: range of its successful runs)",
                  fontsize=9)  # fmt: skip
