@@ -87,11 +87,11 @@ def load(root: Path) -> list[Group]:
         key = (str(cfg.env.name), label(cfg), budget(cfg))
         g = groups.setdefault(key, Group(*key))
         recs = [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
+        commit = (run_dir / "commit").read_text().strip() if (run_dir / "commit").exists() else "?"
         for r in recs:
-            r["_dir"] = str(run_dir)
+            r["_dir"], r["_commit"] = str(run_dir.relative_to(root)), commit
         g.records += recs
-        commit = run_dir / "commit"
-        g.commits.add(commit.read_text().strip() if commit.exists() else "?")
+        g.commits.add(commit)
         wall = elapsed_s(run_dir / "time.txt")
         if wall is not None:
             g.process_wall.append(wall)
@@ -159,20 +159,21 @@ def run_table(groups: list[Group]) -> list[str]:
             curve = r["curve"] or [[0, 0.0]]
             best = max(c[1] for c in curve)
             at = next(c[0] for c in curve if c[1] == best)
-            commit = (Path(r["_dir"]) / "commit").read_text().strip() if (Path(r["_dir"]) / "commit").exists() else "?"
             rows.append(
                 f"| {g.plant} | {name(g.algo)} | {r['seed']} | {'yes' if r['success'] else 'no'} "
                 f"| {format(r['steps_to_success'], ',') if r['success'] else '-'} | {r['steps']:,} | {r['wall_s']:.0f} "
                 f"| {r['trials']} | {best:,.0f}{'' if r['success'] else f' (at {at:,})'} | {ratio(r):.3f} "
-                f"| {r['balanced']:.2f} | {r['drift']:.3f} | {commit} |"
+                f"| {r['balanced']:.2f} | {r['drift']:.3f} | {r['_commit']} |"
             )  # fmt: skip
     return rows
 
 
 def goal(groups: list[Group], plant: str) -> list[str]:
-    """The issue's goal on ``plant``: the best baseline run's steps over KDHP's mean, both ways of counting."""
+    """The issue's goal on ``plant``: the baselines' steps over KDHP's mean, both ways of counting KDHP's: the
+    best baseline run's, the median successful run's, and the median of the algorithm whose median is least."""
     kdhp = next((g for g in groups if g.plant == plant and g.algo == "kdhp"), None)
-    base = [r for g in groups if g.plant == plant and not batched(g) and g.algo != "lqr" for r in g.records if r["success"]]
+    algos = [g for g in groups if g.plant == plant and not batched(g)]
+    base = [r for g in algos for r in g.records if r["success"]]
     if kdhp is None or not base:
         return []
     ok = [r for r in kdhp.records if r["success"]]
@@ -183,6 +184,14 @@ def goal(groups: list[Group], plant: str) -> list[str]:
     best = min(base, key=lambda r: r["steps_to_success"])
     med = statistics.median(r["steps_to_success"] for r in base)
     kdhp_J = statistics.median(ratio(r) for r in ok)
+    medians = {g.algo: statistics.median(r["steps_to_success"] for r in g.records if r["success"])
+               for g in algos if any(r["success"] for r in g.records)}  # fmt: skip
+    best_algo = min(medians, key=medians.get)
+    by_algo = "; ".join(
+        f"{name(g.algo)} {medians[g.algo]:,.0f} ({sum(r['success'] for r in g.records)} of {len(g.records)} runs)"
+        if g.algo in medians else f"{name(g.algo)} - (0 of {len(g.records)})"
+        for g in algos
+    )
     return [
         f"- {PLANTS.get(plant, plant)}: fewest steps of any successful baseline run {best['steps_to_success']:,} "
         f"({best['_dir'].split('/baselines/')[-1]}, J / J_lqr {ratio(best):.3f}); median of the {len(base)} successful "
@@ -190,7 +199,9 @@ def goal(groups: list[Group], plant: str) -> list[str]:
         f"including the successful trial, {mean_before:,.0f} before it, J / J_lqr {kdhp_J:.3f} (median). "
         f"Best baseline / KDHP: {best['steps_to_success'] / mean_all:.2f}x (counting KDHP's successful trial) to "
         f"{best['steps_to_success'] / max(mean_before, 1):.1f}x (not counting it); median baseline / KDHP: "
-        f"{med / mean_all:.1f}x to {med / max(mean_before, 1):.1f}x.",
+        f"{med / mean_all:.1f}x to {med / max(mean_before, 1):.1f}x. By algorithm, median steps of its successful runs: "
+        f"{by_algo}; the least, {name(best_algo)}'s, over KDHP's: {medians[best_algo] / mean_all:.1f}x to "
+        f"{medians[best_algo] / max(mean_before, 1):.1f}x.",
     ]  # fmt: skip
 
 

@@ -85,6 +85,10 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     mean_all, mean_before = statistics.mean([10_030, 10_100]), statistics.mean([30, 100])
     assert f"Best baseline / KDHP: {6_000 / mean_all:.2f}x (counting KDHP's successful trial) to {6_000 / mean_before:.1f}x" in text
     assert f"median of the 3 successful baseline runs {24_000:,}" in text
+    assert "(single/td3/seed4, J / J_lqr 1.250)" in text
+    # by algorithm: DDPG 24,000 (1 of 2), TD3 raw 50,000, TD3 scaled 6,000: the least is TD3 (scaled inputs)
+    assert "DDPG 24,000 (1 of 2 runs); TD3 50,000 (1 of 1 runs); TD3 (scaled inputs) 6,000 (1 of 1 runs)" in text
+    assert f"the least, TD3 (scaled inputs)'s, over KDHP's: {6_000 / mean_all:.1f}x to {6_000 / mean_before:.1f}x." in text
     assert "| cartpole | TD3 (scaled inputs) | 4 | yes | 6,000 | 6,000 |" in text
     assert "| cartpole | DDPG | 1 | no | - | 60,000 | 10 | 7 | 50 (at 2,000) | 25.000 |" in text
 
