@@ -123,8 +123,8 @@ def fmt_steps(values: list[float]) -> str:
 
 def summary_table(groups: list[Group], plant: str) -> list[str]:
     rows = [
-        "| algorithm | budget per run | runs | success | steps to success (successful runs) | steps before the successful trial | wall time to success (s) | J / J_lqr (successful runs): median (largest) | frozen test: successful runs keeping every test state within the limits | commits |",
-        "| --- | --- | ---: | --- | --- | --- | --- | ---: | --- | --- |",
+        "| algorithm | budget per run | runs | success | steps to success (successful runs) | steps before the successful trial | all runs' steps per success | wall time to success (s) | J / J_lqr (successful runs): median (largest) | frozen test: successful runs keeping every test state within the limits | commits |",
+        "| --- | --- | ---: | --- | --- | --- | ---: | --- | ---: | --- | --- |",
     ]  # fmt: skip
     for g in (g for g in groups if g.plant == plant):
         ok = [r for r in g.records if r["success"]]
@@ -138,11 +138,13 @@ def summary_table(groups: list[Group], plant: str) -> list[str]:
             wall = f"{max(g.process_wall):,.0f} for all {len(g.records)} runs in one process" if g.process_wall else "-"
         else:
             wall = fmt_steps([r["wall_s"] for r in ok])
+        # the interaction a user spends per successful policy when failed runs are restarted: every run's steps
+        per_success = f"{sum(r['steps'] for r in g.records) / len(ok):,.0f}" if ok else "-"
         J = f"{statistics.median([ratio(r) for r in ok]):.3f} ({max(ratio(r) for r in ok):.3f})" if ok else "-"
         seeds = "" if batched(g) else f" (seeds {', '.join(str(r['seed']) for r in sorted(g.records, key=lambda r: r['seed']))})"
         rows.append(
             f"| {name(g.algo)}{seeds} | {g.budget} | {len(g.records)} | {len(ok)} of {len(g.records)} | {fmt_steps(steps)} "
-            f"| {before} | {wall} | {J} | {sum(r['balanced'] == 1.0 for r in ok)} of {len(ok)} | {', '.join(sorted(g.commits))} |"
+            f"| {before} | {per_success} | {wall} | {J} | {sum(r['balanced'] == 1.0 for r in ok)} of {len(ok)} | {', '.join(sorted(g.commits))} |"
         )  # fmt: skip
     return rows
 
@@ -187,6 +189,10 @@ def goal(groups: list[Group], plant: str) -> list[str]:
     medians = {g.algo: statistics.median(r["steps_to_success"] for r in g.records if r["success"])
                for g in algos if any(r["success"] for r in g.records)}  # fmt: skip
     best_algo = min(medians, key=medians.get)
+    per_success = {g.algo: sum(r["steps"] for r in g.records) / sum(r["success"] for r in g.records)
+                   for g in algos if g.algo in medians}  # fmt: skip
+    cheapest = min(per_success, key=per_success.get)
+    kdhp_per_success = sum(r["steps"] for r in kdhp.records) / len(ok)
     by_algo = "; ".join(
         f"{name(g.algo)} {medians[g.algo]:,.0f} ({sum(r['success'] for r in g.records)} of {len(g.records)} runs)"
         if g.algo in medians else f"{name(g.algo)} - (0 of {len(g.records)})"
@@ -201,7 +207,9 @@ def goal(groups: list[Group], plant: str) -> list[str]:
         f"{best['steps_to_success'] / max(mean_before, 1):.1f}x (not counting it); median baseline / KDHP: "
         f"{med / mean_all:.1f}x to {med / max(mean_before, 1):.1f}x. By algorithm, median steps of its successful runs: "
         f"{by_algo}; the least, {name(best_algo)}'s, over KDHP's: {medians[best_algo] / mean_all:.1f}x to "
-        f"{medians[best_algo] / max(mean_before, 1):.1f}x.",
+        f"{medians[best_algo] / max(mean_before, 1):.1f}x. All runs' steps per success (failed runs restarted): "
+        f"KDHP {kdhp_per_success:,.0f}, the least of the baselines {name(cheapest)}'s {per_success[cheapest]:,.0f}: "
+        f"{per_success[cheapest] / kdhp_per_success:.1f}x.",
     ]  # fmt: skip
 
 

@@ -77,10 +77,11 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     report.main(["--root", str(runs), "--doc", str(doc), "--figure", str(fig)])
     text = doc.read_text()
     assert text.startswith("before\n") and text.endswith("after\n") and "stale" not in text and fig.stat().st_size > 0
-    # KDHP: 2 of 3 successful; steps 10,030 and 10,100, before the successful trial 30 and 100
-    assert "| KDHP | 200 trials | 3 | 2 of 3 | 10,065 median, 10,065 mean (10,030-10,100) | 65 median, 65 mean (30-100) | 1,292 for all 3 runs in one process |" in text
+    # KDHP: 2 of 3 successful; steps 10,030 and 10,100, before the successful trial 30 and 100; all three
+    # runs' steps (10,030 + 10,100 + 1,000) per success: 10,565
+    assert "| KDHP | 200 trials | 3 | 2 of 3 | 10,065 median, 10,065 mean (10,030-10,100) | 65 median, 65 mean (30-100) | 10,565 | 1,292 for all 3 runs in one process |" in text
     assert "| 1.075 (1.100) | 2 of 2 | aaa |" in text  # J / J_lqr 1.05 and 1.1; both balance every state
-    assert "| DDPG (seeds 0, 1) | 60,000 steps | 2 | 1 of 2 | 24,000 |" in text
+    assert "| DDPG (seeds 0, 1) | 60,000 steps | 2 | 1 of 2 | 24,000 | (no trials: checked frozen every 2,000 steps) | 84,000 |" in text
     # the goal: the best baseline run is TD3 (scaled inputs) seed 4 at 6,000 steps
     mean_all, mean_before = statistics.mean([10_030, 10_100]), statistics.mean([30, 100])
     assert f"Best baseline / KDHP: {6_000 / mean_all:.2f}x (counting KDHP's successful trial) to {6_000 / mean_before:.1f}x" in text
@@ -89,6 +90,7 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     # by algorithm: DDPG 24,000 (1 of 2), TD3 raw 50,000, TD3 scaled 6,000: the least is TD3 (scaled inputs)
     assert "DDPG 24,000 (1 of 2 runs); TD3 50,000 (1 of 1 runs); TD3 (scaled inputs) 6,000 (1 of 1 runs)" in text
     assert f"the least, TD3 (scaled inputs)'s, over KDHP's: {6_000 / mean_all:.1f}x to {6_000 / mean_before:.1f}x." in text
+    assert f"KDHP 10,565, the least of the baselines TD3 (scaled inputs)'s 6,000: {6_000 / 10_565:.1f}x." in text
     assert "| cartpole | TD3 (scaled inputs) | 4 | yes | 6,000 | 6,000 |" in text
     assert "| cartpole | DDPG | 1 | no | - | 60,000 | 10 | 7 | 50 (at 2,000) | 25.000 |" in text
 
