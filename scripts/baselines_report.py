@@ -84,7 +84,7 @@ def load(root: Path) -> list[Group]:
         if not cfg_file.exists():
             raise SystemExit(f"{run_dir}: no .hydra/config.yaml, cannot tell which algorithm and plant it ran")
         cfg = OmegaConf.load(cfg_file)
-        key = (str(cfg.env.name), label(cfg), budget(cfg))
+        key = (str(cfg.env.name), label(cfg), "-" if cfg.algo.name == "lqr" else budget(cfg))  # LQR does not learn
         g = groups.setdefault(key, Group(*key))
         recs = [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
         commit = (run_dir / "commit").read_text().strip() if (run_dir / "commit").exists() else "?"
@@ -135,7 +135,10 @@ def summary_table(groups: list[Group], plant: str) -> list[str]:
         elif ok:
             before = "(no trials: checked frozen every 2,000 steps)"
         if batched(g):
-            wall = f"{max(g.process_wall):,.0f} for all {len(g.records)} runs in one process" if g.process_wall else "-"
+            n = len(g.records)
+            wall = "-" if not g.process_wall else f"{max(g.process_wall):,.0f} " + (
+                f"for all {n} runs in one process" if n > 1 else "(the whole process)"
+            )
         else:
             wall = fmt_steps([r["wall_s"] for r in ok])
         # the interaction a user spends per successful policy when failed runs are restarted: every run's steps
