@@ -90,6 +90,14 @@ def load(root: Path) -> list[Group]:
         commit = (run_dir / "commit").read_text().strip() if (run_dir / "commit").exists() else "?"
         for r in recs:
             r["_dir"], r["_commit"] = str(run_dir.relative_to(root)), commit
+        criterion = run_dir / "frozen_criterion.jsonl"  # scripts/frozen_criterion.py, for KDHP, DHP and LQR
+        if criterion.exists():
+            met = {c["run"]: c["meets"] for c in (json.loads(x) for x in criterion.read_text().splitlines() if x.strip())}
+            for r in recs:
+                r["_meets"] = met.get(r["run"])
+        elif str(cfg.algo.name) in ("ddpg", "td3", "sac"):  # a baseline's success is that criterion
+            for r in recs:
+                r["_meets"] = r["success"]
         g.records += recs
         g.commits.add(commit)
         wall = elapsed_s(run_dir / "time.txt")
@@ -113,6 +121,14 @@ def ratio(r: dict) -> float:
     return r["J"] / r["J_lqr"] if r["J"] is not None and math.isfinite(r["J"]) else math.inf
 
 
+def meets(ok: list[dict]) -> str:
+    """How many of the successful runs ``ok`` meet the baselines' frozen criterion, or "not checked"."""
+    checked = [r["_meets"] for r in ok if r.get("_meets") is not None]
+    if not ok:
+        return "-"
+    return f"{sum(checked)} of {len(ok)}" + ("" if len(checked) == len(ok) else f" ({len(ok) - len(checked)} not checked)")
+
+
 def fmt_steps(values: list[float]) -> str:
     if not values:
         return "-"
@@ -123,7 +139,7 @@ def fmt_steps(values: list[float]) -> str:
 
 def summary_table(groups: list[Group], plant: str) -> list[str]:
     rows = [
-        "| algorithm | budget per run | runs | success | steps to success (successful runs) | steps before the successful trial | all runs' steps per success | wall time to success (s) | J / J_lqr (successful runs): median (largest) | frozen test: successful runs keeping every test state within the limits | commits |",
+        "| algorithm | budget per run | runs | success | steps to success (successful runs) | steps before the successful trial | all runs' steps per success | wall time to success (s) | J / J_lqr (successful runs): median (largest) | successful runs whose final policy meets the baselines' criterion (frozen, every test state, env.max_steps) | commits |",
         "| --- | --- | ---: | --- | --- | --- | ---: | --- | ---: | --- | --- |",
     ]  # fmt: skip
     for g in (g for g in groups if g.plant == plant):
@@ -147,7 +163,7 @@ def summary_table(groups: list[Group], plant: str) -> list[str]:
         seeds = "" if batched(g) else f" (seeds {', '.join(str(r['seed']) for r in sorted(g.records, key=lambda r: r['seed']))})"
         rows.append(
             f"| {name(g.algo)}{seeds} | {g.budget} | {len(g.records)} | {len(ok)} of {len(g.records)} | {fmt_steps(steps)} "
-            f"| {before} | {per_success} | {wall} | {J} | {sum(r['balanced'] == 1.0 for r in ok)} of {len(ok)} | {', '.join(sorted(g.commits))} |"
+            f"| {before} | {per_success} | {wall} | {J} | {meets(ok)} | {', '.join(sorted(g.commits))} |"
         )  # fmt: skip
     return rows
 

@@ -54,6 +54,9 @@ def runs(tmp_path):
     root = tmp_path / "outputs"
     run_dir(root, "single/kdhp", ["algo=kdhp", "runs=3"],
             [kdhp(0, [30, 10_000], 0.021), kdhp(1, [40, 60, 10_000], 0.022), kdhp(2, [5] * 200, float("nan"))], "aaa")
+    (root / "single/kdhp/frozen_criterion.jsonl").write_text(  # scripts/frozen_criterion.py's output
+        "".join(json.dumps({"run": i, "meets": m}) + "\n" for i, m in enumerate([True, False, False]))
+    )
     run_dir(root, "single/ddpg/seed0", ["algo=ddpg", "seed=0"], [baseline(0, True, 24_000, 0.03)], "bbb")
     run_dir(root, "single/ddpg/seed1", ["algo=ddpg", "seed=1"], [baseline(1, False, 60_000, 0.5)], "ccc")
     run_dir(root, "single/td3/seed4", ["algo=td3", "seed=4"], [baseline(4, True, 6_000, 0.025)], "bbb")
@@ -80,7 +83,8 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     # KDHP: 2 of 3 successful; steps 10,030 and 10,100, before the successful trial 30 and 100; all three
     # runs' steps (10,030 + 10,100 + 1,000) per success: 10,565
     assert "| KDHP | 200 trials | 3 | 2 of 3 | 10,065 median, 10,065 mean (10,030-10,100) | 65 median, 65 mean (30-100) | 10,565 | 1,292 for all 3 runs in one process |" in text
-    assert "| 1.075 (1.100) | 2 of 2 | aaa |" in text  # J / J_lqr 1.05 and 1.1; both balance every state
+    # J / J_lqr 1.05 and 1.1; one of the two meets the baselines' frozen criterion; a baseline's success is it
+    assert "| 1.075 (1.100) | 1 of 2 | aaa |" in text and "| 1.500 (1.500) | 1 of 1 | bbb, ccc |" in text
     assert "| DDPG (seeds 0, 1) | 60,000 steps | 2 | 1 of 2 | 24,000 | (no trials: checked frozen every 2,000 steps) | 84,000 |" in text
     # the goal: the best baseline run is TD3 (scaled inputs) seed 4 at 6,000 steps
     mean_all, mean_before = statistics.mean([10_030, 10_100]), statistics.mean([30, 100])
@@ -104,3 +108,35 @@ def test_refuses_a_doc_without_the_markers_and_a_directory_without_its_config(ru
     (runs / "single" / "ddpg" / "seed0" / ".hydra" / "config.yaml").unlink()
     with pytest.raises(SystemExit, match="no .hydra/config.yaml"):
         report.load(runs)
+
+
+def test_frozen_criterion_of_kdhp_runs_agrees_with_their_frozen_test(tmp_path):
+    """scripts/frozen_criterion.py: with eval.balance_steps = env.max_steps the baselines' criterion (every test
+    state within the limits for env.max_steps frozen steps) is the frozen test's ``balanced == 1``; the check
+    loads the actors from the checkpoints, the frozen test used them in memory."""
+    spec = importlib.util.spec_from_file_location("frozen_criterion", SCRIPT.parent / "frozen_criterion.py")
+    criterion = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(criterion)
+    from torchrl_kdhp.training import ResultsFile, run_experiment
+
+    overrides = ["progress=false", "runs=4", "seed=21", "env.max_steps=300", "eval.balance_steps=300", "eval.states=3", "max_trials=6"]
+    with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+        cfg = compose(config_name="config", overrides=overrides)
+        lqr = compose(config_name="config", overrides=[*overrides, "algo=lqr"])
+    run_experiment(cfg, tmp_path / "kdhp")
+    (tmp_path / "kdhp" / ".hydra").mkdir()
+    OmegaConf.save(cfg, tmp_path / "kdhp" / ".hydra" / "config.yaml")
+    records = {r["run"]: r for r in ResultsFile(tmp_path / "kdhp" / "results.jsonl").read()}
+    checked = criterion.check(tmp_path / "kdhp")
+    assert [c["run"] for c in checked] == [0, 1, 2, 3] and [c["seed"] for c in checked] == [21, 22, 23, 24]
+    for c in checked:
+        assert c["meets"] == (records[c["run"]]["balanced"] == 1.0)
+        assert len(c["steps_balanced"]) == 3 and all(0 <= s <= 300 for s in c["steps_balanced"])
+    assert {c["meets"] for c in checked} == {True, False}  # these seeds give both (one run that met the
+    # protocol's shortened criterion does not meet the frozen one)
+    (tmp_path / "lqr" / ".hydra").mkdir(parents=True)
+    OmegaConf.save(lqr, tmp_path / "lqr" / ".hydra" / "config.yaml")
+    assert criterion.check(tmp_path / "lqr") == [{"run": 0, "seed": 21, "steps_balanced": [300] * 3, "meets": True}]
+    OmegaConf.save(OmegaConf.merge(cfg, {"algo": {"name": "sac"}}), tmp_path / "lqr" / ".hydra" / "config.yaml")
+    with pytest.raises(SystemExit, match="this check is for kdhp, dhp and lqr"):
+        criterion.check(tmp_path / "lqr")

@@ -1,0 +1,75 @@
+"""The baselines' success criterion applied to KDHP's and DHP's final policies (from their checkpoints) and LQR.
+
+    python scripts/frozen_criterion.py outputs/baselines/single/kdhp [more run directories ...]
+
+A KDHP or DHP run succeeds by the paper's protocol (one 10,000-step training trial, learning on, from a
+random state); a baseline run by its frozen deterministic policy keeping all ``eval.states`` test states
+within the limits for ``env.max_steps`` steps (docs/results/baselines.md). This script loads each run's
+final actor (the one at its success: a finished run stops learning) from the run directory's TorchRL
+checkpoints and runs that same check, :func:`~torchrl_kdhp.training.evaluate.steps_balanced`, from the
+same test states with the same seed, every run of the batch at once. It writes ``frozen_criterion.jsonl``
+into the run directory (``run``, ``seed``, ``steps_balanced`` per test state, ``meets``); the report
+(``scripts/baselines_report.py``) shows how many successful runs meet the baselines' criterion, for which
+the protocol's step count is then an upper bound of the steps to that criterion.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from torchrl.checkpoint import Checkpoint
+
+from torchrl_kdhp.training.agents import build_agent, build_env
+from torchrl_kdhp.training.evaluate import steps_balanced, test_states
+
+
+def check(run_dir: Path) -> list[dict]:
+    cfg_file, ckpts = run_dir / ".hydra" / "config.yaml", run_dir / "checkpoints"
+    if not cfg_file.exists():
+        raise SystemExit(f"{run_dir}: no .hydra/config.yaml (not a kdhp-train run directory)")
+    cfg = OmegaConf.load(cfg_file)
+    if cfg.algo.name not in ("kdhp", "dhp", "lqr"):
+        raise SystemExit(f"{run_dir}: algo {cfg.algo.name!r}; this check is for kdhp, dhp and lqr (baselines check themselves)")
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
+    T = int(cfg.env.max_steps)
+    if cfg.algo.name == "lqr":  # a fixed controller: nothing to load
+        env = build_env(cfg, [cfg.seed])
+        policy = build_agent(cfg, env, [cfg.seed]).actor
+        held = steps_balanced(env, policy, test_states(env, cfg.eval.states, seed=cfg.eval.seed), T, seed=cfg.eval.seed)
+        return [{"run": 0, "seed": int(cfg.seed), "steps_balanced": held.tolist(), "meets": bool((held >= T).all())}]
+    if not ckpts.is_dir():
+        raise SystemExit(f"{run_dir}: no checkpoints/ (run kdhp-train with checkpoint=true)")
+    out = []
+    for ckpt in sorted(ckpts.iterdir()):
+        values = Checkpoint(runs=None, seeds=None).load(ckpt, components=["runs", "seeds"]).values
+        runs, seeds = list(values["runs"]), list(values["seeds"])
+        env = build_env(cfg, seeds)
+        agent = build_agent(cfg, env, seeds)
+        Checkpoint(actor=agent.actor).load(ckpt, components=["actor"])
+        states = test_states(env, cfg.eval.states, seed=cfg.eval.seed)  # (S, n): the baselines' check states
+        x0 = states.unsqueeze(1).expand(states.shape[0], len(runs), states.shape[-1])
+        with torch.no_grad():
+            held = steps_balanced(env, agent.actor, x0, T, seed=cfg.eval.seed)  # (S, R)
+        for k, (run, seed) in enumerate(zip(runs, seeds)):
+            column = held[:, k].tolist()
+            out.append({"run": int(run), "seed": int(seed), "steps_balanced": column,
+                        "meets": all(s >= T for s in column)})  # fmt: skip
+    return sorted(out, key=lambda r: r["run"])
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dirs", nargs="+", type=Path)
+    args = parser.parse_args(argv)
+    for run_dir in args.run_dirs:
+        records = check(run_dir)
+        (run_dir / "frozen_criterion.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+        print(f"{run_dir}: {sum(r['meets'] for r in records)} of {len(records)} final policies meet the baselines' criterion")
+
+
+if __name__ == "__main__":
+    main()
