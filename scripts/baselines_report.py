@@ -32,8 +32,8 @@ PLANTS = {  # env.name -> the heading of its table, in the order of the tables
     "double_cartpole": "double link, nominal plant",
     "double_cartpole_real": "double link, emulated real plant",
 }
-ORDER = ["kdhp", "dhp", "lqr", "ddpg", "td3", "td3 (scaled inputs)", "sac", "sac (scaled inputs)"]
-COLORS = {"ddpg": "tab:green", "td3": "tab:orange", "td3 (scaled inputs)": "tab:purple", "sac": "tab:blue",
+ORDER = ["kdhp", "dhp", "lqr", "ddpg", "td3 (raw states)", "td3 (scaled inputs)", "sac", "sac (scaled inputs)"]
+COLORS = {"ddpg": "tab:green", "td3 (raw states)": "tab:orange", "td3 (scaled inputs)": "tab:purple", "sac": "tab:blue",
           "sac (scaled inputs)": "tab:cyan"}  # fmt: skip
 
 
@@ -54,6 +54,8 @@ def label(cfg) -> str:
     name = str(a.name)
     if name in ("ddpg", "td3", "sac") and bool(a.get("scale_inputs", False)):
         name += " (scaled inputs)"
+    elif name == "td3":  # TD3's default is scaled (since e1fe894): say which
+        name += " (raw states)"
     return name
 
 
@@ -254,8 +256,13 @@ def figure(groups: list[Group], path: Path, max_steps: int = 10_000) -> None:
     fig, axes = plt.subplots(1, len(plants), figsize=(5.2 * len(plants), 5.6), sharey=True, squeeze=False)
     for ax, plant in zip(axes[0], plants):
         for g in (g for g in groups if g.plant == plant):
+            if g.algo == "lqr":  # no learning: nothing to draw against interaction steps
+                continue
             if batched(g):
                 ok = [r["steps"] for r in g.records if r["success"]]
+                if not ok:
+                    ax.plot([], [], color="tab:red" if g.algo == "kdhp" else "tab:brown", lw=1.5,
+                            label=f"{name(g.algo)}: 0 of {len(g.records)} runs successful")  # fmt: skip
                 if ok and g.algo == "kdhp":
                     ax.axvspan(min(ok), max(ok), color="tab:red", alpha=0.12, lw=0)
                 if ok:

@@ -68,7 +68,7 @@ def runs(tmp_path):
 def test_groups_by_algorithm_setting_and_plant(runs):
     groups = {(g.plant, g.algo): g for g in report.load(runs)}
     assert set(groups) == {("cartpole", "kdhp"), ("cartpole", "ddpg"), ("cartpole", "td3 (scaled inputs)"),
-                           ("cartpole", "td3")}  # fmt: skip
+                           ("cartpole", "td3 (raw states)")}  # fmt: skip
     assert len(groups["cartpole", "ddpg"].records) == 2 and groups["cartpole", "ddpg"].commits == {"bbb", "ccc"}
     assert groups["cartpole", "ddpg"].budget == "60,000 steps" and groups["cartpole", "kdhp"].budget == "200 trials"
 
@@ -92,7 +92,7 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     assert f"median of the 3 successful baseline runs {24_000:,}" in text
     assert "(single/td3/seed4, J / J_lqr 1.250)" in text
     # by algorithm: DDPG 24,000 (1 of 2), TD3 raw 50,000, TD3 scaled 6,000: the least is TD3 (scaled inputs)
-    assert "DDPG 24,000 (1 of 2 runs); TD3 50,000 (1 of 1 runs); TD3 (scaled inputs) 6,000 (1 of 1 runs)" in text
+    assert "DDPG 24,000 (1 of 2 runs); TD3 (raw states) 50,000 (1 of 1 runs); TD3 (scaled inputs) 6,000 (1 of 1 runs)" in text
     assert f"the least, TD3 (scaled inputs)'s, over KDHP's: {6_000 / mean_all:.1f}x to {6_000 / mean_before:.1f}x." in text
     assert f"KDHP 10,565, the least of the baselines TD3 (scaled inputs)'s 6,000: {6_000 / 10_565:.1f}x." in text
     assert "| cartpole | TD3 (scaled inputs) | 4 | yes | 6,000 | 6,000 |" in text
