@@ -44,9 +44,14 @@ class Group:
     plant: str
     algo: str
     budget: str
+    setting: str = ""  # the run's other overrides (settings beyond the algorithm's defaults), if any
     records: list[dict] = field(default_factory=list)
     commits: set[str] = field(default_factory=set)
     process_wall: list[float] = field(default_factory=list)  # batched directories: the whole process
+
+    @property
+    def title(self) -> str:
+        return name(self.algo) + (f" [{self.setting}]" if self.setting else "")
 
 
 def label(cfg) -> str:
@@ -57,6 +62,21 @@ def label(cfg) -> str:
     elif name == "td3":  # TD3's default is scaled (since e1fe894): say which
         name += " (raw states)"
     return name
+
+
+# overrides that say which run it is, where and how fast, not which setting: left out of a group's key
+# (compile=true runs KDHP's exact arithmetic, DHP's to rounding: docs/benchmarks.md)
+RUN_KEYS = {"seed", "runs", "threads", "progress", "checkpoint", "compile", "env", "algo", "algo.step_budget",
+            "algo.scale_inputs", "hydra.run.dir", "resume", "log_every"}  # fmt: skip
+
+
+def setting(run_dir: Path) -> str:
+    """The run's Hydra overrides that change a setting (``.hydra/overrides.yaml`` less :data:`RUN_KEYS`)."""
+    path = run_dir / ".hydra" / "overrides.yaml"
+    if not path.exists():
+        return ""
+    extra = [str(o) for o in OmegaConf.load(path) if str(o).split("=", 1)[0].lstrip("+~") not in RUN_KEYS]
+    return ", ".join(extra)
 
 
 def budget(cfg) -> str:
@@ -86,7 +106,7 @@ def load(root: Path) -> list[Group]:
         if not cfg_file.exists():
             raise SystemExit(f"{run_dir}: no .hydra/config.yaml, cannot tell which algorithm and plant it ran")
         cfg = OmegaConf.load(cfg_file)
-        key = (str(cfg.env.name), label(cfg), "-" if cfg.algo.name == "lqr" else budget(cfg))  # LQR does not learn
+        key = (str(cfg.env.name), label(cfg), "-" if cfg.algo.name == "lqr" else budget(cfg), setting(run_dir))  # LQR does not learn
         g = groups.setdefault(key, Group(*key))
         recs = [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
         commit = (run_dir / "commit").read_text().strip() if (run_dir / "commit").exists() else "?"
@@ -106,7 +126,7 @@ def load(root: Path) -> list[Group]:
         if wall is not None:
             g.process_wall.append(wall)
     return sorted(groups.values(), key=lambda g: (list(PLANTS).index(g.plant) if g.plant in PLANTS else 99,
-                                                  ORDER.index(g.algo) if g.algo in ORDER else 99, g.budget))  # fmt: skip
+                                                  ORDER.index(g.algo) if g.algo in ORDER else 99, g.budget, g.setting))  # fmt: skip
 
 
 def batched(g: Group) -> bool:
@@ -164,7 +184,7 @@ def summary_table(groups: list[Group], plant: str) -> list[str]:
         J = f"{statistics.median([ratio(r) for r in ok]):.3f} ({max(ratio(r) for r in ok):.3f})" if ok else "-"
         seeds = "" if batched(g) else f" (seeds {', '.join(str(r['seed']) for r in sorted(g.records, key=lambda r: r['seed']))})"
         rows.append(
-            f"| {name(g.algo)}{seeds} | {g.budget} | {len(g.records)} | {len(ok)} of {len(g.records)} | {fmt_steps(steps)} "
+            f"| {g.title}{seeds} | {g.budget} | {len(g.records)} | {len(ok)} of {len(g.records)} | {fmt_steps(steps)} "
             f"| {before} | {per_success} | {wall} | {J} | {meets(ok)} | {', '.join(sorted(g.commits))} |"
         )  # fmt: skip
     return rows
@@ -183,7 +203,7 @@ def run_table(groups: list[Group]) -> list[str]:
             best = max(c[1] for c in curve)
             at = next(c[0] for c in curve if c[1] == best)
             rows.append(
-                f"| {g.plant} | {name(g.algo)} | {r['seed']} | {'yes' if r['success'] else 'no'} "
+                f"| {g.plant} | {g.title} | {r['seed']} | {'yes' if r['success'] else 'no'} "
                 f"| {format(r['steps_to_success'], ',') if r['success'] else '-'} | {r['steps']:,} | {r['wall_s']:.0f} "
                 f"| {r['trials']} | {best:,.0f}{'' if r['success'] else f' (at {at:,})'} | {ratio(r):.3f} "
                 f"| {r['balanced']:.2f} | {r['drift']:.3f} | {r['_commit']} |"
@@ -207,16 +227,16 @@ def goal(groups: list[Group], plant: str) -> list[str]:
     best = min(base, key=lambda r: r["steps_to_success"])
     med = statistics.median(r["steps_to_success"] for r in base)
     kdhp_J = statistics.median(ratio(r) for r in ok)
-    medians = {g.algo: statistics.median(r["steps_to_success"] for r in g.records if r["success"])
+    medians = {g.title: statistics.median(r["steps_to_success"] for r in g.records if r["success"])
                for g in algos if any(r["success"] for r in g.records)}  # fmt: skip
     best_algo = min(medians, key=medians.get)
-    per_success = {g.algo: sum(r["steps"] for r in g.records) / sum(r["success"] for r in g.records)
-                   for g in algos if g.algo in medians}  # fmt: skip
+    per_success = {g.title: sum(r["steps"] for r in g.records) / sum(r["success"] for r in g.records)
+                   for g in algos if g.title in medians}  # fmt: skip
     cheapest = min(per_success, key=per_success.get)
     kdhp_per_success = sum(r["steps"] for r in kdhp.records) / len(ok)
     by_algo = "; ".join(
-        f"{name(g.algo)} {medians[g.algo]:,.0f} ({sum(r['success'] for r in g.records)} of {len(g.records)} runs)"
-        if g.algo in medians else f"{name(g.algo)} - (0 of {len(g.records)})"
+        f"{g.title} {medians[g.title]:,.0f} ({sum(r['success'] for r in g.records)} of {len(g.records)} runs)"
+        if g.title in medians else f"{g.title} - (0 of {len(g.records)})"
         for g in algos
     )
     return [
@@ -227,9 +247,9 @@ def goal(groups: list[Group], plant: str) -> list[str]:
         f"Best baseline / KDHP: {best['steps_to_success'] / mean_all:.2f}x (counting KDHP's successful trial) to "
         f"{best['steps_to_success'] / max(mean_before, 1):.1f}x (not counting it); median baseline / KDHP: "
         f"{med / mean_all:.1f}x to {med / max(mean_before, 1):.1f}x. By algorithm, median steps of its successful runs: "
-        f"{by_algo}; the least, {name(best_algo)}'s, over KDHP's: {medians[best_algo] / mean_all:.1f}x to "
+        f"{by_algo}; the least, {best_algo}'s, over KDHP's: {medians[best_algo] / mean_all:.1f}x to "
         f"{medians[best_algo] / max(mean_before, 1):.1f}x. All runs' steps per success (failed runs restarted): "
-        f"KDHP {kdhp_per_success:,.0f}, the least of the baselines {name(cheapest)}'s {per_success[cheapest]:,.0f}: "
+        f"KDHP {kdhp_per_success:,.0f}, the least of the baselines {cheapest}'s {per_success[cheapest]:,.0f}: "
         f"{per_success[cheapest] / kdhp_per_success:.1f}x.",
     ]  # fmt: skip
 
@@ -262,18 +282,18 @@ def figure(groups: list[Group], path: Path, max_steps: int = 10_000) -> None:
                 ok = [r["steps"] for r in g.records if r["success"]]
                 if not ok:
                     ax.plot([], [], color="tab:red" if g.algo == "kdhp" else "tab:brown", lw=1.5,
-                            label=f"{name(g.algo)}: 0 of {len(g.records)} runs successful")  # fmt: skip
+                            label=f"{g.title}: 0 of {len(g.records)} runs successful")  # fmt: skip
                 if ok and g.algo == "kdhp":
                     ax.axvspan(min(ok), max(ok), color="tab:red", alpha=0.12, lw=0)
                 if ok:
                     ax.axvline(statistics.mean(ok), color="tab:red" if g.algo == "kdhp" else "tab:brown",
                                lw=1.5, ls="-" if g.algo == "kdhp" else "--",
-                               label=f"{name(g.algo)}: mean steps of {len(ok)}/{len(g.records)} successful runs")  # fmt: skip
+                               label=f"{g.title}: mean steps of {len(ok)}/{len(g.records)} successful runs")  # fmt: skip
                 continue
             for i, r in enumerate(sorted(g.records, key=lambda r: r["seed"])):
                 steps, held = zip(*r["curve"]) if r["curve"] else ((), ())
                 ax.plot(steps, held, color=COLORS.get(g.algo), marker="o", ms=2.5, lw=1.1,
-                        ls=("-", "--", ":", "-.")[i % 4], label=f"{name(g.algo)} seed {r['seed']}")  # fmt: skip
+                        ls=("-", "--", ":", "-.")[i % 4], label=f"{g.title} seed {r['seed']}")  # fmt: skip
         ax.axhline(max_steps, color="gray", lw=0.8, ls=":")
         ax.set_xlabel("interaction steps")
         ax.set_title(PLANTS[plant], fontsize=9)

@@ -23,6 +23,7 @@ def run_dir(root: Path, name: str, overrides: list[str], records: list[dict], co
     (d / ".hydra").mkdir(parents=True)
     with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
         OmegaConf.save(compose(config_name="config", overrides=overrides), d / ".hydra" / "config.yaml")
+    OmegaConf.save(OmegaConf.create(overrides), d / ".hydra" / "overrides.yaml")  # as Hydra writes them
     (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     (d / "commit").write_text(commit + "\n")
     if len(records) > 1:  # a batched process, timed by /usr/bin/time
@@ -62,15 +63,19 @@ def runs(tmp_path):
     run_dir(root, "single/td3/seed4", ["algo=td3", "seed=4"], [baseline(4, True, 6_000, 0.025)], "bbb")
     run_dir(root, "single/td3raw/seed4", ["algo=td3", "seed=4", "algo.scale_inputs=false"],
             [baseline(4, True, 50_000, 0.04)], "bbb")  # fmt: skip
+    run_dir(root, "single/ddpg_wide/seed5", ["algo=ddpg", "seed=5", "algo.hidden=128"], [baseline(5, False, 60_000, 0.4)], "ddd")
     return root
 
 
 def test_groups_by_algorithm_setting_and_plant(runs):
-    groups = {(g.plant, g.algo): g for g in report.load(runs)}
-    assert set(groups) == {("cartpole", "kdhp"), ("cartpole", "ddpg"), ("cartpole", "td3 (scaled inputs)"),
-                           ("cartpole", "td3 (raw states)")}  # fmt: skip
-    assert len(groups["cartpole", "ddpg"].records) == 2 and groups["cartpole", "ddpg"].commits == {"bbb", "ccc"}
-    assert groups["cartpole", "ddpg"].budget == "60,000 steps" and groups["cartpole", "kdhp"].budget == "200 trials"
+    loaded = report.load(runs)
+    # another setting is another group, named by its override; run keys (seed; scale_inputs has its own label) are not
+    assert [(g.plant, g.title) for g in loaded] == [("cartpole", t) for t in
+                                                    ["KDHP", "DDPG", "DDPG [algo.hidden=128]", "TD3 (raw states)", "TD3 (scaled inputs)"]]  # fmt: skip
+    groups = {g.title: g for g in loaded}
+    assert len(groups["DDPG"].records) == 2 and groups["DDPG"].commits == {"bbb", "ccc"}
+    assert len(groups["DDPG [algo.hidden=128]"].records) == 1
+    assert groups["DDPG"].budget == "60,000 steps" and groups["KDHP"].budget == "200 trials"
 
 
 def test_tables_and_the_goal_are_the_records(runs, tmp_path):
@@ -92,7 +97,7 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     assert f"median of the 3 successful baseline runs {24_000:,}" in text
     assert "(single/td3/seed4, J / J_lqr 1.250)" in text
     # by algorithm: DDPG 24,000 (1 of 2), TD3 raw 50,000, TD3 scaled 6,000: the least is TD3 (scaled inputs)
-    assert "DDPG 24,000 (1 of 2 runs); TD3 (raw states) 50,000 (1 of 1 runs); TD3 (scaled inputs) 6,000 (1 of 1 runs)" in text
+    assert "DDPG 24,000 (1 of 2 runs); DDPG [algo.hidden=128] - (0 of 1); TD3 (raw states) 50,000 (1 of 1 runs); TD3 (scaled inputs) 6,000 (1 of 1 runs)" in text
     assert f"the least, TD3 (scaled inputs)'s, over KDHP's: {6_000 / mean_all:.1f}x to {6_000 / mean_before:.1f}x." in text
     assert f"KDHP 10,565, the least of the baselines TD3 (scaled inputs)'s 6,000: {6_000 / 10_565:.1f}x." in text
     assert "| cartpole | TD3 (scaled inputs) | 4 | yes | 6,000 | 6,000 |" in text
