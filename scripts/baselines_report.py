@@ -267,6 +267,7 @@ def report(groups: list[Group]) -> str:
 
 
 def figure(groups: list[Group], path: Path, max_steps: int = 10_000) -> None:
+    """One panel per plant; legends name the algorithm only (the tables give the settings)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -282,18 +283,18 @@ def figure(groups: list[Group], path: Path, max_steps: int = 10_000) -> None:
                 ok = [r["steps"] for r in g.records if r["success"]]
                 if not ok:
                     ax.plot([], [], color="tab:red" if g.algo == "kdhp" else "tab:brown", lw=1.5,
-                            label=f"{g.title}: 0 of {len(g.records)} runs successful")  # fmt: skip
+                            label=f"{name(g.algo)}: 0 of {len(g.records)} runs successful")  # fmt: skip
                 if ok and g.algo == "kdhp":
                     ax.axvspan(min(ok), max(ok), color="tab:red", alpha=0.12, lw=0)
                 if ok:
                     ax.axvline(statistics.mean(ok), color="tab:red" if g.algo == "kdhp" else "tab:brown",
                                lw=1.5, ls="-" if g.algo == "kdhp" else "--",
-                               label=f"{g.title}: mean steps of {len(ok)}/{len(g.records)} successful runs")  # fmt: skip
+                               label=f"{name(g.algo)}: mean steps of {len(ok)}/{len(g.records)} successful runs")  # fmt: skip
                 continue
             for i, r in enumerate(sorted(g.records, key=lambda r: r["seed"])):
                 steps, held = zip(*r["curve"]) if r["curve"] else ((), ())
                 ax.plot(steps, held, color=COLORS.get(g.algo), marker="o", ms=2.5, lw=1.1,
-                        ls=("-", "--", ":", "-.")[i % 4], label=f"{g.title} seed {r['seed']}")  # fmt: skip
+                        ls=("-", "--", ":", "-.")[i % 4], label=f"{name(g.algo)} seed {r['seed']}")  # fmt: skip
         ax.axhline(max_steps, color="gray", lw=0.8, ls=":")
         ax.set_xlabel("interaction steps")
         ax.set_title(PLANTS[plant], fontsize=9)
