@@ -1,0 +1,10 @@
+- env=double_cartpole
+- algo=kdhp
+- kernel.sigma=3.6
+- algo.critic.p0=100.0
+- algo.critic.ald_threshold=0.05
+- seed=12000
+- runs=100
+- compile=true
+- threads=1
+- progress=false

@@ -1,0 +1,6 @@
+- env=double_cartpole
+- algo=lqr
+- runs=1
+- threads=1
+- progress=false
+- checkpoint=false

@@ -1,0 +1,11 @@
+- env=double_cartpole_real
+- algo=kdhp
+- kernel.sigma=3.6
+- algo.critic.p0=100.0
+- algo.critic.ald_threshold=0.05
+- runs=100
+- seed=12000
+- compile=true
+- threads=1
+- progress=false
+- checkpoint=false

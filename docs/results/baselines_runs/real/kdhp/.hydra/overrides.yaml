@@ -1,0 +1,7 @@
+- env=cartpole_real
+- algo=kdhp
+- seed=8000
+- runs=100
+- compile=true
+- threads=1
+- progress=false

@@ -1,0 +1,6 @@
+- env=cartpole_real
+- algo=lqr
+- runs=1
+- threads=1
+- progress=false
+- checkpoint=false

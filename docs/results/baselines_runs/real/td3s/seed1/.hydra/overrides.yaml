@@ -1,0 +1,9 @@
+- env=cartpole_real
+- algo=td3
+- algo.scale_inputs=true
+- seed=1
+- runs=1
+- algo.step_budget=60000
+- threads=1
+- progress=false
+- checkpoint=false

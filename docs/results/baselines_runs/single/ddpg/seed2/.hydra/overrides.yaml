@@ -1,0 +1,7 @@
+- algo=ddpg
+- seed=2
+- runs=1
+- algo.step_budget=60000
+- threads=1
+- progress=false
+- checkpoint=false

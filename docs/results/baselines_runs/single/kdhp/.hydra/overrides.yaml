@@ -1,0 +1,6 @@
+- algo=kdhp
+- runs=100
+- seed=5000
+- compile=true
+- threads=1
+- progress=false

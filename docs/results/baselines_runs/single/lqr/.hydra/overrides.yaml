@@ -1,0 +1,5 @@
+- algo=lqr
+- runs=1
+- threads=1
+- progress=false
+- checkpoint=false

@@ -1,0 +1,7 @@
+- algo=sac
+- runs=1
+- seed=0
+- algo.step_budget=60000
+- threads=1
+- progress=false
+- checkpoint=false

@@ -1,0 +1,8 @@
+- algo=td3
+- algo.scale_inputs=true
+- seed=0
+- runs=1
+- algo.step_budget=60000
+- threads=1
+- progress=false
+- checkpoint=false
