@@ -139,6 +139,22 @@ def name(algo: str) -> str:
     return head.upper() + (" " + tail if tail else "")
 
 
+def to_success(g: Group, r: dict) -> int:
+    """A successful run's interaction steps to success: a baseline's check step, KDHP's / DHP's all steps."""
+    return r["steps"] if batched(g) else r["steps_to_success"]
+
+
+def before_trial(r: dict) -> int:
+    """A protocol run's steps before its last (the successful 10,000-step) trial."""
+    return r["steps"] - r["trial_lengths"][-1]
+
+
+def per_success(g: Group) -> float | None:
+    """Every run's steps over the successes: the interaction per successful policy when failed runs restart."""
+    wins = sum(r["success"] for r in g.records)
+    return sum(r["steps"] for r in g.records) / wins if wins else None
+
+
 def ratio(r: dict) -> float:
     return r["J"] / r["J_lqr"] if r["J"] is not None and math.isfinite(r["J"]) else math.inf
 
@@ -166,10 +182,10 @@ def summary_table(groups: list[Group], plant: str) -> list[str]:
     ]  # fmt: skip
     for g in (g for g in groups if g.plant == plant):
         ok = [r for r in g.records if r["success"]]
-        steps = [r["steps_to_success"] if not batched(g) else r["steps"] for r in ok]
+        steps = [to_success(g, r) for r in ok]
         before = "-"
-        if batched(g) and ok:  # the protocol's last trial is the successful 10,000-step one
-            before = fmt_steps([r["steps"] - r["trial_lengths"][-1] for r in ok])
+        if batched(g) and ok:
+            before = fmt_steps([before_trial(r) for r in ok])
         elif ok:
             before = "(no trials: checked frozen every 2,000 steps)"
         if batched(g):
@@ -179,13 +195,12 @@ def summary_table(groups: list[Group], plant: str) -> list[str]:
             )
         else:
             wall = fmt_steps([r["wall_s"] for r in ok])
-        # the interaction a user spends per successful policy when failed runs are restarted: every run's steps
-        per_success = f"{sum(r['steps'] for r in g.records) / len(ok):,.0f}" if ok else "-"
+        spent = "-" if per_success(g) is None else f"{per_success(g):,.0f}"
         J = f"{statistics.median([ratio(r) for r in ok]):.3f} ({max(ratio(r) for r in ok):.3f})" if ok else "-"
         seeds = "" if batched(g) else f" (seeds {', '.join(str(r['seed']) for r in sorted(g.records, key=lambda r: r['seed']))})"
         rows.append(
             f"| {g.title}{seeds} | {g.budget} | {len(g.records)} | {len(ok)} of {len(g.records)} | {fmt_steps(steps)} "
-            f"| {before} | {per_success} | {wall} | {J} | {meets(ok)} | {', '.join(sorted(g.commits))} |"
+            f"| {before} | {spent} | {wall} | {J} | {meets(ok)} | {', '.join(sorted(g.commits))} |"
         )  # fmt: skip
     return rows
 
@@ -222,18 +237,17 @@ def goal(groups: list[Group], plant: str) -> list[str]:
     ok = [r for r in kdhp.records if r["success"]]
     if not ok:
         return [f"- {plant}: no KDHP run succeeded; no ratio."]
-    mean_all = statistics.mean(r["steps"] for r in ok)
-    mean_before = statistics.mean(r["steps"] - r["trial_lengths"][-1] for r in ok)
+    mean_all = statistics.mean(to_success(kdhp, r) for r in ok)
+    mean_before = statistics.mean(before_trial(r) for r in ok)
     best = min(base, key=lambda r: r["steps_to_success"])
     med = statistics.median(r["steps_to_success"] for r in base)
     kdhp_J = statistics.median(ratio(r) for r in ok)
     medians = {g.title: statistics.median(r["steps_to_success"] for r in g.records if r["success"])
                for g in algos if any(r["success"] for r in g.records)}  # fmt: skip
     best_algo = min(medians, key=medians.get)
-    per_success = {g.title: sum(r["steps"] for r in g.records) / sum(r["success"] for r in g.records)
-                   for g in algos if g.title in medians}  # fmt: skip
-    cheapest = min(per_success, key=per_success.get)
-    kdhp_per_success = sum(r["steps"] for r in kdhp.records) / len(ok)
+    spent = {g.title: per_success(g) for g in algos if g.title in medians}
+    cheapest = min(spent, key=spent.get)
+    kdhp_per_success = per_success(kdhp)
     by_algo = "; ".join(
         f"{g.title} {medians[g.title]:,.0f} ({sum(r['success'] for r in g.records)} of {len(g.records)} runs)"
         if g.title in medians else f"{g.title} - (0 of {len(g.records)})"
@@ -241,7 +255,7 @@ def goal(groups: list[Group], plant: str) -> list[str]:
     )
     return [
         f"- {PLANTS.get(plant, plant)}: fewest steps of any successful baseline run {best['steps_to_success']:,} "
-        f"({best['_dir'].split('/baselines/')[-1]}, J / J_lqr {ratio(best):.3f}); median of the {len(base)} successful "
+        f"({best['_dir']}, J / J_lqr {ratio(best):.3f}); median of the {len(base)} successful "
         f"baseline runs {med:,.0f}. KDHP ({len(ok)} of {len(kdhp.records)} runs successful): {mean_all:,.0f} steps mean "
         f"including the successful trial, {mean_before:,.0f} before it, J / J_lqr {kdhp_J:.3f} (median). "
         f"Best baseline / KDHP: {best['steps_to_success'] / mean_all:.2f}x (counting KDHP's successful trial) to "
@@ -249,8 +263,8 @@ def goal(groups: list[Group], plant: str) -> list[str]:
         f"{med / mean_all:.1f}x to {med / max(mean_before, 1):.1f}x. By algorithm, median steps of its successful runs: "
         f"{by_algo}; the least, {best_algo}'s, over KDHP's: {medians[best_algo] / mean_all:.1f}x to "
         f"{medians[best_algo] / max(mean_before, 1):.1f}x. All runs' steps per success (failed runs restarted): "
-        f"KDHP {kdhp_per_success:,.0f}, the least of the baselines {cheapest}'s {per_success[cheapest]:,.0f}: "
-        f"{per_success[cheapest] / kdhp_per_success:.1f}x.",
+        f"KDHP {kdhp_per_success:,.0f}, the least of the baselines {cheapest}'s {spent[cheapest]:,.0f}: "
+        f"{spent[cheapest] / kdhp_per_success:.1f}x.",
     ]  # fmt: skip
 
 
