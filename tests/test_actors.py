@@ -286,7 +286,7 @@ def test_compiled_policy_acts_like_the_eager_one():
     actor = MLPActor(in_dim=N, batch_shape=(3,), odd=True, generator=_gen())
     td = TensorDict(observation=_x(3, N, scale=2.0), batch_size=[3])
     eager, compiled = make_actor_policy(actor), make_actor_policy(actor, compile=True)
-    with torch.no_grad():
-        assert torch.equal(compiled(td.clone())["action"], eager(td.clone())["action"])
+    with torch.no_grad():  # equal up to rounding: generated code may round differently from eager kernels
+        torch.testing.assert_close(compiled(td.clone())["action"], eager(td.clone())["action"], rtol=1e-13, atol=1e-15)
     out = compiled(td.clone())["action"]  # grad on: the eager, differentiable actor
     assert out.requires_grad

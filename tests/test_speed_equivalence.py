@@ -1,68 +1,72 @@
-"""The speed work of issue 8 changes no result: a short learning run matches the reference implementation.
+"""The speed work changes no result: short learning runs match the implementation from before it.
 
-``data/speed_reference.json`` was recorded by the implementation before the optimizations (commit 948a174:
-plant Jacobians by ``vmap(jacrev)``, the cost gradient by a separate ``autograd.grad``, three actor forward
-passes per step) for 300 protocol steps of KDHP and DHP, default config, R = 3 runs (seeds 0, 1, 2),
-float64: every actor (and DHP critic) parameter, the kernel critic's fill, alpha and diag(P), the trial
-lengths and the env state. The optimized code must reproduce them within 1e-10.
+What this protects against: the optimized learning step (plant Jacobians by a replicated reverse pass, the
+fused ``torch.func.vjp`` step, ``torch.compile``) computing something other than the straightforward step it
+replaced. ``speed_reference.py`` (beside this file) says what a fingerprint holds and how
+``data/speed_reference.json`` was recorded and is regenerated.
+
+What "match" means: each quantity of each run within ``RTOL`` of the reference, relative to the largest
+magnitude of that quantity in that run (each parameter tensor, the env state, alpha, diag(P)), and the same
+trial lengths. Last bits differ between CPUs and BLAS kernels (AVX2 and AVX-512 reduce in other orders) and
+between the optimized and the straightforward arithmetic; over the 300 recorded steps of these non-chaotic runs
+they grow to about 3e-14 of a run's scale (measured: the reference of an AVX-512 machine against an AVX2
+one), far below ``RTOL``; a wrong formula (D for D^T, a sign in eq. 19) moves them by more than 1e-3.
 """
 from __future__ import annotations
 
 import contextlib
 import json
-from pathlib import Path
 
 import pytest
 import torch
 from hydra import compose, initialize_config_module
+from speed_reference import PATH, SEEDS, STEPS, fingerprint
 
 from torchrl_kdhp import make_plant
 from torchrl_kdhp._compile import compile_step
 from torchrl_kdhp.training.agents import build_agent, build_env
 from torchrl_kdhp.training.protocol import OnlineLearner, run_protocol
 
-REFERENCE = json.loads((Path(__file__).parent / "data" / "speed_reference.json").read_text())
+REFERENCE = json.loads(PATH.read_text())
 F64 = torch.float64
+RTOL = 1e-9
 
 
-def fingerprint(algo: str, *overrides: str, fused: bool = False, steps: int = 300) -> dict:
-    with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
-        cfg = compose(config_name="config", overrides=[f"algo={algo}", "progress=false", *overrides])
-    seeds = [0, 1, 2]
-    env = build_env(cfg, seeds)
-    agent = build_agent(cfg, env, seeds)
-    if fused:  # the one-function step of compile=true, run eagerly
-        agent.learner = OnlineLearner(agent.learner.loss, agent.learner.optimizer, fused=True)
-    state = run_protocol(env, agent.policy, agent.learner, max_total_steps=steps)
-    rec = {
-        "actor": [p.detach().flatten().tolist() for p in agent.actor.parameters()],
-        "trial_lengths": state.trial_lengths,
-        "env_state": env._state.flatten().tolist(),
-    }
-    c = agent.critic
-    if algo == "kdhp":
-        rec["critic"] = {"count": c.count.tolist(), "alpha": c.alpha.flatten().tolist(),
-                         "P_diag": c.P.diagonal(dim1=-2, dim2=-1).flatten().tolist()}
-    else:
-        rec["critic"] = {"params": [p.detach().flatten().tolist() for p in c.parameters()]}
-    return rec
+def assert_runs_close(ours, ref, what: str, rtol: float = RTOL) -> None:
+    """Each run's row of ``ours`` within ``rtol`` of ``ref``'s, relative to that row's largest magnitude."""
+    a, b = torch.tensor(ours, dtype=F64), torch.tensor(ref, dtype=F64)
+    assert a.shape == b.shape, f"{what}: shape {tuple(a.shape)}, reference {tuple(b.shape)}"
+    scale = b.abs().amax(-1, keepdim=True).clamp_min(torch.finfo(F64).tiny)
+    err = ((a - b).abs() / scale).amax(-1)
+    assert (err <= rtol).all(), f"{what}: per-run relative error {err.tolist()} (allowed {rtol})"
 
 
-def assert_matches_reference(ours: dict, algo: str, ref: dict | None = None, rtol: float = 0.0) -> None:
+def assert_matches_reference(ours: dict, algo: str, ref: dict | None = None, rtol: float = RTOL) -> None:
     ref = REFERENCE[algo] if ref is None else ref
     assert ours["trial_lengths"] == ref["trial_lengths"]
-    for key in ("actor", "env_state"):
-        for a, b in zip(ours[key], ref[key], strict=True):
-            torch.testing.assert_close(torch.tensor(a, dtype=F64), torch.tensor(b, dtype=F64), rtol=rtol, atol=1e-10)
+    assert_runs_close(ours["env_state"], ref["env_state"], "env state", rtol)
+    for i, (a, b) in enumerate(zip(ours["actor"], ref["actor"], strict=True)):
+        assert_runs_close(a, b, f"actor parameter {i}", rtol)
     for key, value in ref["critic"].items():
         if key == "count":
             assert ours["critic"][key] == value
         elif key == "params":
-            for a, b in zip(ours["critic"][key], value, strict=True):
-                torch.testing.assert_close(torch.tensor(a, dtype=F64), torch.tensor(b, dtype=F64), rtol=rtol, atol=1e-10)
+            for i, (a, b) in enumerate(zip(ours["critic"][key], value, strict=True)):
+                assert_runs_close(a, b, f"critic parameter {i}", rtol)
         else:
-            torch.testing.assert_close(torch.tensor(ours["critic"][key], dtype=F64), torch.tensor(value, dtype=F64),
-                                       rtol=rtol, atol=1e-10)
+            assert_runs_close(ours["critic"][key], value, f"critic {key}", rtol)
+
+
+def test_the_reference_is_of_the_recorded_seeds_and_horizon():
+    assert REFERENCE["recorded_by"]["seeds"] == list(SEEDS) and REFERENCE["recorded_by"]["steps"] == STEPS
+
+
+@pytest.mark.parametrize("algo", ["kdhp", "dhp"])
+def test_the_reference_runs_are_not_chaotic(algo):
+    # the comparisons below are meaningful only if rounding differences stay small over the horizon: a
+    # relative perturbation of 1e-12 of the initial actor weights (thousands of times any rounding
+    # difference) must stay within RTOL (a chaotic run, e.g. DHP's seed 10, fails this by orders of magnitude)
+    assert_matches_reference(fingerprint(algo, perturb=1e-12), algo, ref=fingerprint(algo))
 
 
 @pytest.mark.parametrize("algo", ["kdhp", "dhp"])
@@ -76,18 +80,12 @@ def test_fused_step_matches_the_reference_implementation(algo):
     assert_matches_reference(fingerprint(algo, fused=True), algo)
 
 
-def test_compiled_learning_matches_the_reference_implementation():
-    # compile=true: the fused step, the acting policy and the env's dynamics through torch.compile
-    assert_matches_reference(fingerprint("kdhp", "compile=true"), "kdhp")
-
-
-def test_compiled_dhp_matches_eager_dhp():
-    # DHP's gradient-trained critic amplifies rounding differences (generated code rounds differently from
-    # eager's kernels, ~1e-17 at the first step) by about 10% a step: 3e-13 after 90 steps, 1e-3 after 300
-    # (measured); so the comparison with the eager run is over 100 steps, relative to the values (a DHP run
-    # whose cart runs away reaches ~1e6 m in that time)
-    eager = fingerprint("dhp", steps=100)
-    assert_matches_reference(fingerprint("dhp", "compile=true", steps=100), "dhp", ref=eager, rtol=1e-7)
+@pytest.mark.parametrize("algo", ["kdhp", "dhp"])
+def test_compiled_learning_matches_the_reference_implementation(algo):
+    # compile=true: the fused step, the acting policy and the env's dynamics through torch.compile; its
+    # generated code rounds differently from eager kernels (about 1e-17 at the first step), and DHP's
+    # gradient-trained critic amplifies that more than KDHP's closed-form one, still far below RTOL here
+    assert_matches_reference(fingerprint(algo, "compile=true"), algo)
 
 
 def reference_derivatives(plant, x, u):

@@ -32,8 +32,13 @@ def test_kdhp_learns_to_balance_within_the_trial_budget(tmp_path):
 
 @pytest.mark.parametrize("algo", ["kdhp", "dhp"])
 def test_batched_runs_equal_sequential_runs(algo):
+    # Runs are independent elements of one batch, so run r of a batch is the run learned alone, up to
+    # rounding: batched BLAS kernels block a batch of 3 differently from a batch of 1 (5e-17 relative after
+    # one step here, 1e-14 after 400). So the comparison is relative to each parameter's scale, on seeds
+    # whose runs do not amplify rounding over the horizon (DHP's seed 7 has weights of 1e27 by step 400, and
+    # its batched and lone runs differ at 3e-9); leaking one run's data into another moves it at O(1).
     cfg = config(f"algo={algo}", "env.max_steps=150")
-    seeds = [7, 8, 9]
+    seeds = [5, 6, 15]
 
     def learn(run_seeds):
         env = build_env(cfg, run_seeds)
@@ -46,7 +51,7 @@ def test_batched_runs_equal_sequential_runs(algo):
         alone, alone_params = learn([s])
         assert batched.trial_lengths[r] == alone.trial_lengths[0]
         for p, q in zip(params, alone_params):
-            torch.testing.assert_close(p[r : r + 1], q, rtol=1e-9, atol=1e-12)
+            torch.testing.assert_close(p[r : r + 1], q, rtol=0, atol=1e-9 * float(q.abs().max()))
 
 
 def test_finished_runs_stop_learning():
