@@ -28,6 +28,9 @@ def test_kdhp_learns_to_balance_within_the_trial_budget(tmp_path):
     assert summary["success_rate"] == 1.0
     records = ResultsFile(tmp_path / "results.jsonl").read()
     assert all(r["balanced"] == 1.0 and r["J"] < 2 * r["J_lqr"] for r in records)
+    # the final critic's costate points the exact costate's way in every component (a sign error would not)
+    assert all(len(r["costate_slope"]) == 4 and min(r["costate_corr"]) > 0.5 for r in records)
+    assert "costate slope per state component" in (tmp_path / "summary.md").read_text()
 
 
 @pytest.mark.parametrize("algo", ["kdhp", "dhp"])

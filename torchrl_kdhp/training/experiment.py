@@ -10,7 +10,7 @@ from torchrl.checkpoint import Checkpoint
 from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
-from torchrl_kdhp.control import LQRPolicy
+from torchrl_kdhp.control import LQRPolicy, costate_accuracy
 from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.envs import ENV_PLANTS
 from torchrl_kdhp.training.agents import build_agent, build_env
@@ -78,6 +78,11 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
     if deploy is not None:
         impulses = {"impulse_rate": cfg.eval.validate_impulses.rate, "impulse_std": cfg.eval.validate_impulses.std}
         disturbed = build_env(cfg, [cfg.eval.seed], name=f"{ENV_PLANTS[cfg.env.name]}_real", real=impulses)
+    # the learned costate against the exact one of each run's linearized closed loop, on the test states
+    # (a slope needs two of them: with eval.states=1 the records hold None)
+    costate = None if agent.critic is None or len(states) < 2 else lambda: costate_accuracy(
+        agent.critic, agent.actor, env.plant, states, gamma=cfg.gamma, batch_shape=(len(seeds),),
+    )  # fmt: skip
     logger = CSVLogger(exp_name="csv", log_dir=str(out_dir))
     bar = tqdm(total=len(todo), desc=f"{cfg.algo.name} {cfg.env.name}", unit="run", disable=not cfg.progress)
 
@@ -111,6 +116,7 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
         dep = None if deploy is None else {k: v.expand(len(idx)) for k, v in evaluate(frozen, shape, deploy).items()}
         val = None if disturbed is None else evaluate(frozen, shape, disturbed)["balanced"].expand(len(idx))
         sizes = agent.critic.size[idx] if isinstance(agent.critic, KernelCritic) else None
+        acc = None if costate is None else costate()
         records = []
         for j, i in enumerate(idx.tolist()):
             records.append({
@@ -128,6 +134,8 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
                 "dict_size": None if sizes is None else int(sizes[j]),
                 "wall_s": float(state.wall_s[i]),
                 "trial_lengths": state.trial_lengths[i],
+                "costate_slope": None if acc is None else _finite_or_none(acc["slope"][i]),
+                "costate_corr": None if acc is None else _finite_or_none(acc["corr"][i]),
             })  # fmt: skip
             if dep is not None:
                 records[-1].update(
@@ -148,6 +156,12 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
         if t % cfg.log_every == 0:
             row = {k: float(v) for k, v in metrics.items()}
             row.update(runs_finished=float(state.finished.sum()), trials_mean=float(state.trials.double().mean()))
+            if costate is not None:  # means over the learning runs whose closed loop has a costate
+                acc, learning = costate(), ~state.finished
+                row["costate_available"] = float(acc["available"][learning].double().mean())
+                for key in ("slope", "corr"):
+                    values = acc[key][learning & acc["available"]].mean(0)  # (n,); NaN where no run has one
+                    row.update({f"costate_{key}_{j}": float(v) for j, v in enumerate(values)})
             logger.log_metrics(row, step=t)
             bar.set_postfix(step=t, trials=f"{row['trials_mean']:.1f}")
 
@@ -167,3 +181,6 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
             Checkpoint(**components).save(out_dir / "checkpoints" / f"runs_{todo[0]}-{todo[-1]}")
 
 
+def _finite_or_none(values: torch.Tensor) -> list[float] | None:
+    """A run's per-component values as a list, or None where the costate is not available (NaN)."""
+    return values.tolist() if bool(torch.isfinite(values).all()) else None

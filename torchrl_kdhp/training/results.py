@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -52,6 +53,14 @@ def _mean(values: Sequence[float | None]) -> float:
     return sum(values) / len(values) if values else float("nan")
 
 
+def _median_components(lists: Sequence[list[float] | None]) -> list[float] | None:
+    """Per-component median of the non-None lists (``costate_slope``, ``costate_corr``), or None."""
+    lists = [v for v in lists if v is not None]
+    if not lists:
+        return None
+    return [statistics.median(column) for column in zip(*lists, strict=True)]
+
+
 def summarize(records: Sequence[dict]) -> dict:
     """Table III's aggregates: success rate; min, max and mean trials over successful runs; mean J and ratios."""
     ok = [r for r in records if r["success"]]
@@ -73,6 +82,8 @@ def summarize(records: Sequence[dict]) -> dict:
         "balanced_mean": _mean([r.get("balanced") for r in finite]),
         "drift_mean": _mean([r.get("drift") for r in finite]),
         "dict_size_mean": _mean([r.get("dict_size") for r in records]),
+        "costate_slope_median": _median_components([r.get("costate_slope") for r in ok]),
+        "costate_corr_median": _median_components([r.get("costate_corr") for r in ok]),
         "wall_s_max": max((r["wall_s"] for r in records), default=float("nan")),
     }
     if any("J_deploy" in r for r in records):  # scheme 1: frozen policies deployed on eval.deploy
@@ -96,6 +107,10 @@ def _fmt(value, digits: int = 4) -> str:
     return str(value)
 
 
+def _fmt_components(values: list[float] | None) -> str:
+    return "-" if values is None else " / ".join(_fmt(v, 3) for v in values)
+
+
 def summary_markdown(summary: dict, *, title: str, settings: dict | None = None) -> str:
     """A markdown table of :func:`summarize`'s output, with the settings that produced it."""
     s = summary
@@ -113,6 +128,10 @@ def summary_markdown(summary: dict, *, title: str, settings: dict | None = None)
         ("test states balanced", _fmt(s["balanced_mean"])),
         ("cart drift, max abs x (m)", _fmt(s["drift_mean"])),
         ("dictionary size", _fmt(s["dict_size_mean"], 4)),
+        ("costate slope per state component, learned on exact (median, successful runs)",
+         _fmt_components(s.get("costate_slope_median"))),
+        ("costate correlation per state component (median, successful runs)",
+         _fmt_components(s.get("costate_corr_median"))),
         ("wall time (s)", _fmt(s["wall_s_max"], 4)),
     ]
     if "deploy_env" in s:
