@@ -295,6 +295,12 @@ def test_load_mismatched_checkpoint_fails_clearly(other, match):
         (dict(forgetting=1.5), r"critic\.forgetting must be in \(0, 1\]"),
         (dict(td_mode="gradient"), r"critic\.td_mode must be one of"),
         (dict(ridge=-1.0), r"critic\.ridge must be >= 0"),
+        (dict(trace_decay=1.0), r"critic\.trace_decay must be in \[0, 1\), got 1\.0"),
+        (dict(trace_decay=-0.1), r"critic\.trace_decay must be in \[0, 1\)"),
+        (dict(bounded_forgetting=1), r"critic\.bounded_forgetting must be a bool"),
+        (dict(growth="engel"), r"critic\.growth must be one of"),
+        (dict(growth="krls", td_mode="lstd"), r"growth='krls' is implemented for td_mode='bootstrap' only"),
+        (dict(growth="krls", trace_decay=0.6), r"growth='krls' needs trace_decay = 0, got 0\.6"),
         (dict(in_dim=0), r"critic\.in_dim must be a positive int"),
         (dict(kernel=GaussianKernel(scale=[1.0, 1.0, 1.0])), r"kernel\.scale must have length in_dim = 2"),
     ],
@@ -339,3 +345,190 @@ def test_forward_gradcheck_and_sample_dims():
     out = critic(x)
     assert out.shape == (4, 2, 2)
     torch.testing.assert_close(out[3], critic(x[3]))
+
+
+# ------------------------------------------------- exact online growth (KRLS)
+def _engel_krls(kernel, X, Y, nu):
+    """Engel, Mannor & Meir (2004), "The kernel recursive least-squares algorithm", Table 1, from scratch
+    (numpy, one output column at a time): returns the dictionary indices and the weights alpha (m, n)."""
+    k = lambda a, b: kernel(torch.as_tensor(a)[None], torch.as_tensor(b)[None]).item()  # noqa: E731
+    X, Y = X.numpy(), Y.numpy()
+    dic = [0]
+    Kinv = np.array([[1.0 / k(X[0], X[0])]])
+    alpha = Y[0:1] / k(X[0], X[0])
+    P = np.eye(1)
+    for t in range(1, len(X)):
+        kt = np.array([k(X[i], X[t]) for i in dic])
+        a = Kinv @ kt
+        delta = k(X[t], X[t]) - kt @ a
+        err = Y[t] - kt @ alpha
+        if delta > nu:
+            Kinv = np.block([[delta * Kinv + np.outer(a, a), -a[:, None]], [-a[None], np.ones((1, 1))]]) / delta
+            P = np.block([[P, np.zeros((len(dic), 1))], [np.zeros((1, len(dic))), np.ones((1, 1))]])
+            alpha = np.vstack([alpha - np.outer(a, err) / delta, err[None] / delta])
+            dic.append(t)
+        else:
+            q = P @ a / (1.0 + a @ P @ a)
+            P = P - np.outer(q, a @ P)
+            alpha = alpha + np.outer(Kinv @ q, err)
+    return dic, alpha
+
+
+def test_krls_growth_is_engels_kernel_rls():
+    # a smooth 4-D regression with two outputs (one shared P, as the bootstrap critic's), 400 samples
+    kernel = GaussianKernel(sigma=1.0)
+    X = torch.rand(400, 4, generator=_gen(11), dtype=F64) * 2 - 1
+    Y = torch.stack([torch.sin(2 * X[:, 0]) * X[:, 1], torch.cos(X.sum(-1)) + X[:, 2] ** 2], -1)
+    dic, alpha = _engel_krls(kernel, X, Y, nu=1e-2)
+    critic = KernelCritic(kernel=kernel, in_dim=4, out_dim=2, capacity=400, ald_threshold=1e-2, ridge=0.0,
+                          growth="krls")
+    for x, y in zip(X, Y, strict=True):
+        critic.add_to_dictionary(x)
+        critic.rls_update(x, y)
+    assert int(critic.size) == len(dic) and torch.equal(critic.dictionary, X[dic])
+    np.testing.assert_allclose(critic.alpha[: len(dic)].numpy(), alpha, rtol=0, atol=1e-8 * np.abs(alpha).max())
+    # and it fits far better than zero growth with p0 = 1 (each new element at alpha = 0, a fresh prior)
+    Xt = torch.rand(200, 4, generator=_gen(12), dtype=F64) * 2 - 1
+    Yt = torch.stack([torch.sin(2 * Xt[:, 0]) * Xt[:, 1], torch.cos(Xt.sum(-1)) + Xt[:, 2] ** 2], -1)
+    zero = KernelCritic(kernel=kernel, in_dim=4, out_dim=2, capacity=400, ald_threshold=1e-2)
+    for x, y in zip(X, Y, strict=True):
+        zero.add_to_dictionary(x)
+        zero.rls_update(x, y)
+    rmse = lambda c: float((c(Xt.unsqueeze(1)).squeeze(1) - Yt).pow(2).mean().sqrt())  # noqa: E731
+    assert rmse(critic) < 0.5 * rmse(zero)
+
+
+def test_krls_growth_batched_and_masked():
+    # the same stream batched over learners equals each learner alone, and a masked learner is unchanged
+    kernel = GaussianKernel(sigma=1.0)
+    s = _stream(3, 60, 2, seed=13)
+    make = lambda R: KernelCritic(kernel=kernel, in_dim=2, out_dim=2, capacity=30, ald_threshold=1e-2,  # noqa: E731
+                                  growth="krls", batch_shape=(R,) if R else ())
+    batched = make(3)
+    _drive(batched, s)
+    for r in range(3):
+        alone = make(1)
+        _drive(alone, s, sel=slice(r, r + 1))
+        for name in BUFFERS:  # equal up to the rounding of batched kernels, relative to each buffer's scale
+            ref = getattr(alone, name)
+            torch.testing.assert_close(getattr(batched, name)[r : r + 1], ref, rtol=0,
+                                       atol=1e-9 * float(ref.abs().max()))
+
+
+# ------------------------------------------------------------- RLS-TD(lambda)
+def _lstd_lambda_batch(kernel, dic, X, Xn, Gc, D, done, gamma, lam, p0):
+    """Batch LSTD(lambda) of the vector TD equation with theta = vec(alpha^T) (slot-major), the prior
+    p0 I: solves (I / p0 + sum_t E_t V_t^T) theta = sum_t E_t g_t with E_t = gamma lam E_{t-1} D_{t-1}^T +
+    Phi_t^T, Phi(x) = k(x)^T kron I_n, V_t^T = Phi(x_t) - gamma D_t^T Phi(x_{t+1})."""
+    n = X.shape[-1]
+    feat = lambda x: kernel(x[None], dic)[0]  # noqa: E731
+    Phi = lambda x: torch.kron(feat(x)[None], torch.eye(n, dtype=F64))  # (n, d n)  # noqa: E731
+    N = dic.shape[0] * n
+    A, b, E = torch.eye(N, dtype=F64) / p0, torch.zeros(N, dtype=F64), torch.zeros(N, n, dtype=F64)
+    for t in range(len(X)):
+        E = E + Phi(X[t]).T
+        Vt = Phi(X[t]) - gamma * D[t].T @ Phi(Xn[t])
+        A, b = A + E @ Vt, b + E @ Gc[t]
+        E = torch.zeros_like(E) if done[t] else gamma * lam * E @ D[t].T
+    return torch.linalg.solve(A, b).reshape(-1, n)
+
+
+def _td_stream(T, n, seed):
+    g = _gen(seed)
+    A = 0.6 * torch.eye(n, dtype=F64) + 0.2 * torch.randn(n, n, generator=g, dtype=F64)
+    X = torch.randn(T, n, generator=g, dtype=F64)
+    return dict(X=X, Xn=X @ A.T + 0.1 * torch.randn(T, n, generator=g, dtype=F64),
+                Gc=torch.randn(T, n, generator=g, dtype=F64), D=A.expand(T, n, n),
+                done=torch.rand(T, generator=g) < 0.1)
+
+
+@pytest.mark.parametrize("lam", [0.0, 0.6])
+def test_lstd_lambda_equals_the_batch_solution(lam):
+    kernel, n, gamma, p0 = GaussianKernel(sigma=1.5), 2, 0.9, 10.0
+    s = _td_stream(80, n, seed=14)
+    critic = KernelCritic(kernel=kernel, in_dim=n, out_dim=n, capacity=10, ald_threshold=0.05, p0=p0,
+                          td_mode="lstd", trace_decay=lam)
+    critic.build_dictionary(s["X"][:20])
+    for t in range(80):
+        critic.td_update(s["X"][t], s["Xn"][t], s["Gc"][t], D=s["D"][t], gamma=gamma, done=s["done"][t])
+    w = int(critic.size)
+    expected = _lstd_lambda_batch(kernel, critic.dictionary, s["X"], s["Xn"], s["Gc"], s["D"], s["done"],
+                                  gamma, lam, p0)
+    torch.testing.assert_close(critic.alpha[:w], expected, rtol=1e-8, atol=1e-10)
+
+
+def test_bootstrap_lambda_applies_each_rls_correction_to_its_lambda_return():
+    # from scratch: every past sample s keeps its RLS gain g_s and M_{s,t} = (gamma lam)^(t-s) D_s^T ...
+    # D_{t-1}^T; the TD error of step t moves alpha by sum_s g_s (M_{s,t} delta_t)^T (the backward view of
+    # regressing lambda(x_s) onto its lambda-return); a trajectory's end clears the past
+    kernel, n, gamma, lam, p0 = GaussianKernel(sigma=1.5), 2, 0.9, 0.6, 2.0
+    s = _td_stream(60, n, seed=15)
+    critic = KernelCritic(kernel=kernel, in_dim=n, out_dim=n, capacity=10, ald_threshold=0.05, p0=p0,
+                          trace_decay=lam)
+    critic.build_dictionary(s["X"][:20])
+    dic = critic.dictionary.clone()
+    d = dic.shape[0]
+    alpha, P, past = torch.zeros(d, n, dtype=F64), p0 * torch.eye(d, dtype=F64), []
+    for t in range(60):
+        critic.td_update(s["X"][t], s["Xn"][t], s["Gc"][t], D=s["D"][t], gamma=gamma, done=s["done"][t])
+        phi, phin = kernel(s["X"][t][None], dic)[0], kernel(s["Xn"][t][None], dic)[0]
+        delta = s["Gc"][t] + gamma * s["D"][t].T @ (alpha.T @ phin) - alpha.T @ phi
+        g = P @ phi / (1.0 + phi @ P @ phi)
+        past.append([g, torch.eye(n, dtype=F64)])
+        alpha = alpha + sum(torch.outer(gs, M @ delta) for gs, M in past)
+        P = P - torch.outer(P @ phi, P @ phi) / (1.0 + phi @ P @ phi)
+        past = [] if s["done"][t] else [[gs, gamma * lam * M @ s["D"][t].T] for gs, M in past]
+    torch.testing.assert_close(critic.alpha[:d], alpha, rtol=1e-10, atol=1e-12)
+    if s["done"][59]:
+        assert critic.trace.abs().max() == 0
+
+
+def test_trace_is_cleared_at_a_trajectorys_end_and_masked_learners_keep_theirs():
+    critic = _critic(trace_decay=0.5, batch_shape=(2,))
+    x = torch.randn(2, 2, generator=_gen(16), dtype=F64)
+    critic.add_to_dictionary(x)
+    critic.td_update(x, 0.9 * x, x, gamma=0.9)
+    assert (critic.trace.abs().sum((-1, -2)) > 0).all()
+    before = critic.trace[1].clone()
+    critic.td_update(x, 0.9 * x, x, gamma=0.9, mask=torch.tensor([True, False]), done=torch.tensor([True, True]))
+    assert critic.trace[0].abs().max() == 0 and torch.equal(critic.trace[1], before)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_lambda_zero_is_rls_td_zero(mode):
+    # trace_decay = 0 keeps no trace; a trace cleared after every step gives the same weights
+    s = _td_stream(40, 2, seed=17)
+    plain = _critic(td_mode=mode)
+    traced = _critic(td_mode=mode, trace_decay=0.7)
+    for c in (plain, traced):
+        for t in range(40):
+            c.add_to_dictionary(s["X"][t])
+            c.td_update(s["X"][t], s["Xn"][t], s["Gc"][t], D=s["D"][t], gamma=0.9, done=torch.tensor(True))
+    assert plain.trace.numel() == 0
+    torch.testing.assert_close(traced.alpha, plain.alpha, rtol=1e-12, atol=1e-14)
+
+
+# ------------------------------------------------------ forgetting without wind-up
+@pytest.mark.parametrize("mode,steps", [("bootstrap", 100_000), ("lstd", 20_000)])  # lstd's steps cost more
+def test_bounded_forgetting_keeps_P_bounded_under_poor_excitation(mode, steps):
+    # 10^5 RLS steps with forgetting 0.99 on one state, slightly perturbed: plain exponential forgetting
+    # inflates P without bound in the feature directions it does not excite (0.99^-t); the bounded form
+    # keeps P finite, symmetric, positive definite and its trace within p0 per filled slot (and output)
+    g = _gen(18)
+    dirs = torch.randn(3, 2, generator=g, dtype=F64)
+    make = lambda b: _critic(td_mode=mode, forgetting=0.99, p0=1.0, bounded_forgetting=b, capacity=3)  # noqa: E731
+    bounded, plain = make(True), make(False)
+    for c in (bounded, plain):
+        c.build_dictionary(dirs)
+    xs = torch.tensor([0.3, -0.2], dtype=F64) + 1e-6 * torch.randn(steps, 2, generator=g, dtype=F64)
+    for i, x in enumerate(xs):
+        bounded.rls_update(x, x)
+        if i < 3000:  # enough to show the wind-up
+            plain.rls_update(x, x)
+    N = bounded.P.shape[-1]
+    P = bounded.P
+    assert torch.isfinite(P).all()
+    torch.testing.assert_close(P, P.mT, rtol=0, atol=1e-12 * float(P.abs().max()))
+    assert torch.linalg.eigvalsh(0.5 * (P + P.mT)).min() > 0
+    assert float(P.diagonal().sum()) <= 1.0 * N * (1 + 1e-9)
+    assert float(plain.P.diagonal().sum()) > 1e6 * N

@@ -5,19 +5,30 @@ import math
 import pytest
 import torch
 
-from torchrl_kdhp.kernels import GaussianKernel, LinearKernel, PolynomialKernel, SigmoidKernel
+from torchrl_kdhp.kernels import (
+    GaussianKernel, LinearGaussianKernel, LinearKernel, OddKernel, PolynomialKernel, SigmoidKernel,
+)
 
 KERNELS = [
     LinearKernel(),
     PolynomialKernel(degree=3),
     GaussianKernel(sigma=0.7),
     SigmoidKernel(k=0.5, theta=0.3),
+    LinearGaussianKernel(sigma=0.7, weight=0.4),
+    OddKernel(GaussianKernel(sigma=0.7)),
+    OddKernel(LinearGaussianKernel(sigma=1.1, weight=2.0, scale=[0.5, 1.0, 2.0, 0.25])),
 ]
 
 
 def _pointwise(kernel, x, y):
-    """The paper's formula evaluated on one pair of 1-D points, eqs. (30)-(33)."""
+    """The paper's formula evaluated on one pair of 1-D points, eqs. (30)-(33); the sums and odd parts."""
+    if isinstance(kernel, OddKernel):
+        return _pointwise(kernel.base, x, y) - _pointwise(kernel.base, x, -y)
+    if kernel.scale is not None:
+        x, y = x / kernel.scale, y / kernel.scale
     dot = float(x @ y)
+    if isinstance(kernel, LinearGaussianKernel):
+        return kernel.weight * dot + math.exp(-float(((x - y) ** 2).sum()) / (2 * kernel.sigma**2))
     if isinstance(kernel, LinearKernel):
         return dot
     if isinstance(kernel, PolynomialKernel):
@@ -54,7 +65,8 @@ def test_broadcast_leading_dims(kernel):
 
 
 @pytest.mark.parametrize("cls,kw", [(LinearKernel, {}), (PolynomialKernel, {"degree": 2}),
-                                    (GaussianKernel, {"sigma": 1.8}), (SigmoidKernel, {"k": 1.0, "theta": 1.0})])
+                                    (GaussianKernel, {"sigma": 1.8}), (SigmoidKernel, {"k": 1.0, "theta": 1.0}),
+                                    (LinearGaussianKernel, {"sigma": 1.8, "weight": 0.5})])
 def test_scale_divides_inputs(cls, kw):
     scale = [0.2, 0.2, 0.1, 0.5]
     g = torch.Generator().manual_seed(2)
@@ -92,6 +104,7 @@ def test_gradcheck_in_inputs(kernel):
         (lambda: SigmoidKernel(theta=float("nan")), r"kernel\.theta must be finite"),
         (lambda: LinearKernel(scale=[1.0, 0.0]), r"kernel\.scale must be > 0"),
         (lambda: LinearKernel(scale=[[1.0]]), r"kernel\.scale must be a 1-D"),
+        (lambda: LinearGaussianKernel(weight=0.0), r"kernel\.weight must be > 0, got 0\.0"),
     ],
 )
 def test_invalid_hyperparameters(make, match):
@@ -102,6 +115,29 @@ def test_invalid_hyperparameters(make, match):
 def test_scale_length_mismatch():
     with pytest.raises(ValueError, match=r"len\(kernel\.scale\) = 2"):
         LinearKernel(scale=[1.0, 2.0])(torch.zeros(1, 3), torch.zeros(1, 3))
+
+
+@pytest.mark.parametrize("base", [GaussianKernel(sigma=0.9), LinearGaussianKernel(sigma=1.8, weight=0.3),
+                                  PolynomialKernel(degree=2)], ids=lambda k: type(k).__name__)
+def test_odd_kernel_is_a_mercer_kernel_of_odd_functions(base):
+    kernel = OddKernel(base)
+    g = torch.Generator().manual_seed(4)
+    X = torch.randn(40, 4, generator=g, dtype=torch.float64)
+    # positive semi-definite gram (the kernel of the features (phi(x) - phi(-x)) / sqrt(2))
+    eig = torch.linalg.eigvalsh(kernel(X, X))
+    assert eig.min() > -1e-10 * eig.max()
+    # every sum_i alpha_i k(x, x_i) is odd and vanishes at 0
+    alpha = torch.randn(40, 3, generator=g, dtype=torch.float64)
+    f = lambda x: kernel(x, X) @ alpha  # noqa: E731
+    Z = torch.randn(7, 4, generator=g, dtype=torch.float64)
+    torch.testing.assert_close(f(-Z), -f(Z), rtol=1e-12, atol=1e-12)
+    assert f(torch.zeros(1, 4, dtype=torch.float64)).abs().max() == 0.0
+    assert kernel.config() == {"type": "OddKernel", "base": base.config()}
+
+
+def test_odd_kernel_refuses_an_odd_kernel():
+    with pytest.raises(ValueError, match="OddKernel's base"):
+        OddKernel(OddKernel(GaussianKernel()))
 
 
 def test_config_identifies_kernel():

@@ -88,6 +88,18 @@ def test_compiled_learning_matches_the_reference_implementation(algo):
     assert_matches_reference(fingerprint(algo, "compile=true"), algo)
 
 
+def test_fused_step_equals_the_two_calls_with_every_critic_option():
+    # RLS-TD(lambda) with its trace cleared at each trial's end, exact KRLS growth, the odd linear + Gaussian
+    # kernel, bounded forgetting: the fused step runs the same critic arithmetic as update_critic
+    bounded = ("algo.critic.forgetting=0.995", "algo.critic.bounded_forgetting=true")
+    for options in [("algo.critic.trace_decay=0.6", *bounded), ("algo.critic.growth=krls", *bounded),
+                    ("kernel=linear_gaussian", "algo.critic.odd=true", "algo.critic.trace_decay=0.6")]:
+        two_calls = fingerprint("kdhp", *options, steps=200)
+        assert_matches_reference(fingerprint("kdhp", *options, fused=True, steps=200), "kdhp", ref=two_calls)
+        if "algo.critic.trace_decay=0.6" in options and "algo.critic.odd=true" not in options:
+            assert all(len(t) > 1 for t in two_calls["trial_lengths"])  # trials ended: traces were cleared
+
+
 def reference_derivatives(plant, x, u):
     """The pre-issue-8 path: vmap(jacrev) of the step per sample, autograd of the summed cost."""
     F, G = torch.func.vmap(torch.func.jacrev(plant.step, argnums=(0, 1)))(x, u)

@@ -129,12 +129,16 @@ def test_finished_runs_tested_together_get_the_records_of_runs_tested_alone(tmp_
         ("kernel.sigma=0", "kernel.sigma"),
         ("algo.critic.forgetting=1.2", "algo.critic.forgetting"),
         ("algo.critic.td_mode=exact", "algo.critic.td_mode"),
+        ("algo.critic.trace_decay=1", "algo.critic.trace_decay"),
+        ("algo.critic.growth=engel", "algo.critic.growth"),
+        ("algo.critic.odd=yes", "algo.critic.odd"),
+        ("kernel=linear_gaussian kernel.weight=-1", "kernel.weight"),
         ("env.theta_limit_deg=-3", "env.theta_limit_deg"),
         ("eval.balance_steps=10", "eval.balance_steps"),
     ],
 )
 def test_bad_config_is_rejected_before_training(tmp_path, override, key):
-    cfg = config(override)
+    cfg = config(*override.split())
     with pytest.raises(ValueError, match=f"config key {key} must be"):
         run_experiment(cfg, tmp_path / "out")
     assert not (tmp_path / "out").exists()

@@ -15,7 +15,10 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-__all__ = ["Kernel", "LinearKernel", "PolynomialKernel", "GaussianKernel", "SigmoidKernel"]
+__all__ = [
+    "Kernel", "LinearKernel", "PolynomialKernel", "GaussianKernel", "LinearGaussianKernel", "SigmoidKernel",
+    "OddKernel",
+]
 
 
 def _check_positive(name: str, value: float) -> float:
@@ -171,6 +174,84 @@ class GaussianKernel(Kernel):
 
     def _hparams(self) -> dict[str, float | int]:
         return {"sigma": self.sigma}
+
+
+class LinearGaussianKernel(GaussianKernel):
+    """A linear part beside the Gaussian: ``k(x, y) = w x . y + exp(-||x - y||^2 / (2 sigma^2))``.
+
+    The sum of two Mercer kernels is one; its feature space holds every linear function of the (scaled)
+    state as well as the Gaussian's local bumps, so a costate that is linear near the origin (``2 P x`` for
+    the linearized plant) is representable exactly, however few dictionary points lie there.
+
+    Args:
+        sigma (float): the Gaussian's width, > 0. Defaults to 1.8.
+        weight (float): ``w``, the linear part's weight, > 0. Defaults to 1.0.
+        scale: see :class:`Kernel`.
+
+    Examples:
+        >>> import torch
+        >>> k = LinearGaussianKernel(sigma=1.0, weight=0.5)
+        >>> k(torch.tensor([[1.0, 0.0]]), torch.tensor([[1.0, 0.0], [0.0, 2.0]]))
+        tensor([[1.5000, 0.0821]])
+    """
+
+    def __init__(
+        self, *, sigma: float = 1.8, weight: float = 1.0, scale: Sequence[float] | torch.Tensor | None = None
+    ) -> None:
+        weight = _check_positive("weight", weight)
+        super().__init__(sigma=sigma, scale=scale)
+        self.weight = weight
+
+    def _gram(self, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+        return self.weight * (X @ Y.mT) + super()._gram(X, Y)
+
+    def _diag(self, X: torch.Tensor) -> torch.Tensor:
+        return self.weight * (X * X).sum(-1) + 1.0
+
+    def _hparams(self) -> dict[str, float | int]:
+        return {"sigma": self.sigma, "weight": self.weight}
+
+
+class OddKernel(Kernel):
+    """The odd part of a kernel: ``k_odd(x, y) = k(x, y) - k(x, -y)``.
+
+    For a base kernel with ``k(-x, -y) = k(x, y)`` (Gaussian, linear, polynomial, linear + Gaussian) this is
+    the kernel of the features ``(phi(x) - phi(-x)) / sqrt(2)``, so it is a Mercer kernel, and every function
+    ``sum_i alpha_i k_odd(x, x_i)`` is odd: ``f(-x) = -f(x)`` and ``f(0) = 0`` by construction, as the
+    costate of a plant and cost symmetric under ``x -> -x`` is (and as the odd actor is).
+
+    Args:
+        base (Kernel): the kernel to antisymmetrize (its ``scale`` applies); not an :class:`OddKernel`.
+
+    Examples:
+        >>> import torch
+        >>> k = OddKernel(GaussianKernel(sigma=1.0))
+        >>> x, y = torch.tensor([[0.3, -0.1]]), torch.tensor([[0.2, 0.4], [1.0, 0.0]])
+        >>> bool(torch.allclose(k(-x, y), -k(x, y))), k(torch.zeros(1, 2), y).abs().max().item()
+        (True, 0.0)
+    """
+
+    def __init__(self, base: Kernel) -> None:
+        if not isinstance(base, Kernel) or isinstance(base, OddKernel):
+            raise ValueError(f"OddKernel's base must be a Kernel symmetric under (x, y) -> (-x, -y), got {base!r}")
+        nn.Module.__init__(self)  # no scale of its own: the base's applies
+        self.base = base
+
+    @property
+    def scale(self) -> torch.Tensor | None:
+        return self.base.scale
+
+    def forward(self, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+        return self.base(X, Y) - self.base(X, -Y)
+
+    def diag(self, X: torch.Tensor) -> torch.Tensor:
+        return self.base.diag(X) - self.base(X.unsqueeze(-2), -X.unsqueeze(-2)).squeeze(-1).squeeze(-1)
+
+    def config(self) -> dict:
+        return {"type": "OddKernel", "base": self.base.config()}
+
+    def extra_repr(self) -> str:
+        return ""
 
 
 class SigmoidKernel(Kernel):

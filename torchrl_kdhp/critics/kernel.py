@@ -20,6 +20,7 @@ from torchrl_kdhp.kernels import Kernel
 __all__ = ["KernelCritic"]
 
 TD_MODES = ("bootstrap", "lstd")
+GROWTHS = ("zero", "krls")
 
 
 def _positive_int(name: str, value: int) -> int:
@@ -71,6 +72,23 @@ class KernelCritic(nn.Module):
             Defaults to ``"bootstrap"``.
         ridge (float): added to the gram diagonal for the inverse used by the ALD
             test, >= 0. Defaults to 1e-8.
+        trace_decay (float): lambda of RLS-TD(lambda), in [0, 1) (the paper's Sec. IV-A sets 0.6). 0 is
+            eqs. (15)-(17), RLS-TD(0). With lambda > 0 each TD error also corrects the earlier states of the
+            trajectory, as the lambda-return does: an eligibility trace ``E (*B, d n, n)`` (slot-major, as
+            "lstd"'s theta), ``E_t = gamma lambda E_{t-1} D_{t-1}^T + U_t``, where ``U_t`` is ``k(x_t)^T kron
+            I_n`` ("lstd", the recursive LSTD(lambda) of the vector TD equation) or the RLS gain of x_t kron
+            I_n ("bootstrap": each sample's RLS correction applied to its lambda-return). Pass ``done`` to
+            :meth:`td_update` at the end of a trajectory to clear it. Defaults to 0.0.
+        bounded_forgetting (bool): with ``forgetting < 1``, keep trace(P) over the filled slots at most its
+            prior's, ``p0`` per filled slot ("lstd": per slot and output), by scaling P down when it grows
+            past it (constant-trace RLS). Exponential forgetting alone inflates P without bound in the
+            directions the data does not excite (wind-up); this bounds every eigenvalue of P. Defaults to False.
+        growth (str): how the weights grow with the dictionary ("krls": "bootstrap" and no trace only). ``"zero"``: a
+            new element enters with alpha = 0 and a fresh ``p0`` block of P, the data already seen does not
+            inform it. ``"krls"``: exact online growth as Engel, Mannor & Meir's kernel RLS (2004, Table 1):
+            P is ``(A^T A)^-1`` over the samples' projections onto the dictionary (``p0`` unused), a new
+            element's coefficient takes the residual of the sample that entered, and every step regresses on
+            the projection ``K^-1 k(x_t)``. Defaults to ``"zero"``.
         dtype (torch.dtype): floating dtype of the buffers. Defaults to float64.
         device (torch.device, optional): device of the buffers.
 
@@ -104,6 +122,9 @@ class KernelCritic(nn.Module):
         batch_shape: Sequence[int] = (),
         td_mode: str = "bootstrap",
         ridge: float = 1e-8,
+        trace_decay: float = 0.0,
+        bounded_forgetting: bool = False,
+        growth: str = "zero",
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -123,9 +144,25 @@ class KernelCritic(nn.Module):
         if not 0.0 <= ridge < float("inf"):
             raise ValueError(f"critic.ridge must be >= 0, got {ridge}")
         self.ridge = ridge
+        trace_decay = float(trace_decay)
+        if not 0.0 <= trace_decay < 1.0:
+            raise ValueError(f"critic.trace_decay must be in [0, 1), got {trace_decay}")
+        self.trace_decay = trace_decay
+        if not isinstance(bounded_forgetting, bool):
+            raise ValueError(f"critic.bounded_forgetting must be a bool, got {bounded_forgetting!r}")
+        self.bounded_forgetting = bounded_forgetting
         if td_mode not in TD_MODES:
             raise ValueError(f"critic.td_mode must be one of {TD_MODES}, got {td_mode!r}")
         self.td_mode = td_mode
+        if growth not in GROWTHS:
+            raise ValueError(f"critic.growth must be one of {GROWTHS}, got {growth!r}")
+        if growth == "krls" and td_mode != "bootstrap":
+            raise ValueError("critic.growth='krls' is implemented for td_mode='bootstrap' only, got td_mode='lstd'")
+        if growth == "krls" and trace_decay > 0:
+            # the step that adds an element gives it the whole error through K^-1's new column (gain 1 /
+            # delta); a trace would carry that gain on to later errors, and did diverge (NaN within 200 steps)
+            raise ValueError(f"critic.growth='krls' needs trace_decay = 0, got {trace_decay}")
+        self.growth = growth
         batch_shape = tuple(batch_shape)
         if not all(isinstance(b, int) and not isinstance(b, bool) and b >= 0 for b in batch_shape):
             raise ValueError(f"critic.batch_shape must be a sequence of non-negative ints, got {batch_shape}")
@@ -145,6 +182,10 @@ class KernelCritic(nn.Module):
         self.register_buffer("_slots", torch.arange(d, device=device), persistent=False)
         self.register_buffer("_eye_n", torch.eye(n, **fkw), persistent=False)
         self.register_buffer("_fill", torch.zeros(*B, d, **fkw), persistent=False)
+        # the eligibility trace of RLS-TD(lambda): transient (cleared at each trajectory's end), not saved
+        trace_shape = (*B, d * n, n) if trace_decay > 0 else (*B, 0, n)
+        self.register_buffer("trace", torch.zeros(trace_shape, **fkw), persistent=False)
+        self.register_buffer("_just_added", torch.zeros(B, dtype=torch.bool, device=device), persistent=False)
 
     # ------------------------------------------------------------------ views
     @property
@@ -274,6 +315,10 @@ class KernelCritic(nn.Module):
         write = (new_slot & added.unsqueeze(-1)).unsqueeze(-1)
         points = self.points[..., :w, :]
         points.copy_(torch.where(write, x.unsqueeze(-2), points))
+        if self.growth == "krls":  # Engel: the new element's own projection is e_new, P's new diagonal 1
+            Pdiag = self.P[..., :w, :w].diagonal(dim1=-2, dim2=-1)
+            Pdiag.copy_(torch.where(write.squeeze(-1), 1.0, Pdiag))
+            self._just_added.copy_(added)
         self.count += added
         self._refresh_fill()
 
@@ -292,6 +337,7 @@ class KernelCritic(nn.Module):
         n_added = torch.zeros_like(self.count)
         for t in range(samples.shape[-2]):
             n_added += self.add_to_dictionary(samples[..., t, :], mask)
+        self._just_added.zero_()  # "krls" growth: these samples are not regressed on
         return n_added
 
     # ----------------------------------------------------- RLS / RLS-TD, eqs. (15)-(17)
@@ -305,24 +351,64 @@ class KernelCritic(nn.Module):
             divisor = torch.ones(self.batch_shape, dtype=self.P.dtype, device=self.P.device)
             self.P.div_(divisor.masked_fill_(mask, self.forgetting).view(*self.batch_shape, 1, 1))
         reps = self.P.shape[-1] // self.capacity  # 1 ("bootstrap") or n ("lstd", theta index i n + j)
-        empty = (self._fill == 0).repeat_interleave(reps, dim=-1)
-        self.P.diagonal(dim1=-2, dim2=-1).masked_fill_(empty, self.p0)
+        filled = self._fill.repeat_interleave(reps, dim=-1)
+        diag = self.P.diagonal(dim1=-2, dim2=-1)
+        if self.bounded_forgetting:  # constant-trace RLS: trace(P) over the filled slots <= p0 per slot
+            budget = self.p0 * filled.sum(-1)
+            total = (diag * filled).sum(-1)
+            over = total > budget if mask is None else (total > budget) & mask
+            shrink = torch.where(over, budget / total.clamp_min(torch.finfo(total.dtype).tiny), 1.0)
+            self.P.mul_(shrink.view(*self.batch_shape, 1, 1))
+        diag.masked_fill_(filled == 0, self.p0)
 
     def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None) -> None:
         """RLS with one d x d P shared by the n outputs (eqs. 15-17 with D = 0), on the leading
         ``phi.shape[-1]`` slots (the rest of P and alpha is untouched padding)."""
         w = phi.shape[-1]
         P, alpha = self.P[..., :w, :w], self.alpha[..., :w, :]
-        Pphi = (P @ phi.unsqueeze(-1)).squeeze(-1)  # P_t k(x_t)
-        denom = self.forgetting + (phi * Pphi).sum(-1)  # eq. (15) denominator
-        v = Pphi * denom.rsqrt().unsqueeze(-1)  # P k k^T P / denom = v v^T, kept exactly symmetric
-        g = Pphi / denom.unsqueeze(-1)  # eq. (15) gain
+        if self.growth == "krls":
+            g, v = self._krls_gain(phi, P)
+        else:
+            Pphi = (P @ phi.unsqueeze(-1)).squeeze(-1)  # P_t k(x_t)
+            denom = self.forgetting + (phi * Pphi).sum(-1)  # eq. (15) denominator
+            v = Pphi * denom.rsqrt().unsqueeze(-1)  # P k k^T P / denom = v v^T, kept exactly symmetric
+            g = Pphi / denom.unsqueeze(-1)  # eq. (15) gain
         if mask is not None:
             v = torch.where(mask.unsqueeze(-1), v, 0.0)
             g = torch.where(mask.unsqueeze(-1), g, 0.0)
             err = torch.where(mask.unsqueeze(-1), err, 0.0)
-        alpha.add_(g.unsqueeze(-1) * err.unsqueeze(-2))  # eq. (16)
+        if self.trace_decay == 0:
+            alpha.add_(g.unsqueeze(-1) * err.unsqueeze(-2))  # eq. (16)
+        else:  # RLS-TD(lambda): the gain kron I_n enters the trace, alpha_i += E_i err
+            n = self.out_dim
+            E = self._eligibility((g.unsqueeze(-1).unsqueeze(-1) * self._eye_n).reshape(*g.shape[:-1], w * n, n))
+            alpha.add_((E @ err.unsqueeze(-1)).view(*g.shape[:-1], w, n))
         P.addcmul_(v.unsqueeze(-1), v.unsqueeze(-2), value=-1.0)  # eq. (17), without a (w, w) temporary
+
+    def _krls_gain(self, phi: torch.Tensor, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Engel's KRLS step (Engel, Mannor & Meir 2004, Table 1) on the leading ``w`` slots: the gain ``g``
+        with ``alpha += g err^T`` and the ``v`` with ``P -= v v^T``.
+
+        ``P = (A^T A)^-1`` over the projections ``a_s = K^-1 k(x_s)`` of the samples seen. A sample the ALD
+        test has just added (:meth:`add_to_dictionary`) is its own projection ``e_new``: its coefficient
+        takes the whole error through ``K^-1``'s new column, ``g = K^-1 e_new`` (alpha_old -= a_old err /
+        delta, alpha_new = err / delta), and P gains a unit diagonal entry with no coupling (done at the
+        insertion). Any other sample: ``q = P a / (mu + a^T P a)``, ``g = K^-1 q``, ``P -= P a a^T P / (mu +
+        a^T P a)``.
+        """
+        w = phi.shape[-1]
+        Kinv = self.Kinv[..., :w, :w]
+        a = (Kinv @ phi.unsqueeze(-1)).squeeze(-1)  # eq. (11): the projection of x_t
+        Pa = (P @ a.unsqueeze(-1)).squeeze(-1)
+        denom = self.forgetting + (a * Pa).sum(-1)
+        q = Pa / denom.unsqueeze(-1)
+        v = Pa * denom.rsqrt().unsqueeze(-1)
+        new_column = (self._slots[:w] == (self.count - 1).unsqueeze(-1)).to(phi.dtype)
+        added = self._just_added.unsqueeze(-1)
+        g = (Kinv @ torch.where(added, new_column, q).unsqueeze(-1)).squeeze(-1)
+        v = torch.where(added, 0.0, v)
+        self._just_added.zero_()  # after its last use: ``added`` is a view of it
+        return g, v
 
     def _lstd_step(
         self, phi: torch.Tensor, phi_next: torch.Tensor | None, D: torch.Tensor | None, gamma: float,
@@ -346,6 +432,8 @@ class KernelCritic(nn.Module):
             Dt = self._eye_n if D is None else D.mT.unsqueeze(-2)
             Vt = Vt - gamma * phi_next.unsqueeze(-2).unsqueeze(-1) * Dt
         Vt = Vt.reshape(*B, n, N)
+        if phi_next is not None:  # RLS-TD(lambda): the trace of the features takes their place in the gain
+            PhiT = self._eligibility(PhiT if mask is None else torch.where(mask.view(*B, 1, 1), PhiT, 0.0))
         PU = P @ PhiT  # (*B, N, n)
         S = self.forgetting * self._eye_n + Vt @ PU  # eq. (15) denominator, n x n
         Gt = torch.linalg.solve(S.mT, PU.mT)  # gain G^T = (P U S^-1)^T, (n, N)
@@ -395,6 +483,7 @@ class KernelCritic(nn.Module):
         D: torch.Tensor | None = None,
         gamma: float = 0.95,
         mask: torch.Tensor | None = None,
+        done: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """One kernel RLS-TD step of lambda(x_t) ~ dc/dx_t + gamma D^T lambda(x_{t+1}), eqs. (13)-(17).
 
@@ -407,6 +496,10 @@ class KernelCritic(nn.Module):
                 ``(*batch_shape, out_dim, out_dim)``; None means identity.
             gamma (float): discount. Defaults to 0.95.
             mask (torch.Tensor, optional): bool ``(*batch_shape,)``; False learners are unchanged.
+            done (torch.Tensor, optional): bool ``(*batch_shape,)``: the trajectory ends with this
+                transition (a failure or a time limit); the eligibility trace (``trace_decay > 0``) is cleared
+                after the step. The target itself is bootstrapped as at any other step: the limits end a
+                trial, not the dynamics, so the cost-to-go past them is the model's.
 
         Returns:
             ``(*batch_shape, out_dim)``: the TD residual grad_cost + gamma D^T lambda(x_{t+1})
@@ -418,11 +511,13 @@ class KernelCritic(nn.Module):
         if D is not None:
             self._check("D", D, self.out_dim, self.out_dim)
         self._check_mask(mask)
-        return self.td_step(x, x_next, grad_cost, D, gamma, mask, self._width())
+        if done is not None:
+            self._check("done", done)
+        return self.td_step(x, x_next, grad_cost, D, gamma, mask, self._width(), done)
 
     def td_step(
         self, x: torch.Tensor, x_next: torch.Tensor, grad_cost: torch.Tensor, D: torch.Tensor | None,
-        gamma: float, mask: torch.Tensor | None, width: int,
+        gamma: float, mask: torch.Tensor | None, width: int, done: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """:meth:`td_update` over the leading ``width`` slots (at least the fill), without shape checks: the
         tensor-only form a compiled learning step uses. Slots beyond the fill have zero features, so a
@@ -440,7 +535,30 @@ class KernelCritic(nn.Module):
         else:
             self._lstd_step(phi, phi_next, D, gamma, err, mask)
         self._forget(mask)
+        if self.trace_decay > 0:
+            self._decay_trace(D, gamma, mask, done, w)
         return err
+
+    def _decay_trace(self, D: torch.Tensor | None, gamma: float, mask: torch.Tensor | None,
+                     done: torch.Tensor | None, w: int) -> None:
+        """``E <- gamma lambda E D_t^T`` for the next step (cleared where ``done``); learners not in ``mask``
+        keep theirs."""
+        n, B = self.out_dim, self.batch_shape
+        E = self.trace[..., : w * n, :]
+        decayed = gamma * self.trace_decay * (E if D is None else E @ D.mT)
+        if done is not None:
+            decayed = torch.where(done.view(*B, 1, 1), 0.0, decayed)
+        if mask is not None:
+            decayed = torch.where(mask.view(*B, 1, 1), decayed, E)
+        E.copy_(decayed)
+
+    def _eligibility(self, U: torch.Tensor) -> torch.Tensor:
+        """Add this step's ``U (*B, w n, n)`` to the trace and return the trace (``U`` itself at lambda = 0)."""
+        if self.trace_decay == 0:
+            return U
+        E = self.trace[..., : U.shape[-2], :]
+        E.add_(U)
+        return E
 
     # ------------------------------------------------------------- checkpoints
     def _config(self) -> dict:
@@ -452,6 +570,7 @@ class KernelCritic(nn.Module):
             "batch_shape": list(self.batch_shape),
             "td_mode": self.td_mode,
             "p0": self.p0,
+            "growth": self.growth,
         }
 
     def get_extra_state(self) -> dict:
@@ -466,6 +585,7 @@ class KernelCritic(nn.Module):
         theirs = state_dict.get(prefix + "_extra_state")
         if theirs is not None:
             ours = self._config()
+            theirs = {"growth": "zero", **theirs}  # checkpoints from before the option had zero growth
             diff = [f"{k}: checkpoint {theirs.get(k)!r}, this critic {v!r}" for k, v in ours.items() if theirs.get(k) != v]
             if diff:
                 raise ValueError("KernelCritic checkpoint does not match this critic's config; " + "; ".join(diff))
@@ -478,5 +598,6 @@ class KernelCritic(nn.Module):
         return (
             f"in_dim={self.in_dim}, out_dim={self.out_dim}, capacity={self.capacity}, "
             f"batch_shape={tuple(self.batch_shape)}, td_mode={self.td_mode!r}, "
-            f"ald_threshold={self.ald_threshold}, forgetting={self.forgetting}, p0={self.p0}"
+            f"ald_threshold={self.ald_threshold}, forgetting={self.forgetting}, p0={self.p0}, "
+            f"trace_decay={self.trace_decay}, bounded_forgetting={self.bounded_forgetting}"
         )

@@ -63,11 +63,14 @@ class DualHeuristicLoss(LossModule):
             action (NestedKey): the applied action ``u_t``. Default ``"action"``.
             mask (NestedKey): optional bool ``(*B,)`` of runs that learn. Default ``"learn_mask"``; absent
                 means all runs learn.
+            done (NestedKey): whether the trajectory ends with the transition, read from ``("next", done)``
+                (a critic's eligibility trace is cleared there). Default ``"done"``; absent means it does not.
         """
 
         observation: NestedKey = "observation"
         action: NestedKey = "action"
         mask: NestedKey = "learn_mask"
+        done: NestedKey = "done"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -107,6 +110,13 @@ class DualHeuristicLoss(LossModule):
         if mask is None:
             return torch.ones(tensordict.batch_size, dtype=torch.bool, device=tensordict.device)
         return mask.reshape(tensordict.batch_size)
+
+    def trajectory_done(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """Whether each run's trajectory ends with this transition, bool ``(*B,)`` (False where not given)."""
+        done = tensordict.get(("next", self.tensor_keys.done), None)
+        if done is None:
+            return torch.zeros(tensordict.batch_size, dtype=torch.bool, device=tensordict.device)
+        return done.reshape(tensordict.batch_size)
 
     def model_derivatives(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """``F, G, dc/dx, dc/du`` at ``(x_t, u_t)``: they do not depend on the actor, so one computation

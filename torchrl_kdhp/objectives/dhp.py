@@ -67,12 +67,13 @@ class DHPLoss(DualHeuristicLoss):
         return residual, torch.where(mask, per_run, torch.zeros_like(per_run)).sum()
 
     def fused_step(
-        self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int = 0
+        self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int = 0,
+        done: torch.Tensor | None = None,
     ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
         """The gradients of :meth:`forward`'s ``loss_actor + loss_critic`` in one tensor-only function (for
         ``torch.compile``; see :meth:`KDHPLoss.fused_step`): the critic's by a ``torch.func.vjp`` of its
-        forward at ``x_t``, the actor's by :meth:`fused_transition`'s pullback. ``width`` is unused
-        (:meth:`fused_width`'s 0). Returns the gradient of each named parameter of the loss and the
+        forward at ``x_t``, the actor's by :meth:`fused_transition`'s pullback. ``width`` and ``done`` are
+        unused (:meth:`fused_width`'s 0; the MLP critic keeps no trace). Returns the gradient of each named parameter of the loss and the
         metrics of :meth:`forward` with ``actor_grad_norm``."""
         critic = self.critic_network
         terms, actor_pullback = self.fused_transition(x, u_applied)

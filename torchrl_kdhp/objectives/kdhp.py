@@ -77,7 +77,7 @@ class KDHPLoss(DualHeuristicLoss):
         if self.grow_dictionary:
             self.critic_network.add_to_dictionary(x, mask=mask)  # eqs. (9)-(12)
         residual = self.critic_network.td_update(
-            x, x_next, terms.grad_cost, terms.D, gamma=self.gamma, mask=mask
+            x, x_next, terms.grad_cost, terms.D, gamma=self.gamma, mask=mask, done=self.trajectory_done(tensordict)
         )  # eqs. (13)-(17)
         return TensorDict(
             td_residual=self.masked_mean(residual.norm(dim=-1), mask),
@@ -104,7 +104,8 @@ class KDHPLoss(DualHeuristicLoss):
         return self.critic_network._width(extra=1)
 
     def fused_step(
-        self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int
+        self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int,
+        done: torch.Tensor | None = None,
     ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
         """:meth:`update_critic` and the actor's gradient of :meth:`forward` in one tensor-only function.
 
@@ -119,6 +120,7 @@ class KDHPLoss(DualHeuristicLoss):
             x, u_applied, x_next: the transition, ``(*B, n)``, ``(*B, m)``, ``(*B, n)``.
             mask: bool ``(*B,)``, the runs that learn.
             width: the critic slots to work on.
+            done: bool ``(*B,)``, the trajectories that end with this transition (:meth:`trajectory_done`).
 
         Returns:
             The gradient of ``loss_actor`` for each named parameter of the loss (``"actor_network.W1"``, ...),
@@ -129,7 +131,7 @@ class KDHPLoss(DualHeuristicLoss):
         terms, pullback = self.fused_transition(x, u_applied)
         if self.grow_dictionary:
             critic.ald_step(x, width, mask)  # eqs. (9)-(12)
-        residual = critic.td_step(x, x_next, terms.grad_cost, terms.D, self.gamma, mask, width)  # eqs. (13)-(17)
+        residual = critic.td_step(x, x_next, terms.grad_cost, terms.D, self.gamma, mask, width, done)  # eqs. (13)-(17)
         grads, loss_actor, dJdu = self.fused_actor_gradient(terms, pullback, critic.evaluate(x_next, width), mask)
         metrics = {
             "td_residual": self.masked_mean(residual.norm(dim=-1), mask),

@@ -14,7 +14,9 @@ from torchrl_kdhp.actors import MLPActor, make_actor_policy
 from torchrl_kdhp.control import LQRPolicy
 from torchrl_kdhp.critics import KernelCritic, MLPCritic
 from torchrl_kdhp.envs import PendulumEnv, make_env
-from torchrl_kdhp.kernels import GaussianKernel, LinearKernel, PolynomialKernel, SigmoidKernel
+from torchrl_kdhp.kernels import (
+    GaussianKernel, LinearGaussianKernel, LinearKernel, OddKernel, PolynomialKernel, SigmoidKernel,
+)
 from torchrl_kdhp.objectives import DHPLoss, KDHPLoss
 from torchrl_kdhp.training.protocol import OnlineLearner
 
@@ -63,6 +65,8 @@ def build_kernel(cfg: DictConfig, scale: Sequence[float] | None) -> nn.Module:
         return SigmoidKernel(k=k.k, theta=k.theta, scale=scale)
     if k.name == "polynomial":
         return PolynomialKernel(degree=k.degree, scale=scale)
+    if k.name == "linear_gaussian":
+        return LinearGaussianKernel(sigma=k.sigma, weight=k.weight, scale=scale)
     return LinearKernel(scale=scale)
 
 
@@ -101,14 +105,18 @@ def build_agent(cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> Agen
     )
     critic_scale = list(cfg.env.kernel_scale) if a.critic.scale_inputs else None
     if a.name.startswith("kdhp"):
+        kernel = build_kernel(cfg, critic_scale)
         critic = KernelCritic(
-            kernel=build_kernel(cfg, critic_scale),
+            kernel=OddKernel(kernel) if a.critic.odd else kernel,
             in_dim=n,
             out_dim=n,
             capacity=a.critic.capacity,
             ald_threshold=a.critic.ald_threshold,
             forgetting=a.critic.forgetting,
             p0=a.critic.p0,
+            trace_decay=a.critic.trace_decay,
+            bounded_forgetting=a.critic.bounded_forgetting,
+            growth=a.critic.growth,
             batch_shape=(R,),
             td_mode=a.critic.td_mode,
             dtype=dtype,

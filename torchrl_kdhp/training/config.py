@@ -12,7 +12,7 @@ from torchrl_kdhp.plants import PLANTS, make_plant
 
 BASELINE_ALGOS = ("ddpg", "td3", "sac")  # TorchRL's own, in torchrl_kdhp.baselines
 ALGOS = ("kdhp", "kdhp_paper", "dhp", "dhp_paper", "lqr", *BASELINE_ALGOS)
-KERNELS = ("gaussian", "sigmoid", "linear", "polynomial")
+KERNELS = ("gaussian", "sigmoid", "linear", "polynomial", "linear_gaussian")
 DTYPES = ("float64", "float32")
 
 
@@ -80,6 +80,10 @@ KERNEL_CRITIC = {
     "algo.critic.p0": POSITIVE,
     "algo.critic.td_mode": _choice(("bootstrap", "lstd")),
     "algo.critic.scale_inputs": BOOL,
+    "algo.critic.odd": BOOL,
+    "algo.critic.trace_decay": ((lambda v: _real(v) and 0 <= v < 1), "a number in [0, 1)"),
+    "algo.critic.bounded_forgetting": BOOL,
+    "algo.critic.growth": _choice(("zero", "krls")),
     "algo.critic.dictionary": _choice(("online", "prebuilt")),
     "algo.critic.prebuilt_samples": POSITIVE_INT,
     "kernel.name": _choice(KERNELS),
@@ -96,6 +100,7 @@ KERNEL_PARAMS = {
     "sigmoid": {"kernel.k": POSITIVE, "kernel.theta": (_real, "a finite number")},
     "linear": {},
     "polynomial": {"kernel.degree": POSITIVE_INT},
+    "linear_gaussian": {"kernel.sigma": POSITIVE, "kernel.weight": POSITIVE},
 }
 LQR = {"algo.R": POSITIVE}
 UNIT = ((lambda v: _real(v) and 0 < v <= 1), "a number in (0, 1]")

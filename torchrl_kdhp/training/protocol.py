@@ -72,6 +72,7 @@ class OnlineLearner:
             tensordict.get(("next", keys.observation)).detach(),
             loss.learn_mask(tensordict),
             loss.fused_width(),
+            loss.trajectory_done(tensordict),
         )
         with torch.no_grad():
             out = call_compiled(self, "_fused", lambda *a: None, *args)

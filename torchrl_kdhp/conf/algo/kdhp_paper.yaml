@@ -12,8 +12,12 @@ critic:
   capacity: 300
   ald_threshold: 0.001
   forgetting: 1.0
+  bounded_forgetting: false
+  growth: zero
+  trace_decay: 0.0          # eqs. (15)-(17) as written; Sec. IV-A's "lambda is equal to 0.6" is trace_decay=0.6
   p0: 1.0
   td_mode: bootstrap
+  odd: false
   scale_inputs: false
   dictionary: online
   prebuilt_samples: 2000
