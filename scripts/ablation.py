@@ -1,11 +1,14 @@
 """Settings tables: KDHP's default against the paper's literal settings one difference at a time
-(``--group kdhp``), and the learning-rate grid MLP DHP was tuned on (``--group dhp``).
+(``--group kdhp``), the learning-rate grid MLP DHP was tuned on (``--group dhp``), and the kernel critic's
+options with the accuracy of the costate they learn (``--group critic``, on any plant: ``--env``).
 
 Runs each setting of the group as a ``kdhp-train`` experiment (same code path, resumable: rerun to
-continue) under ``--out/<group>/<setting>``, then writes the table to ``docs/results/<group>_settings.md``.
+continue) under ``--out/<group>/<setting>`` (``--out/<group>/<env>/<setting>`` with ``--env``), then writes
+the table to ``docs/results/<group>_settings.md`` (``<group>_settings_<env>.md``).
 
     python scripts/ablation.py --group kdhp --runs 20 --seed 6000 [--only name1,name2]
     python scripts/ablation.py --group dhp --runs 20 --seed 7000
+    python scripts/ablation.py --group critic --env double_cartpole --runs 6 --seed 30000
 """
 from __future__ import annotations
 
@@ -37,8 +40,41 @@ DHP = {
     for a in (1, 3, 10)
     for c in (0.03, 0.1, 0.3)
 }
+ODD_LG = ["kernel=linear_gaussian", "algo.critic.odd=true"]
+LSTD = ["algo.critic.td_mode=lstd", "algo.critic.capacity=100"]
+TABLE5 = ["kernel.sigma=3.6", "algo.critic.p0=100", "algo.critic.ald_threshold=0.05"]
+CRITIC = {
+    "default": ("our default (algo=kdhp)", []),
+    "forgetting_0.999": ("forgetting 0.999", ["algo.critic.forgetting=0.999"]),
+    "forgetting_0.995_bounded": ("forgetting 0.995, bounded (constant-trace P)",
+                                 ["algo.critic.forgetting=0.995", "algo.critic.bounded_forgetting=true"]),
+    "p0_100": ("P0 = 100 I", ["algo.critic.p0=100"]),
+    "trace_0.6": ("RLS-TD(0.6), the paper's lambda", ["algo.critic.trace_decay=0.6"]),
+    "trace_0.6_forgetting_0.999": ("RLS-TD(0.6), forgetting 0.999",
+                                   ["algo.critic.trace_decay=0.6", "algo.critic.forgetting=0.999"]),
+    "krls": ("Engel's exact KRLS growth", ["algo.critic.growth=krls"]),
+    "lstd": ("the exact vector LSTD critic (capacity 100)", LSTD),
+    "lstd_trace_0.6": ("the exact vector LSTD(0.6) critic (capacity 100)", [*LSTD, "algo.critic.trace_decay=0.6"]),
+    "odd": ("an odd critic (antisymmetrized Gaussian)", ["algo.critic.odd=true"]),
+    "linear_gaussian": ("a linear + Gaussian kernel", ["kernel=linear_gaussian"]),
+    "odd_linear_gaussian": ("odd linear + Gaussian", ODD_LG),
+    "odd_linear_gaussian_p0_100": ("odd linear + Gaussian, P0 = 100 I", [*ODD_LG, "algo.critic.p0=100"]),
+    "odd_linear_gaussian_krls": ("odd linear + Gaussian, KRLS growth", [*ODD_LG, "algo.critic.growth=krls"]),
+    "odd_linear_gaussian_actor_lr_10": ("odd linear + Gaussian, actor rate 10", [*ODD_LG, "algo.actor_lr=10"]),
+    "odd_linear_gaussian_trace_0.6": ("odd linear + Gaussian, RLS-TD(0.6)", [*ODD_LG, "algo.critic.trace_decay=0.6"]),
+    "odd_linear_gaussian_trace_0.6_actor_lr_10": ("odd linear + Gaussian, RLS-TD(0.6), actor rate 10",
+                                                  [*ODD_LG, "algo.critic.trace_decay=0.6", "algo.actor_lr=10"]),
+    "table5": ("Table V's row (sigma 3.6, P0 = 100 I, ALD threshold 0.05)", TABLE5),
+    "table5_trace_0.6": ("Table V's row, RLS-TD(0.6)", [*TABLE5, "algo.critic.trace_decay=0.6"]),
+    "table5_trace_0.6_forgetting_0.999": ("Table V's row, RLS-TD(0.6), forgetting 0.999",
+                                          [*TABLE5, "algo.critic.trace_decay=0.6", "algo.critic.forgetting=0.999"]),
+    "table5_odd": ("Table V's row, an odd critic", [*TABLE5, "algo.critic.odd=true"]),
+    "table5_odd_linear_gaussian": ("Table V's row, odd linear + Gaussian", [*TABLE5, *ODD_LG]),
+    "table5_actor_lr_10": ("Table V's row, actor rate 10", [*TABLE5, "algo.actor_lr=10"]),
+}
 GROUPS = {"kdhp": (KDHP, "KDHP settings: ours against the paper's, one difference at a time"),
-          "dhp": (DHP, "MLP DHP: the learning-rate grid its default was chosen on")}  # fmt: skip
+          "dhp": (DHP, "MLP DHP: the learning-rate grid its default was chosen on"),
+          "critic": (CRITIC, "The kernel critic's options: learning and the costate they learn")}  # fmt: skip
 
 
 def main() -> None:
@@ -47,48 +83,88 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--seed", type=int, default=6000)
     parser.add_argument("--out", type=Path, default=Path("outputs/ablation"))
+    parser.add_argument("--env", type=str, default=None, help="the plant (an env config name); default the group's")
     parser.add_argument("--only", type=str, default=None, help="comma-separated setting names")
+    parser.add_argument("--compile", action="store_true", help="compile=true (KDHP: the eager results to rounding)")
     parser.add_argument("--table", type=Path, default=None, help="default docs/results/<group>_settings.md")
     args = parser.parse_args()
     settings, title = GROUPS[args.group]
-    out = args.out / args.group
-    table = args.table or Path(f"docs/results/{args.group}_settings.md")
+    out = args.out / args.group if args.env is None else args.out / args.group / args.env
+    suffix = "" if args.env is None else f"_{args.env}"
+    table = args.table or Path(f"docs/results/{args.group}_settings{suffix}.md")
+    env_override = [] if args.env is None else [f"env={args.env}"]
     unknown = set(args.only.split(",")) - set(settings) if args.only else set()
     if unknown:
         raise ValueError(f"--only names must be among {sorted(settings)}, got {sorted(unknown)}")
-    names = list(settings) if args.only is None else args.only.split(",")
+    names = [n for n in settings if args.only is None or n in args.only.split(",")]
     for name in names:
-        overrides = [f"runs={args.runs}", f"seed={args.seed}", "threads=1", "progress=false", *settings[name][1]]
+        overrides = [f"runs={args.runs}", f"seed={args.seed}", "threads=1", "progress=false", *env_override,
+                     *(["compile=true"] if args.compile else []), *settings[name][1]]
         with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
             cfg = compose(config_name="config", overrides=overrides)
         run_experiment(cfg, out / name)
+    costate = args.group == "critic"
     rows = [
-        "| setting | differs from the default | success | avg trials (min-max) | J / J_lqr (finite J) | diverged | dictionary | wall (s) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| setting | differs from the default | success | avg trials (min-max) | J / J_lqr (finite J) | diverged | dictionary | wall (s) |"
+        + (" balanced | costate slope, median | costate slope, smallest | costate corr., smallest |" if costate else ""),
+        "| --- | --- | --- | --- | --- | --- | --- | --- |" + (" --- | --- | --- | --- |" if costate else ""),
     ]
-    for name, (what, _) in settings.items():
-        records = ResultsFile(out / name / "results.jsonl").read()
+    for name in names:  # the settings asked for (--only), in the group's order
+        what = settings[name][0]
+        path = out / name / "results.jsonl"
+        records = ResultsFile(path).read() if path.exists() else []
         if len(records) < args.runs:
-            rows.append(f"| {name} | {what} | not run | | | | | |")
+            rows.append(f"| {name} | {what} | not run | | | | | |" + (" | | | |" if costate else ""))
             continue
         s = summarize(records)
         trials = "-" if not s["trials_min"] else f"{s['trials_mean']:.1f} ({s['trials_min']}-{s['trials_max']})"
         ratio = "-" if math.isnan(s["J_over_J_lqr"]) else f"{s['J_over_J_lqr']:.3f}"
-        rows.append(
+        row = (
             f"| {name} | {what} | {100 * s['success_rate']:.0f}% | {trials} | {ratio} | {s['diverged']} | "
             f"{'-' if math.isnan(s['dict_size_mean']) else round(s['dict_size_mean'])} | {s['wall_s_max']:.0f} |"
         )
+        if costate:  # per state component, over the successful runs' final critics
+            ok = [r for r in records if r["success"] and r.get("costate_slope") is not None]
+            balanced = "-" if math.isnan(s["balanced_mean"]) else f"{s['balanced_mean']:.3f}"
+            row += f" {balanced} | {_components(s['costate_slope_median'])} | "
+            row += f"{_components(_smallest(ok, 'costate_slope'))} | {_components(_smallest(ok, 'costate_corr'))} |"
+        rows.append(row)
+    plant = "Single-link pendulum" if args.env is None else f"`env={args.env}`"
+    env_arg = "" if args.env is None else f" --env {args.env}"
+    if args.out != parser.get_default("out"):
+        env_arg += f" --out {args.out}"
+    if args.table is not None:
+        env_arg += f" --table {args.table}"
+    if args.compile:
+        env_arg += " --compile"
     header = (
         f"# {title}\n\n"
-        f"Single-link pendulum, {args.runs} runs per setting, seeds {args.seed} to {args.seed + args.runs - 1} "
-        f"(no test uses them). Command: `python scripts/ablation.py --group {args.group} --runs {args.runs} "
+        f"{plant}, {args.runs} runs per setting, seeds {args.seed} to {args.seed + args.runs - 1} "
+        f"(no test uses them). Command: `python scripts/ablation.py --group {args.group}{env_arg} --runs {args.runs} "
         f"--seed {args.seed}`. Wall time is the batched experiment's, on a shared 2-core machine. \"diverged\": "
         f"successful runs whose frozen policy drives some test state to a non-finite value (no J; left out of "
         f"J / J_lqr).\n\n"
     )
+    if costate:
+        header += (
+            "The costate columns compare each successful run's final critic with the exact costate 2 P x of its "
+            "actor's linearized closed loop on the 20 test states (`torchrl_kdhp.control.costate_accuracy`): the "
+            "least-squares slope of the learned lambda on the exact one, and their correlation, per state "
+            "component (in the env's state order); 1 is exact. \"balanced\": the mean fraction of test states "
+            "the frozen policy keeps within the limits for 2,000 steps.\n\n"
+        )
     table.parent.mkdir(parents=True, exist_ok=True)
     table.write_text(header + "\n".join(rows) + "\n")
     print(table.read_text())
+
+
+def _smallest(records: list[dict], key: str) -> list[float] | None:
+    """Per-component minimum of the records' ``key`` lists, or None."""
+    return [min(c) for c in zip(*(r[key] for r in records), strict=True)] if records else None
+
+
+def _components(values: list[float] | None) -> str:
+    return "-" if values is None else " / ".join(f"{v:.2f}" for v in values)
 
 
 if __name__ == "__main__":

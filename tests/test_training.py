@@ -188,3 +188,20 @@ def test_scheme_1_rejects_a_policy_that_falls_under_disturbances(tmp_path):
     run_experiment(cfg, tmp_path)
     record = ResultsFile(tmp_path / "results.jsonl").read()[0]
     assert record["success"] and record["balanced_disturbed"] < 1.0 and not record["accepted"]
+
+
+def test_records_name_a_learner_whose_weights_became_non_finite():
+    # what the record's `nonfinite` reads: each run's parameters and the critic's own buffers
+    from torchrl_kdhp.actors import MLPActor
+    from torchrl_kdhp.critics import KernelCritic
+    from torchrl_kdhp.kernels import GaussianKernel
+
+    actor = MLPActor(in_dim=4, batch_shape=(4,), odd=True)
+    critic = KernelCritic(kernel=GaussianKernel(scale=[1.0, 1.0, 1.0, 1.0]), in_dim=4, out_dim=4, capacity=5,
+                          batch_shape=(4,))
+    assert experiment._finite_runs(actor, 4).all() and experiment._finite_runs(critic, 4).all()
+    with torch.no_grad():
+        next(actor.parameters())[1].view(-1)[0] = float("nan")
+    critic.alpha[2, 0, 0] = float("inf")
+    assert experiment._finite_runs(actor, 4).tolist() == [True, False, True, True]
+    assert experiment._finite_runs(critic, 4).tolist() == [True, True, False, True]  # not fooled by scale (4,)

@@ -117,6 +117,8 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
         val = None if disturbed is None else evaluate(frozen, shape, disturbed)["balanced"].expand(len(idx))
         sizes = agent.critic.size[idx] if isinstance(agent.critic, KernelCritic) else None
         acc = None if costate is None else costate()
+        nonfinite = {name: ~_finite_runs(m, len(seeds)) for name, m in (("actor", agent.actor), ("critic", agent.critic))
+                     if m is not None and agent.learner is not None}
         records = []
         for j, i in enumerate(idx.tolist()):
             records.append({
@@ -136,6 +138,8 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
                 "trial_lengths": state.trial_lengths[i],
                 "costate_slope": None if acc is None else _finite_or_none(acc["slope"][i]),
                 "costate_corr": None if acc is None else _finite_or_none(acc["corr"][i]),
+                # a learner whose weights became inf or NaN (its trials then fail at once): which
+                "nonfinite": [name for name, bad in nonfinite.items() if bool(bad[i])],
             })  # fmt: skip
             if dep is not None:
                 records[-1].update(
@@ -184,3 +188,12 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
 def _finite_or_none(values: torch.Tensor) -> list[float] | None:
     """A run's per-component values as a list, or None where the costate is not available (NaN)."""
     return values.tolist() if bool(torch.isfinite(values).all()) else None
+
+
+def _finite_runs(module: torch.nn.Module, runs: int) -> torch.Tensor:
+    """Whether each of ``runs`` runs' parameters and own buffers (leading dim ``runs``) are all finite: ``(runs,)``."""
+    ok = torch.ones(runs, dtype=torch.bool)
+    for t in [*module.parameters(), *module.buffers(recurse=False)]:
+        if t.is_floating_point() and t.ndim >= 1 and t.shape[0] == runs:
+            ok &= torch.isfinite(t.detach().reshape(runs, -1)).all(-1).cpu()
+    return ok
