@@ -341,25 +341,27 @@ class KernelCritic(nn.Module):
         return n_added
 
     # ----------------------------------------------------- RLS / RLS-TD, eqs. (15)-(17)
-    def _forget(self, mask: torch.Tensor | None) -> None:
-        """P /= mu on the filled block only, so the unfilled p0 I padding is not inflated."""
+    def _forget(self, mask: torch.Tensor | None, width: int) -> None:
+        """P /= mu on the filled block only, so the unfilled p0 I padding is not inflated; on the leading
+        ``width`` slots (at least the fill: beyond it P is p0 I with no coupling, which this leaves alone).
+        The new block is computed out of place and written once (in-place updates of P's diagonal view made
+        a compiled step copy all of P several times: 126 ms a step at 100 runs, measured)."""
         if self.forgetting == 1.0:
             return
-        if mask is None:
-            self.P.div_(self.forgetting)
-        else:
-            divisor = torch.ones(self.batch_shape, dtype=self.P.dtype, device=self.P.device)
-            self.P.div_(divisor.masked_fill_(mask, self.forgetting).view(*self.batch_shape, 1, 1))
         reps = self.P.shape[-1] // self.capacity  # 1 ("bootstrap") or n ("lstd", theta index i n + j)
-        filled = self._fill.repeat_interleave(reps, dim=-1)
-        diag = self.P.diagonal(dim1=-2, dim2=-1)
+        P = self.P[..., : width * reps, : width * reps]
+        divisor = torch.full(self.batch_shape, self.forgetting, dtype=P.dtype, device=P.device)
+        if mask is not None:
+            divisor = torch.where(mask, divisor, 1.0)
+        new = P / divisor.view(*self.batch_shape, 1, 1)
+        filled = self._fill[..., :width].repeat_interleave(reps, dim=-1)
         if self.bounded_forgetting:  # constant-trace RLS: trace(P) over the filled slots <= p0 per slot
             budget = self.p0 * filled.sum(-1)
-            total = (diag * filled).sum(-1)
+            total = (new.diagonal(dim1=-2, dim2=-1) * filled).sum(-1)
             over = total > budget if mask is None else (total > budget) & mask
             shrink = torch.where(over, budget / total.clamp_min(torch.finfo(total.dtype).tiny), 1.0)
-            self.P.mul_(shrink.view(*self.batch_shape, 1, 1))
-        diag.masked_fill_(filled == 0, self.p0)
+            new = new * shrink.view(*self.batch_shape, 1, 1)
+        P.copy_(torch.where(torch.diag_embed(filled == 0), self.p0, new))
 
     def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None) -> None:
         """RLS with one d x d P shared by the n outputs (eqs. 15-17 with D = 0), on the leading
@@ -471,7 +473,7 @@ class KernelCritic(nn.Module):
             self._shared_rls_step(phi, err, mask)
         else:
             self._lstd_step(phi, None, None, 0.0, err, mask)
-        self._forget(mask)
+        self._forget(mask, w)
         return err
 
     @torch.no_grad()
@@ -534,7 +536,7 @@ class KernelCritic(nn.Module):
             self._shared_rls_step(phi, err, mask)
         else:
             self._lstd_step(phi, phi_next, D, gamma, err, mask)
-        self._forget(mask)
+        self._forget(mask, w)
         if self.trace_decay > 0:
             self._decay_trace(D, gamma, mask, done, w)
         return err
