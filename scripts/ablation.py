@@ -68,6 +68,9 @@ CRITIC = {
     "table5_trace_0.6": ("Table V's row, RLS-TD(0.6)", [*TABLE5, "algo.critic.trace_decay=0.6"]),
     "table5_trace_0.6_forgetting_0.999": ("Table V's row, RLS-TD(0.6), forgetting 0.999",
                                           [*TABLE5, "algo.critic.trace_decay=0.6", "algo.critic.forgetting=0.999"]),
+    "table5_trace_0.6_forgetting_0.999_bounded": (
+        "Table V's row, RLS-TD(0.6), forgetting 0.999, bounded",
+        [*TABLE5, "algo.critic.trace_decay=0.6", "algo.critic.forgetting=0.999", "algo.critic.bounded_forgetting=true"]),
     "table5_odd": ("Table V's row, an odd critic", [*TABLE5, "algo.critic.odd=true"]),
     "table5_odd_linear_gaussian": ("Table V's row, odd linear + Gaussian", [*TABLE5, *ODD_LG]),
     "table5_actor_lr_10": ("Table V's row, actor rate 10", [*TABLE5, "algo.actor_lr=10"]),
@@ -137,6 +140,8 @@ def main() -> None:
         env_arg += f" --table {args.table}"
     if args.compile:
         env_arg += " --compile"
+    if args.only is not None:
+        env_arg += f" --only {','.join(names)}"
     header = (
         f"# {title}\n\n"
         f"{plant}, {args.runs} runs per setting, seeds {args.seed} to {args.seed + args.runs - 1} "
