@@ -6,7 +6,8 @@ independent learners, each with its own dictionary, preallocated to ``capacity``
 unfilled slots hold zeros in the dictionary, zero rows in ``alpha``, zero rows and
 columns in ``Kinv``, and a ``p0 * I`` block (zero cross terms) in ``P``. Features are
 exactly zero in unfilled slots, so the updates leave that padding untouched and a new
-element enters with alpha = 0 and P block p0 I.
+element enters with alpha = 0 and P block p0 I (with ``growth="krls"``, Engel's exact growth instead).
+Options beyond the paper's eqs.: RLS-TD(lambda) (``trace_decay``), forgetting with a bounded P.
 """
 from __future__ import annotations
 
@@ -601,5 +602,5 @@ class KernelCritic(nn.Module):
             f"in_dim={self.in_dim}, out_dim={self.out_dim}, capacity={self.capacity}, "
             f"batch_shape={tuple(self.batch_shape)}, td_mode={self.td_mode!r}, "
             f"ald_threshold={self.ald_threshold}, forgetting={self.forgetting}, p0={self.p0}, "
-            f"trace_decay={self.trace_decay}, bounded_forgetting={self.bounded_forgetting}"
+            f"trace_decay={self.trace_decay}, bounded_forgetting={self.bounded_forgetting}, growth={self.growth!r}"
         )
