@@ -54,7 +54,8 @@ def test_ald_dictionary_and_incremental_inverse(threshold):
     assert int(n_added) == size and 10 < size < 300
     Dm = critic.dictionary
     assert Dm.shape == (size, 3)
-    # the same greedy choice as a from-scratch ALD
+    # the same greedy choice as a from-scratch ALD: exact, the dictionary holds the chosen samples themselves
+    # (a choice could differ only if some delta lay within rounding of the threshold)
     torch.testing.assert_close(Dm, samples[_naive_ald(kernel, samples, threshold, 300)], rtol=0, atol=0)
     # every sample is approximately linearly dependent on the final dictionary
     K = kernel(Dm, Dm)
@@ -386,7 +387,8 @@ def test_krls_growth_is_engels_kernel_rls():
         critic.add_to_dictionary(x)
         critic.rls_update(x, y)
     assert int(critic.size) == len(dic) and torch.equal(critic.dictionary, X[dic])
-    np.testing.assert_allclose(critic.alpha[: len(dic)].numpy(), alpha, rtol=0, atol=1e-8 * np.abs(alpha).max())
+    scale = np.abs(alpha).max()  # within 1e-8 of the weights' scale (the same recursion, other rounding)
+    np.testing.assert_allclose(critic.alpha[: len(dic)].numpy() / scale, alpha / scale, rtol=0, atol=1e-8)
     # and it fits far better than zero growth with p0 = 1 (each new element at alpha = 0, a fresh prior)
     Xt = torch.rand(200, 4, generator=_gen(12), dtype=F64) * 2 - 1
     Yt = torch.stack([torch.sin(2 * Xt[:, 0]) * Xt[:, 1], torch.cos(Xt.sum(-1)) + Xt[:, 2] ** 2], -1)

@@ -36,7 +36,7 @@ def training_env(cfg: DictConfig, env: PendulumEnv) -> TransformedEnv:
     Reward and action are float32 (``DoubleToFloat``, like the networks); the observation stays float64,
     the plant's own state, and the networks cast it (:class:`~torchrl_kdhp.baselines.agents.InputScale`).
 
-    ``algo.alive_bonus`` (default 1.0: reward ``1 - c``, DESIGN's SAC prototype) pays for every step
+    ``algo.alive_bonus`` (default 1.0: reward ``1 - c``, as an untuned SAC prototype on this plant used) pays for every step
     alive, so failing early costs return; ``algo.episode_steps`` truncates training episodes (the env's own
     ``max_steps`` still ends a trial that long). Evaluation uses the bare env and its cost.
     """

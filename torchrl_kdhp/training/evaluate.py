@@ -22,7 +22,7 @@ def horizon_for(gamma: float, tol: float = 1e-6) -> int:
 def test_states(env: PendulumEnv, count: int, *, seed: int, zero_cart: bool = False) -> torch.Tensor:
     """``count`` initial states ``(count, n)`` drawn once from the plant's initial distribution with ``seed``.
 
-    ``zero_cart=True`` sets the cart's position and velocity to 0 (DESIGN's ``J_theta``: the angle alone).
+    ``zero_cart=True`` sets the cart's position and velocity to 0 (``J_theta`` of the records: the angle alone).
     """
     x0 = env.plant.sample_initial_state((count,), generator=torch.Generator(device=env.device).manual_seed(seed))
     if zero_cart:
@@ -130,7 +130,8 @@ def evaluate_policy(
     balance_steps: int,
     seed: int = 0,
 ) -> dict[str, torch.Tensor]:
-    """The frozen-policy record of DESIGN.md for each of ``batch_shape`` runs, each ``(*batch_shape,)``.
+    """The frozen-policy record (README, "Training from the command line") of ``batch_shape`` runs, each
+    ``(*batch_shape,)``.
 
     ``J``: mean over ``states (S, n)`` of the discounted cost (``balance_steps`` must reach
     :func:`horizon_for` ``(gamma)``, past which the discounted tail is below 1e-6 of the first cost);
