@@ -52,6 +52,9 @@ CRITIC = {
     "trace_0.6": ("RLS-TD(0.6), the paper's lambda", ["algo.critic.trace_decay=0.6"]),
     "trace_0.6_forgetting_0.999": ("RLS-TD(0.6), forgetting 0.999",
                                    ["algo.critic.trace_decay=0.6", "algo.critic.forgetting=0.999"]),
+    "trace_0.6_forgetting_0.999_bounded_trace": (
+        "RLS-TD(0.6), forgetting 0.999, a trace that cannot grow",
+        ["algo.critic.trace_decay=0.6", "algo.critic.forgetting=0.999", "algo.critic.bounded_trace=true"]),
     "krls": ("Engel's exact KRLS growth", ["algo.critic.growth=krls"]),
     "lstd": ("the exact vector LSTD critic (capacity 100)", LSTD),
     "lstd_trace_0.6": ("the exact vector LSTD(0.6) critic (capacity 100)", [*LSTD, "algo.critic.trace_decay=0.6"]),
@@ -71,6 +74,9 @@ CRITIC = {
     "table5_trace_0.6_forgetting_0.999_bounded": (
         "Table V's row, RLS-TD(0.6), forgetting 0.999, bounded",
         [*TABLE5, "algo.critic.trace_decay=0.6", "algo.critic.forgetting=0.999", "algo.critic.bounded_forgetting=true"]),
+    "table5_trace_0.6_forgetting_0.999_bounded_trace": (
+        "Table V's row, RLS-TD(0.6), forgetting 0.999, a trace that cannot grow",
+        [*TABLE5, "algo.critic.trace_decay=0.6", "algo.critic.forgetting=0.999", "algo.critic.bounded_trace=true"]),
     "table5_odd": ("Table V's row, an odd critic", [*TABLE5, "algo.critic.odd=true"]),
     "table5_odd_linear_gaussian": ("Table V's row, odd linear + Gaussian", [*TABLE5, *ODD_LG]),
     "table5_actor_lr_10": ("Table V's row, actor rate 10", [*TABLE5, "algo.actor_lr=10"]),

@@ -299,6 +299,7 @@ def test_load_mismatched_checkpoint_fails_clearly(other, match):
         (dict(trace_decay=1.0), r"critic\.trace_decay must be in \[0, 1\), got 1\.0"),
         (dict(trace_decay=-0.1), r"critic\.trace_decay must be in \[0, 1\)"),
         (dict(bounded_forgetting=1), r"critic\.bounded_forgetting must be a bool"),
+        (dict(bounded_trace="yes"), r"critic\.bounded_trace must be a bool"),
         (dict(growth="engel"), r"critic\.growth must be one of"),
         (dict(growth="krls", td_mode="lstd"), r"growth='krls' is implemented for td_mode='bootstrap' only"),
         (dict(growth="krls", trace_decay=0.6), r"growth='krls' needs trace_decay = 0, got 0\.6"),
@@ -534,3 +535,29 @@ def test_bounded_forgetting_keeps_P_bounded_under_poor_excitation(mode, steps):
     assert torch.linalg.eigvalsh(0.5 * (P + P.mT)).min() > 0
     assert float(P.diagonal().sum()) <= 1.0 * N * (1 + 1e-9)
     assert float(plain.P.diagonal().sum()) > 1e6 * N
+
+
+def test_bounded_trace_turns_but_never_grows():
+    # an expanding D (|gamma lambda D| = 2.7 > 1) inflates the plain trace geometrically; the bounded one
+    # stays within |U| / (1 - gamma lambda) (|U| <= sqrt(n) p0 |k| here: P <= p0 I, one element, k <= 1);
+    # a contracting D leaves the two equal
+    x = torch.tensor([[0.3, -0.2]], dtype=F64)
+    expanding = 3.0 * torch.tensor([[0.8, 0.6], [-0.6, 0.8]], dtype=F64)  # a rotation times 3
+    norms = {}
+    for bounded in (False, True):
+        critic = _critic(trace_decay=0.9, bounded_trace=bounded)
+        critic.build_dictionary(x)
+        for _ in range(30):
+            critic.td_update(x[0], 0.9 * x[0], x[0], D=expanding, gamma=1.0)
+        norms[bounded] = float(critic.trace.norm())
+    assert norms[False] > 1e10
+    assert norms[True] <= 2**0.5 * 1.0 / (1 - 0.9)
+    contracting = 0.5 * torch.eye(2, dtype=F64)
+    runs = []
+    for bounded in (False, True):
+        critic = _critic(trace_decay=0.6, bounded_trace=bounded)
+        critic.build_dictionary(x)
+        for _ in range(10):
+            critic.td_update(x[0], 0.9 * x[0], x[0], D=contracting, gamma=0.9)
+        runs.append(critic.alpha.clone())
+    assert torch.equal(*runs)

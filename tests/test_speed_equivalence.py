@@ -89,11 +89,12 @@ def test_compiled_learning_matches_the_reference_implementation(algo):
 
 
 def test_fused_step_equals_the_two_calls_with_every_critic_option():
-    # RLS-TD(lambda) with its trace cleared at each trial's end, exact KRLS growth, the odd linear + Gaussian
-    # kernel, bounded forgetting: the fused step runs the same critic arithmetic as update_critic
+    # RLS-TD(lambda) with its trace cleared at each trial's end (bounded or not), exact KRLS growth, the odd
+    # linear + Gaussian kernel, bounded forgetting: the fused step runs the same critic arithmetic as update_critic
     bounded = ("algo.critic.forgetting=0.995", "algo.critic.bounded_forgetting=true")
     for options in [("algo.critic.trace_decay=0.6", *bounded), ("algo.critic.growth=krls", *bounded),
-                    ("kernel=linear_gaussian", "algo.critic.odd=true", "algo.critic.trace_decay=0.6")]:
+                    ("kernel=linear_gaussian", "algo.critic.odd=true", "algo.critic.trace_decay=0.6",
+                     "algo.critic.bounded_trace=true")]:
         two_calls = fingerprint("kdhp", *options, steps=200)
         assert_matches_reference(fingerprint("kdhp", *options, fused=True, steps=200), "kdhp", ref=two_calls)
         if "algo.critic.trace_decay=0.6" in options and "algo.critic.odd=true" not in options:

@@ -90,6 +90,11 @@ class KernelCritic(nn.Module):
             P is ``(A^T A)^-1`` over the samples' projections onto the dictionary (``p0`` unused), a new
             element's coefficient takes the residual of the sample that entered, and every step regresses on
             the projection ``K^-1 k(x_t)``. Defaults to ``"zero"``.
+        bounded_trace (bool): with ``trace_decay > 0``, the trace's decay through ``D^T`` may turn it but not
+            grow it: per learner its norm after the decay is at most ``gamma lambda`` times its norm before, so
+            ``|E| <= max |U| / (1 - gamma lambda)``. Without it, a closed loop that has become unstable
+            (``|gamma lambda D| > 1``) amplifies the trace step after step (measured: 3.6 to 1,360 in 40
+            steps, then alpha and the actor's weights to 1e142). Defaults to False.
         dtype (torch.dtype): floating dtype of the buffers. Defaults to float64.
         device (torch.device, optional): device of the buffers.
 
@@ -126,6 +131,7 @@ class KernelCritic(nn.Module):
         trace_decay: float = 0.0,
         bounded_forgetting: bool = False,
         growth: str = "zero",
+        bounded_trace: bool = False,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -164,6 +170,9 @@ class KernelCritic(nn.Module):
             # delta); a trace would carry that gain on to later errors, and did diverge (NaN within 200 steps)
             raise ValueError(f"critic.growth='krls' needs trace_decay = 0, got {trace_decay}")
         self.growth = growth
+        if not isinstance(bounded_trace, bool):
+            raise ValueError(f"critic.bounded_trace must be a bool, got {bounded_trace!r}")
+        self.bounded_trace = bounded_trace
         batch_shape = tuple(batch_shape)
         if not all(isinstance(b, int) and not isinstance(b, bool) and b >= 0 for b in batch_shape):
             raise ValueError(f"critic.batch_shape must be a sequence of non-negative ints, got {batch_shape}")
@@ -548,7 +557,12 @@ class KernelCritic(nn.Module):
         keep theirs."""
         n, B = self.out_dim, self.batch_shape
         E = self.trace[..., : w * n, :]
-        decayed = gamma * self.trace_decay * (E if D is None else E @ D.mT)
+        turned = E if D is None else E @ D.mT
+        if self.bounded_trace and D is not None:  # |E D^T| <= |E|: D may turn the trace, not grow it
+            before, after = E.square().sum((-2, -1)), turned.square().sum((-2, -1))
+            ratio = torch.where(after > before, (before / after.clamp_min(torch.finfo(E.dtype).tiny)).sqrt(), 1.0)
+            turned = turned * ratio.view(*B, 1, 1)
+        decayed = gamma * self.trace_decay * turned
         if done is not None:
             decayed = torch.where(done.view(*B, 1, 1), 0.0, decayed)
         if mask is not None:
@@ -602,5 +616,6 @@ class KernelCritic(nn.Module):
             f"in_dim={self.in_dim}, out_dim={self.out_dim}, capacity={self.capacity}, "
             f"batch_shape={tuple(self.batch_shape)}, td_mode={self.td_mode!r}, "
             f"ald_threshold={self.ald_threshold}, forgetting={self.forgetting}, p0={self.p0}, "
-            f"trace_decay={self.trace_decay}, bounded_forgetting={self.bounded_forgetting}, growth={self.growth!r}"
+            f"trace_decay={self.trace_decay}, bounded_forgetting={self.bounded_forgetting}, growth={self.growth!r}, "
+            f"bounded_trace={self.bounded_trace}"
         )

@@ -117,6 +117,7 @@ def build_agent(cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> Agen
             trace_decay=a.critic.trace_decay,
             bounded_forgetting=a.critic.bounded_forgetting,
             growth=a.critic.growth,
+            bounded_trace=a.critic.bounded_trace,
             batch_shape=(R,),
             td_mode=a.critic.td_mode,
             dtype=dtype,

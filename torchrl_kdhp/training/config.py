@@ -84,6 +84,7 @@ KERNEL_CRITIC = {
     "algo.critic.trace_decay": ((lambda v: _real(v) and 0 <= v < 1), "a number in [0, 1)"),
     "algo.critic.bounded_forgetting": BOOL,
     "algo.critic.growth": _choice(("zero", "krls")),
+    "algo.critic.bounded_trace": BOOL,
     "algo.critic.dictionary": _choice(("online", "prebuilt")),
     "algo.critic.prebuilt_samples": POSITIVE_INT,
     "kernel.name": _choice(KERNELS),

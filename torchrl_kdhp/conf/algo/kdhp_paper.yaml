@@ -14,6 +14,7 @@ critic:
   forgetting: 1.0
   bounded_forgetting: false
   growth: zero
+  bounded_trace: false
   trace_decay: 0.0          # eqs. (15)-(17) as written; Sec. IV-A's "lambda is equal to 0.6" is trace_decay=0.6
   p0: 1.0
   td_mode: bootstrap
