@@ -76,7 +76,7 @@ def write_section(title: str, body: str) -> None:
 
 
 # ------------------------------------------------------------ kernel critic
-STATE_SCALE = [0.2, 0.2, 0.1, 0.5]  # the pendulum's kernel input scale (DESIGN, prototype findings)
+STATE_SCALE = [0.2, 0.2, 0.1, 0.5]  # the pendulum's kernel input scale (env.kernel_scale of conf/env/cartpole.yaml)
 
 
 def prefilled_critic(size: int, R: int, td_mode: str, seed: int) -> KernelCritic:

@@ -4,7 +4,7 @@
     python scripts/real_plant_lqr.py --envs cartpole_real --set delay=1      # one preset field changed
 
 Each of ``runs`` elements (seeds 0..runs-1) starts from the paper's initial distribution; the LQR gain is
-computed on ``env.plant`` (the nominal model) with ``R = env.lqr_R`` of the configs. J is DESIGN's discounted
+computed on ``env.plant`` (the nominal model) with ``R = env.lqr_R`` of the configs. J is the README's discounted
 cost over 270 steps (gamma^T < 1e-6), mean over runs, from the true state; the maxima are over all runs and
 all steps, of the true state.
 """

@@ -62,7 +62,7 @@ class MLPActor(WrapsBatchedMLP):
         activation (str): ``"sigmoid"`` (the paper) or ``"tanh"``.
         init_range (float): uniform init range. Defaults to 0.5 (the paper).
         input_scale (sequence of float, optional): states are divided by it (length ``in_dim``).
-        action_bound (float, optional): defaults to 10.0 (m/s^2, DESIGN); ``None`` = unbounded.
+        action_bound (float, optional): defaults to 10.0 (m/s^2, the envs' bound); ``None`` = unbounded.
         odd (bool): antisymmetrise the net. Defaults to False (the paper).
         bound_mode (str): ``"straight_through"`` (default), ``"clamp"`` or ``"tanh"``.
         dtype, device, generator: as in :class:`~torchrl_kdhp.nets.BatchedMLP`.

@@ -18,7 +18,7 @@ log_every: 500           # steps between CSV log rows
 progress: true           # tqdm progress bar over finished runs
 checkpoint: true         # save the final actor and critic of every run (TorchRL Checkpoint)
 
-eval:                    # frozen-policy test of each finished run (DESIGN: J)
+eval:                    # frozen-policy test of each finished run (J, as the README defines it)
   states: 20             # test initial states, drawn once from the paper's distribution
   seed: 20140101         # their seed (no training run uses it: runs use seed + i from `seed`)
   balance_steps: 2000    # frozen steps from each test state for "balanced" and cart drift (>= 270)

@@ -51,7 +51,7 @@ class LQRPolicy(TensorDictModule):
         plant (PlantModel): the model to linearize.
 
     Keyword Args:
-        R (float): action weight, ``> 0``. Default 1e-6 (near cheap control, DESIGN's reference for J).
+        R (float): action weight, ``> 0``. Default 1e-6 (near cheap control, the README's reference for J).
         action_bound (float | None): clip ``|u|``; ``None`` leaves it unbounded. Default 10.0.
         gamma (float): discount in (0, 1]. Default 1.0.
         in_key, out_key: Default ``"observation"``, ``"action"``.

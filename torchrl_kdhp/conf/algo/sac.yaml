@@ -12,7 +12,7 @@ frames_per_batch: 50        # collector batch; then frames_per_batch * updates_p
 updates_per_step: 1
 batch_size: 256
 buffer_size: 100000
-hidden: 64                  # units per hidden layer (DESIGN prototype: 128; 64 is 1.7x cheaper on CPU)
+hidden: 64                  # units per hidden layer (an earlier SAC prototype used 128; 64 is 1.7x cheaper on CPU)
 layers: 2
 scale_inputs: false         # divide states by env.actor_scale before the networks
 lr_actor: 3.0e-4
