@@ -1,5 +1,5 @@
-"""Settings tables: KDHP's default against the paper's literal settings one difference at a time
-(``--group kdhp``), the learning-rate grid MLP DHP was tuned on (``--group dhp``), and the kernel critic's
+"""Settings tables: KDHP's earlier default (``algo=kdhp_v0``) against the paper's literal settings one
+difference at a time (``--group kdhp``), the learning-rate grid MLP DHP was tuned on (``--group dhp``), and the kernel critic's
 options with the accuracy of the costate they learn (``--group critic``, on any plant: ``--env``).
 
 Runs each setting of the group as a ``kdhp-train`` experiment (same code path, resumable: rerun to
@@ -20,9 +20,11 @@ from hydra import compose, initialize_config_module
 
 from torchrl_kdhp.training import ResultsFile, run_experiment, summarize
 
-# group -> name -> (what differs from the group's default, overrides)
+# group -> name -> (what differs from the group's default, overrides); the kdhp and critic groups' settings are
+# differences from algo=kdhp_v0 (the same settings on every plant) unless they name an algo themselves
+BASE = {"kdhp": ["algo=kdhp_v0"], "critic": ["algo=kdhp_v0"], "dhp": []}
 KDHP = {
-    "default": ("our default (algo=kdhp)", []),
+    "default": ("our earlier default (algo=kdhp_v0)", []),
     "paper": ("all of the paper's literal settings (algo=kdhp_paper)", ["algo=kdhp_paper"]),
     "actor_lr_0.3": ("actor learning rate 0.3 (paper) instead of 30", ["algo.actor_lr=0.3"]),
     "raw_actor_inputs": ("raw states into the actor", ["algo.actor.scale_inputs=false"]),
@@ -44,7 +46,8 @@ ODD_LG = ["kernel=linear_gaussian", "algo.critic.odd=true"]
 LSTD = ["algo.critic.td_mode=lstd", "algo.critic.capacity=100"]
 TABLE5 = ["kernel.sigma=3.6", "algo.critic.p0=100", "algo.critic.ald_threshold=0.05"]
 CRITIC = {
-    "default": ("our default (algo=kdhp)", []),
+    "default": ("our earlier default (algo=kdhp_v0)", []),
+    "kdhp": ("our default (algo=kdhp: the plant's own settings)", ["algo=kdhp"]),
     "forgetting_0.999": ("forgetting 0.999", ["algo.critic.forgetting=0.999"]),
     "forgetting_0.995_bounded": ("forgetting 0.995, bounded (constant-trace P)",
                                  ["algo.critic.forgetting=0.995", "algo.critic.bounded_forgetting=true"]),
@@ -107,8 +110,10 @@ def main() -> None:
         raise ValueError(f"--only names must be among {sorted(settings)}, got {sorted(unknown)}")
     names = [n for n in settings if args.only is None or n in args.only.split(",")]
     for name in names:
+        own = settings[name][1]
+        base = [] if any(o.startswith("algo=") for o in own) else BASE[args.group]
         overrides = [f"runs={args.runs}", f"seed={args.seed}", "threads=1", "progress=false", *env_override,
-                     *(["compile=true"] if args.compile else []), *settings[name][1]]
+                     *(["compile=true"] if args.compile else []), *base, *own]
         with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
             cfg = compose(config_name="config", overrides=overrides)
         run_experiment(cfg, out / name)
@@ -127,7 +132,7 @@ def main() -> None:
             continue
         s = summarize(records)
         trials = "-" if not s["trials_min"] else f"{s['trials_mean']:.1f} ({s['trials_min']}-{s['trials_max']})"
-        ratio = "-" if math.isnan(s["J_over_J_lqr"]) else f"{s['J_over_J_lqr']:.3f}"
+        ratio = "-" if math.isnan(s["J_over_J_lqr"]) else format(s["J_over_J_lqr"], ".3f" if s["J_over_J_lqr"] < 1e3 else ".3g")
         row = (
             f"| {name} | {what} | {100 * s['success_rate']:.0f}% | {trials} | {ratio} | {s['diverged']} | "
             f"{'-' if math.isnan(s['dict_size_mean']) else round(s['dict_size_mean'])} | {s['wall_s_max']:.0f} |"

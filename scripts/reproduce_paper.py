@@ -12,6 +12,7 @@ optimal discounted cost from the same test states (``torchrl_kdhp.control.optima
     python scripts/reproduce_paper.py --tables table3,table5   # some
     python scripts/reproduce_paper.py --tables table1 --runs 10   # a quick look: the first 10 runs per row
     python scripts/reproduce_paper.py --report-only            # rewrite the tables from what has run
+    python scripts/reproduce_paper.py --tables table5 --compile   # torch.compile the learning step (faster)
 
 Delete ``--out`` to start afresh (e.g. after a change to the code that alters results).
 """
@@ -191,6 +192,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("outputs/paper"))
     parser.add_argument("--docs", type=Path, default=Path("docs/results"))
     parser.add_argument("--report-only", action="store_true", help="write the tables from what has run; run nothing")
+    parser.add_argument("--compile", action="store_true",
+                        help="run the KDHP rows with compile=true (faster; the eager results to rounding)")
     args = parser.parse_args()
     tables = args.tables.split(",")
     unknown = sorted(set(tables) - set(TABLES))
@@ -209,6 +212,8 @@ def main() -> None:
             if not (directory / "commit").exists():  # the code the runs start on (a resume keeps the first)
                 (directory / "commit").write_text(_commit() + "\n")
             print(f"== {table}: {cfg.algo.name} on {cfg.env.name} -> {directory}", flush=True)
+            if args.compile and cfg.algo.name.startswith("kdhp"):  # neutral: the same directory either way
+                cfg = OmegaConf.merge(cfg, {"compile": True})
             run_experiment(cfg, directory)
     for table in tables:
         print(write_table(table, args.out, args.docs, args.runs))

@@ -2,8 +2,9 @@
 
 A fingerprint is everything a short learning run leaves behind: the protocol's trial lengths, the env's
 state, every actor parameter, and the critic (the kernel critic's fill, alpha and diag(P); the MLP critic's
-parameters), after ``STEPS`` protocol steps of the default config of ``algo=kdhp`` and ``algo=dhp``, batched
-over the runs seeded ``SEEDS``, float64, one thread.
+parameters), after ``STEPS`` protocol steps of the default config of ``algo=kdhp`` and ``algo=dhp`` at the
+recorded commit (today ``algo=kdhp_v0``: ``algo=kdhp`` now has per-plant settings), batched over the runs
+seeded ``SEEDS``, float64, one thread.
 
 ``data/speed_reference.json`` holds the fingerprints of the implementation before the speed work (commit
 948a174: plant Jacobians by ``vmap(jacrev)``, the cost gradient by a separate ``autograd.grad``, three actor
@@ -39,15 +40,18 @@ SEEDS = (5, 6, 15)
 STEPS = 300
 ALGOS = ("kdhp", "dhp")
 REFERENCE_COMMIT = "948a17458d522fae42ef1e6d02c50fad429dee7e"
+# today's algo config for the settings each algorithm's reference was recorded with (then its default)
+CONFIGS = {"kdhp": "kdhp_v0", "dhp": "dhp"}
 PATH = Path(__file__).parent / "data" / "speed_reference.json"
 
 
 def fingerprint(algo: str, *overrides: str, fused: bool = False, perturb: float = 0.0, steps: int = STEPS,
-                seeds: tuple[int, ...] = SEEDS) -> dict:
+                seeds: tuple[int, ...] = SEEDS, config: str | None = None) -> dict:
     """The state a learning run of ``steps`` protocol steps leaves behind, as plain lists (see above).
 
-    ``fused=True`` runs the one-function learning step of ``compile=true`` eagerly; ``perturb`` scales the
-    initial actor weights by ``1 + perturb`` (both today's library only).
+    ``config`` is the algo config to run (default ``CONFIGS[algo]``, the recorded settings under today's
+    names); ``fused=True`` runs the one-function learning step of ``compile=true`` eagerly; ``perturb``
+    scales the initial actor weights by ``1 + perturb`` (the last two today's library only).
     """
     import torch
     from hydra import compose, initialize_config_module
@@ -56,7 +60,7 @@ def fingerprint(algo: str, *overrides: str, fused: bool = False, perturb: float 
     from torchrl_kdhp.training.protocol import OnlineLearner, run_protocol
 
     with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
-        cfg = compose(config_name="config", overrides=[f"algo={algo}", "progress=false", *overrides])
+        cfg = compose(config_name="config", overrides=[f"algo={config or CONFIGS[algo]}", "progress=false", *overrides])
     seeds = list(seeds)
     env = build_env(cfg, seeds)
     agent = build_agent(cfg, env, seeds)
@@ -86,7 +90,7 @@ def _record_here() -> dict:
     import torch
 
     torch.set_num_threads(1)
-    data = {algo: fingerprint(algo) for algo in ALGOS}
+    data = {algo: fingerprint(algo, config=algo) for algo in ALGOS}  # the recorded commit's defaults
     data["recorded_by"] = {"torch": torch.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
                            "threads": 1}
     return data

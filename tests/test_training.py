@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -11,7 +12,8 @@ import torch
 from hydra import compose, initialize_config_module
 
 import torchrl_kdhp.training.experiment as experiment
-from torchrl_kdhp.training import ResultsFile, run_experiment, run_protocol
+from torchrl_kdhp import make_env
+from torchrl_kdhp.training import ResultsFile, run_experiment, run_protocol, summarize
 from torchrl_kdhp.training.agents import build_agent, build_env
 from torchrl_kdhp.training.config import validate
 
@@ -145,8 +147,45 @@ def test_bad_config_is_rejected_before_training(tmp_path, override, key):
 
 
 def test_dhp_and_double_link_configs_are_valid():
-    for overrides in (["algo=dhp"], ["algo=lqr"], ["env=double_cartpole"], ["algo=kdhp_paper", "kernel=sigmoid"]):
+    for overrides in (["algo=dhp"], ["algo=lqr"], ["env=double_cartpole"], ["algo=kdhp_paper", "kernel=sigmoid"],
+                      ["algo=kdhp_v0", "env=double_cartpole_real"], ["env=double_cartpole", "kernel=linear"]):
         validate(config(*overrides))
+
+
+def test_kdhp_takes_each_plants_settings_and_the_command_line_still_wins():
+    critic = lambda cfg: {k: cfg.algo.critic[k] for k in ("trace_decay", "forgetting", "p0", "ald_threshold")}
+    single = config()
+    assert critic(single) == {"trace_decay": 0.6, "forgetting": 0.999, "p0": 1.0, "ald_threshold": 0.01}
+    assert single.kernel.sigma == 1.8
+    assert critic(config("env=cartpole_real"))["forgetting"] == 1.0
+    for env in ("double_cartpole", "double_cartpole_real"):
+        double = config(f"env={env}")
+        assert critic(double) == {"trace_decay": 0.6, "forgetting": 1.0, "p0": 100.0, "ald_threshold": 0.05}
+        assert double.kernel.sigma == 3.6
+    # the kernel's width is the Gaussian's: another kernel gets no stray key
+    assert "sigma" not in config("env=double_cartpole", "kernel=polynomial").kernel
+    mine = config("env=double_cartpole", "kernel.sigma=2.0", "algo.critic.p0=5")
+    assert mine.kernel.sigma == 2.0 and mine.algo.critic.p0 == 5 and mine.algo.critic.trace_decay == 0.6
+    # the earlier default is the same on every plant, and the paper's settings are its own
+    earlier = [config("algo=kdhp_v0", f"env={env}") for env in ("cartpole", "double_cartpole_real")]
+    assert critic(earlier[0]) == critic(earlier[1]) == {"trace_decay": 0.0, "forgetting": 1.0, "p0": 1.0,
+                                                       "ald_threshold": 0.01}
+    assert earlier[0].kernel.sigma == earlier[1].kernel.sigma == 1.8
+    assert critic(config("algo=kdhp_paper", "env=double_cartpole"))["p0"] == 1.0
+
+
+def test_every_per_plant_settings_file_names_an_algo_and_an_env():
+    # Hydra skips an optional file whose name matches no choice: a misspelt one would be ignored silently
+    from importlib.resources import files
+
+    conf = files("torchrl_kdhp.conf")
+    algos = {p.name.removesuffix(".yaml") for p in conf.joinpath("algo").iterdir()}
+    envs = {p.name.removesuffix(".yaml") for p in conf.joinpath("env").iterdir()}
+    kernels = {p.name.removesuffix(".yaml") for p in conf.joinpath("kernel").iterdir()}
+    names = {f"{a}_{e}" for a in algos for e in envs}
+    for group, valid in (("algo_env", names), ("algo_env_kernel", {f"{n}_{k}" for n in names for k in kernels})):
+        found = [p.name.removesuffix(".yaml") for p in conf.joinpath(group).iterdir() if p.name.endswith(".yaml")]
+        assert found and set(found) <= valid, (group, sorted(set(found) - valid))
 
 
 def test_cli_runs_from_any_directory_and_sweeps(tmp_path):
@@ -205,3 +244,46 @@ def test_records_name_a_learner_whose_weights_became_non_finite():
     critic.alpha[2, 0, 0] = float("inf")
     assert experiment._finite_runs(actor, 4).tolist() == [True, False, True, True]
     assert experiment._finite_runs(critic, 4).tolist() == [True, True, False, True]  # not fooled by scale (4,)
+
+
+def test_a_run_whose_weights_become_non_finite_stops_there_and_the_others_go_on():
+    from torchrl_kdhp.actors import MLPActor, make_actor_policy
+    from torchrl_kdhp.critics import KernelCritic
+    from torchrl_kdhp.kernels import GaussianKernel
+    from torchrl_kdhp.objectives import KDHPLoss
+    from torchrl_kdhp.training import OnlineLearner
+
+    env = make_env("cartpole", batch_size=[3], seed=0, max_steps=50)
+    actor = MLPActor(in_dim=4, batch_shape=(3,), odd=True, input_scale=[0.2, 0.2, 0.05, 0.25], action_bound=10.0,
+                     generator=[torch.Generator().manual_seed(i) for i in range(3)])
+    critic = KernelCritic(kernel=GaussianKernel(sigma=1.8, scale=[0.2, 0.2, 0.1, 0.5]), in_dim=4, out_dim=4,
+                          capacity=50, batch_shape=(3,))
+    loss = KDHPLoss(actor, critic, env.plant)
+    assert loss.finite_runs().tolist() == [True, True, True]
+    critic.P[1] = float("inf")  # P feeds alpha: the critic's next step makes run 1's weights non-finite
+    learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=1.0))
+    finished = []
+    state = run_protocol(env, make_actor_policy(actor), learner, max_trials=3,
+                         on_finished=lambda idx, s: finished.append(idx.tolist()))
+    assert finished[0] == [1] and state.diverged_step.tolist() == [-1, 1, -1]
+    assert not state.success[1] and state.trials[1] == 0 and state.steps[1] == 1
+    assert "inf or NaN at step 1, in trial 1" in state.divergence(1) and state.divergence(0) is None
+    assert (state.steps[[0, 2]] > 1).all() and loss.finite_runs()[[0, 2]].all()
+
+
+def test_records_say_which_runs_diverged_and_why(tmp_path, monkeypatch):
+    def poisoned(cfg, env, seeds):  # run 1's critic starts with an infinite P
+        agent = build_agent(cfg, env, seeds)
+        agent.critic.P[1] = float("inf")
+        return agent
+
+    monkeypatch.setattr(experiment, "build_agent", poisoned)
+    cfg = config("runs=2", "max_trials=3", "env.max_steps=100", "eval.balance_steps=300", "eval.states=2")
+    run_experiment(cfg, tmp_path)
+    records = {r["run"]: r for r in ResultsFile(tmp_path / "results.jsonl").read()}
+    assert records[0]["diverged"] is None and records[0]["nonfinite"] == [] and records[0]["trials"] >= 1
+    bad = records[1]
+    assert not bad["success"] and bad["trials"] == 0 and bad["steps"] == 1 and "critic" in bad["nonfinite"]
+    assert bad["diverged"].startswith("learned weights became inf or NaN at step 1, in trial 1")
+    assert bad["costate_slope"] is None and not math.isfinite(bad["J"])
+    assert summarize(list(records.values()))["nonfinite_runs"] == 1

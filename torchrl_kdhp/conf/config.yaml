@@ -3,6 +3,8 @@ defaults:
   - env: cartpole
   - algo: kdhp
   - kernel: gaussian
+  - optional algo_env: ${algo}_${env}   # an algorithm's settings for one plant (algo_env/kdhp_cartpole.yaml, ...)
+  - optional algo_env_kernel: ${algo}_${env}_${kernel}   # ... and for one kernel on it
   - _self_
 
 runs: 10                 # independent runs; run i is seeded seed + i

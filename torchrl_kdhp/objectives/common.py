@@ -219,6 +219,21 @@ class DualHeuristicLoss(LossModule):
         per_run = (terms.u * dJdu).sum(-1)
         return torch.where(mask, per_run, torch.zeros_like(per_run)).sum(), dJdu
 
+    def learned_tensors(self) -> list[torch.Tensor]:
+        """The tensors learning writes, each with the runs' batch dims first: the networks' parameters."""
+        return [*self.actor_network.parameters(), *self.critic_network.parameters()]
+
+    @torch.no_grad()
+    def finite_runs(self) -> torch.Tensor:
+        """Whether each run's :meth:`learned_tensors` are all finite, bool ``(*B,)``: a run where they are not
+        has diverged (its actions and critic targets are NaN from then on)."""
+        B = self.actor_network.batch_shape
+        ok = None
+        for t in self.learned_tensors():
+            finite = torch.isfinite(t).flatten(len(B)).all(-1)
+            ok = finite if ok is None else ok & finite
+        return ok
+
     @staticmethod
     def masked_mean(value: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Mean of ``value (*B,)`` over the runs where ``mask``; 0 when none."""

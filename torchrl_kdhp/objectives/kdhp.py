@@ -67,6 +67,11 @@ class KDHPLoss(DualHeuristicLoss):
         super().__init__(actor_network, critic_network, plant, gamma=gamma)
         self.grow_dictionary = bool(grow_dictionary)
 
+    def learned_tensors(self) -> list[torch.Tensor]:
+        """The actor's parameters and the critic's weights ``alpha``: its ``P`` and trace enter ``alpha`` at
+        the next step, so a non-finite ``P`` shows there (checking ``alpha`` alone keeps the test cheap)."""
+        return [*self.actor_network.parameters(), self.critic_network.alpha]
+
     @torch.no_grad()
     def update_critic(self, tensordict: TensorDictBase) -> TensorDictBase:
         """ALD growth and one kernel RLS-TD step for every learning run; returns the TD residual norm."""

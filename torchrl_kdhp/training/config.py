@@ -11,7 +11,7 @@ from torchrl_kdhp.envs.real import make_true_plant
 from torchrl_kdhp.plants import PLANTS, make_plant
 
 BASELINE_ALGOS = ("ddpg", "td3", "sac")  # TorchRL's own, in torchrl_kdhp.baselines
-ALGOS = ("kdhp", "kdhp_paper", "dhp", "dhp_paper", "lqr", *BASELINE_ALGOS)
+ALGOS = ("kdhp", "kdhp_v0", "kdhp_paper", "dhp", "dhp_paper", "lqr", *BASELINE_ALGOS)
 KERNELS = ("gaussian", "sigmoid", "linear", "polynomial", "linear_gaussian")
 DTYPES = ("float64", "float32")
 

@@ -138,8 +138,9 @@ def _run(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) 
                 "trial_lengths": state.trial_lengths[i],
                 "costate_slope": None if acc is None else _finite_or_none(acc["slope"][i]),
                 "costate_corr": None if acc is None else _finite_or_none(acc["corr"][i]),
-                # a learner whose weights became inf or NaN (its trials then fail at once): which
+                # a learner whose weights became inf or NaN: which, and when (the run stopped there)
                 "nonfinite": [name for name, bad in nonfinite.items() if bool(bad[i])],
+                "diverged": state.divergence(i),
             })  # fmt: skip
             if dep is not None:
                 records[-1].update(

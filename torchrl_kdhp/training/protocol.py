@@ -87,7 +87,8 @@ class OnlineLearner:
 
 @dataclass
 class ProtocolState:
-    """Per-run counters, each ``(R,)``: trials ended, interaction steps, current trial length, outcome."""
+    """Per-run counters, each ``(R,)``: trials ended, interaction steps, current trial length, outcome, and
+    the step at which the run's learning diverged (``-1``: it did not)."""
 
     trials: torch.Tensor
     steps: torch.Tensor
@@ -95,7 +96,15 @@ class ProtocolState:
     success: torch.Tensor
     finished: torch.Tensor
     wall_s: torch.Tensor
+    diverged_step: torch.Tensor
     trial_lengths: list[list[int]] = field(default_factory=list)
+
+    def divergence(self, i: int) -> str | None:
+        """Why run ``i`` stopped early, or None: its learned weights became inf or NaN (and at which step)."""
+        step = int(self.diverged_step[i])
+        if step < 0:
+            return None
+        return f"learned weights became inf or NaN at step {step}, in trial {int(self.trials[i]) + 1}; the run was stopped"
 
 
 def run_protocol(
@@ -114,7 +123,9 @@ def run_protocol(
     (``env.max_steps`` steps balanced: success); the env resets that run on its own and learning carries
     on into its next trial. A run finishes at its first successful trial or after ``max_trials`` trials;
     from then on it no longer learns (its mask is False) while the others go on. ``max_total_steps`` caps
-    the loop (runs still going then count as unsuccessful).
+    the loop (runs still going then count as unsuccessful). A run whose learned weights become inf or NaN
+    (``learner.loss.finite_runs()``, checked after every step) finishes there, unsuccessful, with the step
+    in ``diverged_step``: its trials would fail at once from then on.
 
     Args:
         env: the batched environment, ``batch_size == (R,)``.
@@ -142,6 +153,7 @@ def run_protocol(
         success=zeros(torch.bool),
         finished=zeros(torch.bool),
         wall_s=zeros(torch.float64),
+        diverged_step=torch.full((R,), -1, dtype=torch.int64, device=dev),
         trial_lengths=[[] for _ in range(R)],
     )
     start = time.perf_counter()
@@ -160,6 +172,15 @@ def run_protocol(
         truncated = td.get(("next", "truncated")).reshape(R)
         state.steps += active
         state.trial_length += active
+        if learner is not None:  # a run whose weights became inf or NaN stops here, unsuccessful
+            diverged = active & ~learner.loss.finite_runs()
+            if bool(diverged.any()):
+                state.diverged_step[diverged] = state.steps[diverged]
+                state.finished |= diverged
+                state.wall_s[diverged] = time.perf_counter() - start
+                active = active & ~diverged
+                if on_finished is not None:
+                    on_finished(diverged.nonzero().flatten(), state)
         ended = (terminated | truncated) & active
         if bool(ended.any()):
             for i in ended.nonzero().flatten().tolist():

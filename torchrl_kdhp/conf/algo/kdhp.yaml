@@ -1,4 +1,5 @@
-# KDHP, our default: the settings that learn (see README "KDHP: our settings and the paper's").
+# KDHP, our default: the settings that learn (see README "KDHP: our settings and the paper's"), with each
+# plant's own settings on top (algo_env/kdhp_<env>.yaml: RLS-TD(0.6) everywhere, a wider kernel on the double link).
 name: kdhp
 actor_lr: 30.0              # SGD on the actor, one step per control period
 actor:

@@ -4,7 +4,7 @@
 #   kdhp-train -m +experiment=kernels
 defaults:
   - override /env: cartpole
-  - override /algo: kdhp
+  - override /algo: kdhp_v0       # our settings before the per-plant defaults (its runs were made with them)
   - _self_
 
 runs: 100

@@ -5,7 +5,7 @@
 # Our kernel sees states divided by env.kernel_scale, so sigma is in those units, not the paper's raw ones.
 defaults:
   - override /env: cartpole
-  - override /algo: kdhp
+  - override /algo: kdhp_v0       # our settings before the per-plant defaults (its runs were made with them)
   - override /kernel: gaussian
   - _self_
 

@@ -5,7 +5,7 @@
 # kernel.k=1 kernel.theta=0.5.
 defaults:
   - override /env: cartpole
-  - override /algo: kdhp
+  - override /algo: kdhp_v0       # our settings before the per-plant defaults (its runs were made with them)
   - override /kernel: sigmoid
   - _self_
 

@@ -20,15 +20,18 @@ experiment:
     - "Scheme 2: every run learns online on the emulated rig (`env=cartpole_real`, docs/real_plant.md) and its
       frozen policy is tested on the rig. The rig's runs depend on their batch through the encoders'
       quantization (README), so the first 10 of these runs are not a 10-run experiment's."
+    - "KDHP: our default, `algo=kdhp` (on this rig RLS-TD(0.6), `torchrl_kdhp/conf/algo_env/kdhp_cartpole_real.yaml`);
+      \"KDHP, earlier default\": `algo=kdhp_v0` (RLS-TD(0), the same settings on every plant)."
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 46, trials_max: 82, trials_mean: 61.8, success: 40}}
     - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 31, trials_max: 68, trials_mean: 44.3, success: 70}}
+    - {name: "KDHP, earlier default", overrides: [algo=kdhp_v0], paper: {trials_min: 31, trials_max: 68, trials_mean: 44.3, success: 70}}
     - {name: LQR, overrides: [algo=lqr], paper: {}}
 
 hydra:
   sweeper:
     params:
-      algo: dhp,kdhp,lqr
+      algo: dhp,kdhp,kdhp_v0,lqr
   sweep:
     dir: outputs/paper/table4
     subdir: ${algo.name}

@@ -15,30 +15,32 @@ experiment:
   title: "Table V: DHP and KDHP in 100 runs (double link, simulated data)"
   paper_columns: [trials_min, trials_max, trials_mean, success]
   notes:
-    - "KDHP row: `kernel.sigma=3.6 algo.critic.p0=100 algo.critic.ald_threshold=0.05`, chosen in 31 experiments (about 25
-      distinct settings) on seeds 11000-11019 (9 of 20 succeeded there; with the single link's settings 1 of 10: the
-      dictionary fills its 300 slots). The runs that fail balance the poles but let the cart drift to its
-      limit: their actors' cart-velocity gain has the wrong sign, and the bootstrap critic's costate is 3 to 30
-      times smaller than the exact one of the linearized closed loop. The exact LSTD critic learned in 6 of 9
-      runs there (`algo.critic.td_mode=lstd algo.critic.capacity=150 algo.critic.p0=0.1`, ALD 0.05) at over four
-      times the wall time; with p0 = 1 it collapses."
+    - "KDHP: our default, `algo=kdhp`: on this plant sigma 3.6, P0 = 100 I, ALD threshold 0.05 and RLS-TD(0.6)
+      (`torchrl_kdhp/conf/algo_env/kdhp_double_cartpole.yaml`, `algo_env_kernel/kdhp_double_cartpole_gaussian.yaml`).
+      \"KDHP, earlier default + Table V settings\": `algo=kdhp_v0 kernel.sigma=3.6 algo.critic.p0=100
+      algo.critic.ald_threshold=0.05` (RLS-TD(0)), this table's KDHP row before the per-plant defaults. Sigma, P0
+      and the threshold were chosen in 31 experiments (about 25 distinct settings) on seeds 11000-11019 (9 of 20
+      succeeded there; with the single link's settings 1 of 10: the dictionary fills its 300 slots); RLS-TD(0.6)
+      on seeds 30000-30005 (4 of 6 against 3 of 6). The runs that fail balance the poles but let the cart drift to
+      its limit: their actors' cart-velocity gain has the wrong sign, and the critic's costate is several times
+      smaller than the exact one of the linearized closed loop (the costate columns of
+      docs/results/critic_settings_double_cartpole.md)."
     - "DHP row: the single link's settings; none of 12 settings tried on seeds 11000-11004 learned (actor rates
       0.03 to 1, critic rates 0.03 to 0.3, gamma 0.8 to 0.95, a 20-unit critic, a smaller critic init, a tanh
       bound): trials collapse to 4 to 12 steps as the actor's weights diverge."
     - "The paper's Table V says 100 runs, its text 10."
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 56, trials_max: 143, trials_mean: 95.2, success: 31}}
-    # the double link's KDHP settings: a wider kernel (sigma 3.6 in kernel_scale units: the dictionary stays
-    # near 90 elements instead of filling its 300), a looser RLS prior and a sparser dictionary; chosen on
-    # seeds 11000-11019 (9 of 20 succeeded, against 1 of 10 with the single link's settings)
-    - {name: KDHP, overrides: [algo=kdhp, kernel.sigma=3.6, algo.critic.p0=100.0, algo.critic.ald_threshold=0.05],
+    - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
+    - {name: "KDHP, earlier default + Table V settings",
+       overrides: [algo=kdhp_v0, kernel.sigma=3.6, algo.critic.p0=100.0, algo.critic.ald_threshold=0.05],
        paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
     - {name: LQR, overrides: [algo=lqr], paper: {}}
 
 hydra:
   sweeper:
     params:
-      algo: dhp,lqr          # the KDHP row has overrides of its own: kdhp-train +experiment=table5 algo=kdhp kernel.sigma=3.6 ...
+      algo: dhp,kdhp,lqr     # the earlier row: kdhp-train +experiment=table5 algo=kdhp_v0 kernel.sigma=3.6 ...
   sweep:
     dir: outputs/paper/table5
     subdir: ${algo.name}
