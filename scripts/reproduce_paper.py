@@ -65,7 +65,7 @@ def run_dir(out: Path, cfg: DictConfig) -> Path:
 
 def j_opt(cfg: DictConfig, out: Path) -> dict:
     """J_opt over the experiment's test states (cached): the optimum on the env's plant (a rig's true plant)."""
-    key = f"{cfg.env.name}_g{cfg.gamma}_s{cfg.eval.states}_seed{cfg.eval.seed}_b{cfg.env.action_bound}"
+    key = f"{cfg.env.name}_g{cfg.gamma}_s{cfg.eval.states}_seed{cfg.eval.seed}_b{cfg.env.action_bound}_ilqr"
     path = out / "j_opt" / f"{key}.json"
     if path.exists():
         return json.loads(path.read_text())
@@ -149,7 +149,7 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
         f"the others); \"balanced\": the fraction of test states the frozen policy keeps within the limits for "
         f"{base.eval.balance_steps} steps, mean over the same runs. J_opt = {ref['J_opt']:.5g}: the minimum over control sequences within the action bound from "
         f"the same states, by trajectory optimization through the {ref['plant']} model "
-        f"(`torchrl_kdhp.control.optimal_cost`, {ref['iterations']} L-BFGS iterations, warm-started at LQR's "
+        f"(`torchrl_kdhp.control.optimal_cost`: control-limited iLQR, {ref['iterations']} iterations, warm-started at LQR's "
         f"{ref['J_warm_start']:.5g})" + (f"; LQR's J / J_opt = {lqr_ratio:.3f}." if lqr_ratio else "."),
         "The paper's J is on a scale of its own (its definition is not given in a form we can match); compare "
         "ratios and ranks across rows, not its values with ours.",
@@ -159,9 +159,9 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
     if ref.get("rig"):
         notes.append("On the rig, J is measured on the true state with the rig's noise, lag and impulses; J_opt is "
                      "the optimum of its true plant (mismatch and friction) without them. Coulomb friction (a sign "
-                     f"function) makes that cost non-smooth and L-BFGS stopped after {ref['iterations']} iterations, "
-                     "so this J_opt estimates the optimum from above (it is below LQR's cost on the same noise-free "
-                     "plant, where it started).")
+                     f"function) makes that cost non-smooth (iLQR sees the smooth part of its derivatives; "
+                     f"{ref['iterations']} iterations), so this J_opt estimates the optimum from above (it is below "
+                     "LQR's cost on the same noise-free plant, where it started).")
     if table in ("table1", "table2"):
         notes.append("Our kernel sees states divided by env.kernel_scale (README), so its parameters are in those units.")
     for key, goal in TARGETS.get(table, {}).items():

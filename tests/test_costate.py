@@ -62,6 +62,11 @@ def test_no_costate_for_a_closed_loop_unstable_under_the_discount():
     x = draw_test_states(make_env("cartpole", batch_size=[1], seed=0), 20, seed=3)
     out = costate_accuracy(lambda s: s, LinearActor(K), plant, x, gamma=GAMMA, batch_shape=(2,))
     assert out["slope"][0].isnan().all() and out["slope"][1].isfinite().all()
+    # a diverged actor (non-finite gains) has none either, and its neighbours keep theirs
+    K_nan = K.clone()
+    K_nan[0, 0, 1] = float("nan")
+    P, ok = closed_loop_costate(plant, K_nan, GAMMA)
+    assert ok.tolist() == [False, True] and P[0].isnan().all() and P[1].isfinite().all()
 
 
 def test_costate_accuracy_is_the_least_squares_slope_and_correlation():

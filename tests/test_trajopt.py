@@ -1,13 +1,17 @@
 """optimal_cost: J_opt against the discounted Riccati solution, and properties of the nonlinear optimum."""
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 
-from torchrl_kdhp import make_plant
+from torchrl_kdhp import make_env, make_plant
 from torchrl_kdhp.control import LQRPolicy, discounted_cost, lqr_gain, optimal_cost
 from torchrl_kdhp.plants import PlantModel
+from torchrl_kdhp.training.evaluate import test_states as draw_test_states
 
 GAMMA = 0.95
 
@@ -52,10 +56,9 @@ def test_nonlinear_optimum_is_within_bounds_consistent_and_below_lqr():
     lqr = LQRPolicy(plant, R=1e-6, action_bound=10.0)
     opt = optimal_cost(plant, x0, gamma=GAMMA, action_bound=10.0, feedback=lqr.module, horizon=100, max_iter=60)
     assert opt.actions.shape == (4, 100, 1) and opt.states.shape == (4, 101, 4)
-    assert opt.actions.abs().max() < 10.0
+    assert opt.actions.abs().max() <= 10.0 and (opt.actions.abs() == 10.0).any()  # on the bound where optimal
     J, states = discounted_cost(plant, x0, opt.actions, GAMMA)  # J is the cost of the returned sequence
-    torch.testing.assert_close(opt.J, J, rtol=0, atol=0)
-    torch.testing.assert_close(opt.states, states, rtol=0, atol=0)
+    assert torch.equal(opt.J, J) and torch.equal(opt.states, states)
     assert (opt.J < opt.J_init).all()  # strictly better than the LQR policy it started from
     # a local minimum: small perturbations of the sequence within the bound do not lower the cost
     gen = torch.Generator().manual_seed(0)
@@ -77,3 +80,32 @@ def test_optimal_cost_bad_input():
         optimal_cost(plant, torch.zeros(2, 3, dtype=torch.float64), gamma=GAMMA, action_bound=10.0, feedback=policy)
     with pytest.raises(ValueError, match="horizon must be >= 1"):
         optimal_cost(plant, x0, gamma=GAMMA, action_bound=10.0, feedback=policy, horizon=0)
+    with pytest.raises(ValueError, match="max_iter must be >= 1"):
+        optimal_cost(plant, x0, gamma=GAMMA, action_bound=10.0, feedback=policy, max_iter=0)
+
+
+def _check_script():
+    """scripts/check_optimal_cost.py, whose CasADi problem is the independent reference."""
+    path = Path(__file__).resolve().parents[1] / "scripts" / "check_optimal_cost.py"
+    spec = importlib.util.spec_from_file_location("check_optimal_cost", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_optimal_cost_is_ipopts_optimum_on_the_single_link():
+    # the tables' problem (gamma 0.95, the horizon to gamma^T < 1e-6, bound 10) from three of their test
+    # states: one where the optimal control saturates the bound for its first steps, two where it does not
+    pytest.importorskip("casadi")
+    plant = make_plant("cartpole")
+    assert float(plant.R.abs().max()) == 0.0 and plant.Q.diagonal().tolist() == [0.25, 0.0, 0.25, 0.0]
+    x0 = draw_test_states(make_env("cartpole", batch_size=[1]), 20, seed=20140101)[[0, 2, 3]]
+    T = 270
+    assert GAMMA**T < 1e-6 < GAMMA ** (T - 1)
+    lqr = LQRPolicy(plant, R=1e-6, action_bound=10.0)
+    opt = optimal_cost(plant, x0, gamma=GAMMA, action_bound=10.0, feedback=lqr.module, max_iter=80)
+    assert opt.actions.shape == (3, T, 1) and (opt.actions[0].abs() == 10.0).any()  # the bound is active
+    ipopt = _check_script().ipopt_optimum
+    reference = torch.tensor([ipopt(plant, x.numpy(), GAMMA, 10.0, T) for x in x0], dtype=torch.float64)
+    assert (opt.J_init > 1.02 * reference).any()  # LQR's warm start is measurably off the optimum
+    torch.testing.assert_close(opt.J, reference, rtol=1e-3, atol=0.0)

@@ -42,7 +42,9 @@ def closed_loop_costate(plant: PlantModel, K: torch.Tensor, gamma: float) -> tup
     K = K.detach().to(A.dtype)
     Acl = A + Bm @ K  # (*B, n, n)
     Qcl = Q.detach() + K.mT @ R.detach() @ K
-    available = torch.linalg.eigvals(Acl).abs().amax(-1) * gamma**0.5 < 1.0
+    finite = torch.isfinite(Acl).flatten(-2).all(-1)  # a diverged actor's gains: no costate (and no LAPACK call)
+    Acl_safe = torch.where(finite[..., None, None], Acl, torch.zeros_like(Acl))
+    available = finite & (torch.linalg.eigvals(Acl_safe).abs().amax(-1) * gamma**0.5 < 1.0)
     # vec(P) = (I - gamma Acl^T kron Acl^T)^-1 vec(Qcl), row-major vec: (Acl^T P Acl)_ij = sum_kl Acl_ki Acl_lj P_kl
     kron = torch.einsum("...ki,...lj->...ijkl", Acl, Acl).reshape(*Acl.shape[:-2], n * n, n * n)
     eye = torch.eye(n * n, dtype=A.dtype, device=A.device)

@@ -21,7 +21,7 @@ class OptimalControl:
         states (Tensor): ``(S, T + 1, n)`` the trajectory it produces from ``x0``.
         J_init (Tensor): ``(S,)`` the cost of the warm start: the feedback policy in closed loop, its
             saturated actions pulled in to 0.995 of the bound.
-        iterations (int): L-BFGS iterations used.
+        iterations (int): iLQR iterations used (the most any state needed).
     """
 
     J: torch.Tensor
@@ -42,18 +42,130 @@ def discounted_cost(plant: PlantModel, x0: torch.Tensor, actions: torch.Tensor, 
     return J, torch.stack(states, dim=-2)
 
 
-def _closed_loop(plant, x0, v, feedback, bound, gamma):
-    """Roll out ``u_t = bound * tanh(atanh(pi(x_t) / bound) + v_t)``: ``J (S,)``, ``actions (S, T, m)``,
+def _closed_loop(plant, x0, feedback, bound, gamma, T):
+    """Roll out ``u_t = pi(x_t)``, pulled in to 0.995 of the bound, for ``T`` steps: ``J (S,)``, ``actions (S, T, m)``,
     ``states (S, T + 1, n)``; the same arithmetic as :func:`discounted_cost` of those actions."""
     x, J, actions, states = x0, x0.new_zeros(x0.shape[:-1]), [], [x0]
-    for t in range(v.shape[-2]):
-        base = torch.atanh((feedback(x) / bound).clamp(-0.995, 0.995))  # off tanh's flat tails
-        u = bound * torch.tanh(base + v[..., t, :])
+    for t in range(T):
+        u = feedback(x).clamp(-0.995 * bound, 0.995 * bound)
         J = J + gamma**t * plant.cost(x, u)
         x = plant(x, u)
         actions.append(u)
         states.append(x)
     return J, torch.stack(actions, dim=-2), torch.stack(states, dim=-2)
+
+
+def _backward_pass(F, G, cx, cu, Q2, R2, u, bound, gamma, mu):
+    """One discounted, control-limited iLQR backward pass (Tassa, Mansard & Todorov, "Control-limited
+    differential dynamic programming", ICRA 2014, for one action; per component for more).
+
+    ``F (S, T, n, n)``, ``G (S, T, n, m)``, ``cx (S, T, n)``, ``cu (S, T, m)``: the model and cost derivatives
+    along the current trajectory; ``Q2 = 2Q``, ``R2 = 2R`` the cost Hessians; ``mu (S,)`` the regularization
+    added to ``Q_uu``. Returns the feedforward ``k (S, T, m)`` (within the bound around ``u``), the gains
+    ``K (S, T, m, n)`` (zero on a clamped component) and the predicted first-order decrease ``(S,)``."""
+    S, T, n, m = G.shape
+    Vx = cx.new_zeros(S, n)
+    Vxx = cx.new_zeros(S, n, n)
+    eye = torch.eye(m, dtype=cx.dtype, device=cx.device)
+    k = cx.new_zeros(S, T, m)
+    K = cx.new_zeros(S, T, m, n)
+    decrease = cx.new_zeros(S)
+    for t in reversed(range(T)):
+        Ft, Gt = F[:, t], G[:, t]
+        Qx = cx[:, t] + gamma * (Ft.mT @ Vx[..., None])[..., 0]
+        Qu = cu[:, t] + gamma * (Gt.mT @ Vx[..., None])[..., 0]
+        VG = Vxx @ Gt
+        Qxx = Q2 + gamma * Ft.mT @ Vxx @ Ft
+        Quu = R2 + gamma * Gt.mT @ VG
+        Qux = gamma * VG.mT @ Ft
+        H = Quu + mu[:, None, None] * eye
+        step = -torch.linalg.solve(H, Qu[..., None])[..., 0]
+        lo, hi = -bound - u[:, t], bound - u[:, t]
+        kt = torch.minimum(torch.maximum(step, lo), hi)
+        free = (step > lo) & (step < hi)  # a clamped component gets no feedback: it stays on the bound
+        Kt = torch.where(free[..., None], -torch.linalg.solve(H, Qux), 0.0)
+        k[:, t], K[:, t] = kt, Kt
+        decrease = decrease + (Qu * kt).sum(-1) + 0.5 * (kt[..., None, :] @ Quu @ kt[..., None])[..., 0, 0]
+        # the value's expansion under the new local policy du = k + K dx
+        Vx = Qx + (Kt.mT @ (Quu @ kt[..., None] + Qu[..., None]))[..., 0] + (Qux.mT @ kt[..., None])[..., 0]
+        Vxx = Qxx + Kt.mT @ Quu @ Kt + Kt.mT @ Qux + Qux.mT @ Kt
+        Vxx = 0.5 * (Vxx + Vxx.mT)
+    return k, K, decrease
+
+
+def _forward_pass(plant, x0, states, actions, k, K, alpha, bound, gamma):
+    """The new trajectory under ``u_t = clip(u_t + alpha k_t + K_t (x'_t - x_t))``: ``J (S,)``, actions, states."""
+    x, J, us, xs = x0, x0.new_zeros(x0.shape[:-1]), [], [x0]
+    for t in range(actions.shape[-2]):
+        du = alpha[:, None] * k[:, t] + (K[:, t] @ (x - states[:, t])[..., None])[..., 0]
+        u = (actions[:, t] + du).clamp(-bound, bound)
+        J = J + gamma**t * plant.cost(x, u)
+        x = plant(x, u)
+        us.append(u)
+        xs.append(x)
+    return J, torch.stack(us, dim=-2), torch.stack(xs, dim=-2)
+
+
+@torch.no_grad()
+def refine_optimal_control(
+    plant: PlantModel,
+    x0: torch.Tensor,
+    actions: torch.Tensor,
+    *,
+    gamma: float,
+    action_bound: float,
+    max_iter: int = 200,
+    rtol: float = 1e-12,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """Polish control sequences ``actions (S, T, m)`` from ``x0 (S, n)`` to a local optimum of the discounted
+    cost within ``|u| <= action_bound``, by control-limited iLQR (Gauss-Newton DDP) batched over states.
+
+    Each iteration linearizes the plant along the current trajectories (:meth:`PlantModel.derivatives`),
+    runs the discounted backward pass with the action bound (a component whose Newton step would cross the
+    bound is held on it and gets no feedback) and a forward pass with feedback, trying step sizes 1, 1/2,
+    ..., 1/2^10 and keeping per state the first that lowers the cost (else the regularization of ``Q_uu``
+    grows tenfold). A state stops when an accepted step lowers its cost by less than ``rtol`` of it.
+    Unlike gradient methods on a saturating parametrization, the bound is handled exactly, so actions that
+    sit on it (the optimal control chatters at ``|u| = action_bound`` from larger states) are optimal, not
+    stalled. Returns ``(J (S,), actions, states (S, T + 1, n), iterations)``; never a higher cost than the
+    input's."""
+    bound = check_positive("action_bound", action_bound)
+    S, T, m = actions.shape
+    n = plant.state_dim
+    actions = actions.detach().clamp(-bound, bound)
+    J, states = discounted_cost(plant, x0, actions, gamma)
+    Q2 = 2 * plant.Q.to(x0.dtype)
+    R2 = 2 * plant.R.to(x0.dtype)
+    mu_min = 1e-7  # a floor on Q_uu's damping (the cost has R = 0: undamped Newton steps overshoot)
+    mu = torch.full((S,), mu_min, dtype=x0.dtype)
+    active = torch.ones(S, dtype=torch.bool)
+    it = 0
+    for it in range(1, max_iter + 1):
+        F, G, cx, cu = plant.derivatives(states[:, :-1].reshape(S * T, n), actions.reshape(S * T, m))
+        F, G = F.reshape(S, T, n, n), G.reshape(S, T, n, m)
+        k, K, _ = _backward_pass(F, G, cx.reshape(S, T, n), cu.reshape(S, T, m), Q2, R2, actions, bound, gamma, mu)
+        accepted = torch.zeros(S, dtype=torch.bool)
+        alpha = torch.ones(S, dtype=x0.dtype)
+        new_J, new_u, new_x = J.clone(), actions.clone(), states.clone()
+        for _ in range(11):
+            trial_J, trial_u, trial_x = _forward_pass(plant, x0, states, actions, k, K, alpha, bound, gamma)
+            better = active & ~accepted & (trial_J < J)
+            new_J = torch.where(better, trial_J, new_J)
+            new_u = torch.where(better[:, None, None], trial_u, new_u)
+            new_x = torch.where(better[:, None, None], trial_x, new_x)
+            accepted |= better
+            if bool((accepted | ~active).all()):
+                break
+            alpha = torch.where(accepted, alpha, 0.5 * alpha)
+        gain = J - new_J
+        mu = torch.where(accepted, (mu / 10).clamp_min(mu_min), mu * 10)
+        converged = accepted & (gain <= rtol * J.abs())
+        stalled = ~accepted & (mu > 1e6)
+        J, actions, states = new_J, new_u, new_x
+        active &= ~(converged | stalled)
+        if not bool(active.any()):
+            break
+    return J, actions, states, it
 
 
 def optimal_cost(
@@ -64,22 +176,21 @@ def optimal_cost(
     action_bound: float,
     feedback: Callable[[torch.Tensor], torch.Tensor],
     horizon: int | None = None,
-    max_iter: int = 500,
-    tolerance_grad: float = 1e-9,
+    max_iter: int = 200,
+    rtol: float = 1e-12,
 ) -> OptimalControl:
-    """The minimum over control sequences ``|u_t| < action_bound`` of the discounted cost from each state of ``x0``.
+    """The minimum over control sequences ``|u_t| <= action_bound`` of the discounted cost from each state of ``x0``.
 
-    Trajectory optimization through the differentiable plant. Open-loop shooting on an unstable plant is
-    hopelessly ill-conditioned (a control's effect grows like the unstable pole over the horizon), so the
-    sequence is parametrized around a stabilizing ``feedback`` ``pi``: ``u_t = bound * tanh(atanh(pi(x_t) /
-    bound) + v_t)`` along the trajectory it produces. Every sequence within the bound has exactly one such
-    ``v``, so the optimum over ``v`` is the optimum over control sequences; ``v = 0`` is the warm start
-    (``pi`` itself, its saturated actions pulled in to 0.995 of the bound). L-BFGS with a strong-Wolfe line
-    search minimizes the sum over states of ``J / J_init`` (each state weighs alike; tolerances are
-    relative). The horizon defaults to the shortest ``T`` with ``gamma^T < 1e-6``, past which the discounted
-    tail of a bounded cost is negligible. No state limits are imposed, so ``J`` bounds from below the cost of
-    any policy within the action bound, up to the optimizer's accuracy (a local minimum; never more than the
-    warm start's cost).
+    Trajectory optimization through the differentiable plant: control-limited iLQR
+    (:func:`refine_optimal_control`) from the closed loop of a stabilizing ``feedback`` ``pi`` (its
+    saturated actions pulled in to 0.995 of the bound), batched over the states. The feedback gains of
+    each iteration's forward pass keep the rollouts of the unstable plant well conditioned, where
+    open-loop shooting is hopeless (a control's effect grows like the unstable pole over the horizon), and
+    the bound is handled exactly (the optimal control sits on it from larger states). The horizon defaults
+    to the shortest ``T`` with ``gamma^T < 1e-6``, past which the discounted tail of a bounded cost is
+    negligible. No state limits are imposed, so ``J`` bounds from below the cost of any policy within the
+    action bound, up to the optimizer's accuracy (a local minimum; never more than the warm start's cost).
+    Checked against CasADi + IPOPT on the same RK4 step (tests/test_trajopt.py).
 
     Args:
         plant (PlantModel): the model ``x' = f(x, u)`` with its stage cost.
@@ -91,8 +202,8 @@ def optimal_cost(
         feedback (callable): differentiable state ``(S, n)`` -> action ``(S, m)`` that stabilizes the plant,
             e.g. ``LQRPolicy(plant).module``.
         horizon (int | None): ``T``; default from ``gamma`` (above).
-        max_iter (int): L-BFGS iterations at most. Default 500.
-        tolerance_grad (float): stop when the largest gradient entry of the relative objective is below it.
+        max_iter (int): iLQR iterations at most. Default 200.
+        rtol (float): a state stops when an iteration lowers its cost by less than this fraction.
 
     Examples:
         >>> import torch
@@ -101,7 +212,7 @@ def optimal_cost(
         >>> plant = make_plant("cartpole")
         >>> x0 = plant.sample_initial_state((2,), generator=torch.Generator().manual_seed(0))
         >>> lqr = LQRPolicy(plant, R=1e-6, action_bound=10.0)
-        >>> opt = optimal_cost(plant, x0, gamma=0.95, action_bound=10.0, feedback=lqr.module, max_iter=20)
+        >>> opt = optimal_cost(plant, x0, gamma=0.95, action_bound=10.0, feedback=lqr.module, max_iter=5)
         >>> bool((opt.J <= opt.J_init).all())
         True
     """
@@ -113,27 +224,12 @@ def optimal_cost(
     T = math.ceil(math.log(1e-6) / math.log(gamma)) if horizon is None else int(horizon)
     if T < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
+    if max_iter < 1:
+        raise ValueError(f"max_iter must be >= 1, got {max_iter}")
     x0 = x0.detach()
-    v = x0.new_zeros(x0.shape[0], T, plant.action_dim, requires_grad=True)
     with torch.no_grad():
-        J_init = _closed_loop(plant, x0, v, feedback, bound, gamma)[0]
-    scale = J_init.clamp_min(torch.finfo(J_init.dtype).tiny)
-    opt = torch.optim.LBFGS(
-        [v], lr=1.0, max_iter=max_iter, history_size=50, line_search_fn="strong_wolfe",
-        tolerance_grad=tolerance_grad, tolerance_change=1e-15,
-    )  # fmt: skip
-
-    def closure() -> torch.Tensor:
-        opt.zero_grad()
-        J = _closed_loop(plant, x0, v, feedback, bound, gamma)[0]
-        loss = (J / scale).sum()
-        loss.backward()
-        return loss
-
-    opt.step(closure)
-    with torch.no_grad():
-        J, actions, states = _closed_loop(plant, x0, v, feedback, bound, gamma)
-        worse = J > J_init  # never report more than the warm start
-        if bool(worse.any()):
-            J, actions, states = _closed_loop(plant, x0, torch.where(worse[:, None, None], 0.0, v), feedback, bound, gamma)
-    return OptimalControl(J=J, actions=actions, states=states, J_init=J_init, iterations=int(opt.state[v].get("n_iter", 0)))
+        J_init, actions, _ = _closed_loop(plant, x0, feedback, bound, gamma, T)
+        J, actions, states, iterations = refine_optimal_control(
+            plant, x0, actions, gamma=gamma, action_bound=bound, max_iter=max_iter, rtol=rtol
+        )
+    return OptimalControl(J=J, actions=actions, states=states, J_init=J_init, iterations=iterations)
