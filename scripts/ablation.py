@@ -158,7 +158,8 @@ def main() -> None:
         f"{plant}, {args.runs} runs per setting, seeds {args.seed} to {args.seed + args.runs - 1} "
         f"(no test uses them). Command: `python scripts/ablation.py --group {args.group}{env_arg} --runs {args.runs} "
         f"--seed {args.seed}`. Wall time is the batched experiment's, on a shared 2-core machine. \"diverged\": "
-        f"successful runs whose frozen policy drives some test state to a non-finite value (no J; left out of "
+        f"successful runs whose frozen policy drives some test state to a non-finite value or a cost over 1e6 "
+        f"times LQR's (no meaningful J; left out of "
         f"J / J_lqr).\n\n"
     )
     if costate:

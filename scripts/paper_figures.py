@@ -30,6 +30,7 @@ from torchrl.checkpoint import Checkpoint  # noqa: E402
 import reproduce_paper as rp  # noqa: E402  (scripts/ is on sys.path when this file runs)
 from torchrl_kdhp.control import LQRPolicy  # noqa: E402
 from torchrl_kdhp.training import ResultsFile  # noqa: E402
+from torchrl_kdhp.training.results import frozen_policy_diverged  # noqa: E402
 from torchrl_kdhp.training.agents import build_agent, build_env  # noqa: E402
 from torchrl_kdhp.training.evaluate import rollout_cost, test_states  # noqa: E402
 from torchrl_kdhp.training.protocol import run_protocol  # noqa: E402
@@ -52,7 +53,7 @@ def _cells(table: str, out: Path) -> dict:
 
 def median_run(records: list[dict]) -> dict | None:
     """The successful run whose trial count is the median of the successful runs (None if none succeeded)."""
-    ok = sorted((r for r in records if r["success"] and math.isfinite(r["J"])), key=lambda r: (r["trials"], r["run"]))
+    ok = sorted((r for r in records if r["success"] and not frozen_policy_diverged(r)), key=lambda r: (r["trials"], r["run"]))
     return ok[(len(ok) - 1) // 2] if ok else None
 
 

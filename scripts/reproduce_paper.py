@@ -145,8 +145,8 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
         f"Seeds {seeds[0]} to {seeds[1]} (run i is seeded seed + i; the same seeds in every row), "
         f"{base.max_trials} trials at most per run, a success is one trial of {base.env.max_steps} steps balanced.",
         f"J: the frozen final policy's discounted cost (gamma = {base.gamma}) from {base.eval.states} test states "
-        f"(seed {base.eval.seed}), mean over successful runs whose frozen policy stays finite (\"diverged\" counts "
-        f"the others); \"balanced\": the fraction of test states the frozen policy keeps within the limits for "
+        f"(seed {base.eval.seed}), mean over successful runs whose frozen policy does not diverge (\"diverged\" counts "
+        f"the others: J not finite, or over 1e6 times LQR's); \"balanced\": the fraction of test states the frozen policy keeps within the limits for "
         f"{base.eval.balance_steps} steps, mean over the same runs. J_opt = {ref['J_opt']:.5g}: the minimum over control sequences within the action bound from "
         f"the same states, by trajectory optimization through the {ref['plant']} model "
         f"(`torchrl_kdhp.control.optimal_cost`: control-limited iLQR, {ref['iterations']} iterations, warm-started at LQR's "

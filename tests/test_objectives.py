@@ -133,3 +133,23 @@ def test_bad_loss_arguments():
         DHPLoss(make_actor(4), critic, make_plant("double_cartpole"))
     with pytest.raises(ValueError, match="critic_network must be a KernelCritic"):
         KDHPLoss(make_actor(4), critic, plant)
+
+
+def test_a_missing_input_key_is_named():
+    plant = make_plant("cartpole")
+    actor = make_actor(4)
+    kernel_critic = KernelCritic(kernel=GaussianKernel(sigma=1.8), in_dim=4, out_dim=4, capacity=10, batch_shape=(R,))
+    losses = (DHPLoss(actor, MLPCritic(in_dim=4, batch_shape=(R,)), plant), KDHPLoss(actor, kernel_critic, plant))
+    td = transition(plant, actor)
+    for loss in losses:
+        for key in ("action", ("next", "observation"), "observation"):
+            partial = td.exclude(key)
+            call = loss.update_critic if isinstance(loss, KDHPLoss) and key != "action" else loss
+            with pytest.raises(KeyError) as err:
+                call(partial)
+            assert err.value.args[0].startswith(f"{type(loss).__name__} needs the key {key!r} in its input tensordict")
+    # a remapped key is read under its new name
+    loss = losses[0]
+    loss.set_keys(action="u")
+    renamed = td.rename_key_("action", "u")
+    assert torch.isfinite(loss(renamed)["loss_actor"]).all()

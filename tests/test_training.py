@@ -137,6 +137,8 @@ def test_finished_runs_tested_together_get_the_records_of_runs_tested_alone(tmp_
         ("kernel=linear_gaussian kernel.weight=-1", "kernel.weight"),
         ("env.theta_limit_deg=-3", "env.theta_limit_deg"),
         ("eval.balance_steps=10", "eval.balance_steps"),
+        ("gamma=1", "gamma"),  # the frozen test's J is discounted: no horizon for gamma = 1
+        ("gamma=0.99 eval.balance_steps=300", "eval.balance_steps"),  # 0.99^T < 1e-6 needs T >= 1375
     ],
 )
 def test_bad_config_is_rejected_before_training(tmp_path, override, key):
@@ -287,3 +289,31 @@ def test_records_say_which_runs_diverged_and_why(tmp_path, monkeypatch):
     assert bad["diverged"].startswith("learned weights became inf or NaN at step 1, in trial 1")
     assert bad["costate_slope"] is None and not math.isfinite(bad["J"])
     assert summarize(list(records.values()))["nonfinite_runs"] == 1
+
+
+def test_records_appended_after_a_torn_line_never_join_it(tmp_path):
+    # a process killed in the middle of a write leaves part of a line; the next append sets it aside
+    results = ResultsFile(tmp_path / "results.jsonl")
+    record = lambda run: {"run": run, "seed": run, "success": True, "trials": 1, "steps": 5, "J": 0.1,
+                          "J_lqr": 0.1, "wall_s": 1.0}  # fmt: skip
+    results.append([record(0), record(1)])
+    line = json.dumps(record(2)) + "\n"
+    with results.path.open("a") as f:
+        f.write(line[: len(line) // 2])  # torn inside the record
+    assert [r["run"] for r in results.read()] == [0, 1]
+    results.append([record(3)])
+    assert [r["run"] for r in results.read()] == [0, 1, 3]
+    assert (tmp_path / "results.jsonl.torn").read_text() == line[: len(line) // 2] + "\n"
+    with results.path.open("a") as f:
+        f.write(line[:-1])  # torn between a complete record and its newline: the record is kept
+    results.append([record(4)])
+    assert [r["run"] for r in results.read()] == [0, 1, 3, 2, 4]
+    assert results.path.read_text().endswith("\n") and (tmp_path / "results.jsonl.torn").read_text().count("\n") == 1
+
+
+def test_a_frozen_policy_whose_cost_blows_up_counts_as_diverged():
+    base = {"run": 0, "seed": 0, "success": True, "trials": 3, "steps": 10, "J_lqr": 0.02, "wall_s": 1.0}
+    records = [dict(base, run=i, J=J) for i, J in enumerate((0.021, 0.03, float("inf"), 3e256, 0.02 * 1e6 * 0.99))]
+    s = summarize(records)
+    assert s["diverged"] == 2 and s["success_rate"] == 1.0
+    assert s["J_mean"] == pytest.approx((0.021 + 0.03 + 0.02 * 1e6 * 0.99) / 3)

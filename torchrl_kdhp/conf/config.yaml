@@ -23,7 +23,7 @@ checkpoint: true         # save the final actor and critic of every run (TorchRL
 eval:                    # frozen-policy test of each finished run (J, as the README defines it)
   states: 20             # test initial states, drawn once from the paper's distribution
   seed: 20140101         # their seed (no training run uses it: runs use seed + i from `seed`)
-  balance_steps: 2000    # frozen steps from each test state for "balanced" and cart drift (>= 270)
+  balance_steps: 2000    # frozen steps from each test state for "balanced" and cart drift (>= 270, gamma^T < 1e-6)
   batch_runs: 10         # finished runs wait to be tested together (a test costs the same for 1 or 100 runs) ...
   max_wait_s: 60.0       # ... until this many wait, or this long after the first; all at the end
   deploy: null           # scheme 1: also test each frozen policy on this env (e.g. cartpole_real, its preset)

@@ -104,6 +104,17 @@ class DualHeuristicLoss(LossModule):
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
 
+    def read(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
+        """``tensordict[key]``, or a ``KeyError`` naming the key, the keys present and how to remap them."""
+        value = tensordict.get(key, None)
+        if value is None:
+            present = sorted(str(k) for k in tensordict.keys(include_nested=True, leaves_only=True))
+            raise KeyError(
+                f"{type(self).__name__} needs the key {key!r} in its input tensordict, which has {present}; "
+                "remap the loss's keys with loss.set_keys(observation=..., action=...)"
+            )
+        return value
+
     def learn_mask(self, tensordict: TensorDictBase) -> torch.Tensor:
         """The runs that learn on this transition, bool ``(*B,)`` (all of them when the mask key is absent)."""
         mask = tensordict.get(self.tensor_keys.mask, None)
@@ -138,7 +149,7 @@ class DualHeuristicLoss(LossModule):
         ``u(x_t)`` for the next ``need_D=False`` call on the same transition, used if the actor has not
         stepped since. Either way one actor forward pass serves ``u`` and ``du/dx``.
         """
-        x_t, u_applied = tensordict.get(self.tensor_keys.observation), tensordict.get(self.tensor_keys.action)
+        x_t, u_applied = self.read(tensordict, self.tensor_keys.observation), self.read(tensordict, self.tensor_keys.action)
         F, G, dcdx, dcdu = self.model_derivatives(x_t, u_applied)
         x = x_t.detach()
         if not need_D:

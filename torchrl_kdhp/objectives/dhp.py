@@ -42,10 +42,10 @@ class DHPLoss(DualHeuristicLoss):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         mask = self.learn_mask(tensordict)
         terms = self.transition_terms(tensordict)
-        x = tensordict.get(self.tensor_keys.observation).detach()
+        x = self.read(tensordict, self.tensor_keys.observation).detach()
         lam = self.critic_network(x)
         with torch.no_grad():
-            lam_next = self.critic_network(tensordict.get(("next", self.tensor_keys.observation)))
+            lam_next = self.critic_network(self.read(tensordict, ("next", self.tensor_keys.observation)))
         residual, loss_critic = self._critic_loss(terms, lam, lam_next, mask)
         loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
         return TensorDict(

@@ -77,8 +77,8 @@ class KDHPLoss(DualHeuristicLoss):
         """ALD growth and one kernel RLS-TD step for every learning run; returns the TD residual norm."""
         mask = self.learn_mask(tensordict)
         terms = self.transition_terms(tensordict, need_u=False)
-        x = tensordict.get(self.tensor_keys.observation)
-        x_next = tensordict.get(("next", self.tensor_keys.observation))
+        x = self.read(tensordict, self.tensor_keys.observation)
+        x_next = self.read(tensordict, ("next", self.tensor_keys.observation))
         if self.grow_dictionary:
             self.critic_network.add_to_dictionary(x, mask=mask)  # eqs. (9)-(12)
         residual = self.critic_network.td_update(
@@ -94,7 +94,7 @@ class KDHPLoss(DualHeuristicLoss):
         mask = self.learn_mask(tensordict)
         terms = self.transition_terms(tensordict, need_D=False)
         with torch.no_grad():
-            lam_next = self.critic_network(tensordict.get(("next", self.tensor_keys.observation)))
+            lam_next = self.critic_network(self.read(tensordict, ("next", self.tensor_keys.observation)))
         loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
         size = self.critic_network.size.to(dJdu.dtype)
         return TensorDict(

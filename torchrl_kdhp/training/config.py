@@ -9,6 +9,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_kdhp.envs import ENV_NAMES, ENV_PLANTS, PRESETS, Imperfections
 from torchrl_kdhp.envs.real import make_true_plant
 from torchrl_kdhp.plants import PLANTS, make_plant
+from torchrl_kdhp.training.evaluate import horizon_for
 
 BASELINE_ALGOS = ("ddpg", "td3", "sac")  # TorchRL's own, in torchrl_kdhp.baselines
 ALGOS = ("kdhp", "kdhp_v0", "kdhp_paper", "dhp", "dhp_paper", "lqr", *BASELINE_ALGOS)
@@ -41,7 +42,7 @@ COMMON = {
     "seed": ((lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0), "an integer >= 0"),
     "max_trials": POSITIVE_INT,
     "max_total_steps": ((lambda v: v is None or _positive_int(v)), "null or an integer > 0"),
-    "gamma": ((lambda v: _real(v) and 0 < v <= 1), "a number in (0, 1]"),
+    "gamma": ((lambda v: _real(v) and 0 < v < 1), "a number in (0, 1) (the frozen test's cost is discounted)"),
     "dtype": _choice(DTYPES),
     "threads": ((lambda v: v is None or _positive_int(v)), "null or an integer > 0"),
     "resume": BOOL,
@@ -51,7 +52,7 @@ COMMON = {
     "checkpoint": BOOL,
     "eval.states": POSITIVE_INT,
     "eval.seed": ((lambda v: isinstance(v, int) and v >= 0), "an integer >= 0"),
-    "eval.balance_steps": ((lambda v: _positive_int(v) and v >= 270), "an integer >= 270 (gamma^T < 1e-6)"),
+    "eval.balance_steps": (_positive_int, "an integer > 0"),  # and >= the discount's horizon: validate()
     "eval.batch_runs": POSITIVE_INT,
     "eval.max_wait_s": ((lambda v: _real(v) and v >= 0), "a number of seconds >= 0"),
     "eval.validate_impulses.rate": ((lambda v: _real(v) and 0 <= v <= 50), "a number in [0, 50] (per s, at most 1/dt)"),
@@ -147,6 +148,10 @@ def _check(cfg: DictConfig, rules: dict) -> None:
 def validate(cfg: DictConfig) -> None:
     """Raise ``ValueError`` naming the first key whose value is out of range; return silently otherwise."""
     _check(cfg, COMMON)
+    T = horizon_for(cfg.gamma)  # the frozen test's J sums the discounted cost this far
+    if cfg.eval.balance_steps < T:
+        raise ValueError(f"config key eval.balance_steps must be an integer >= {T} (gamma^T < 1e-6 for "
+                         f"gamma={cfg.gamma}), got {cfg.eval.balance_steps!r}")
     _check_real(cfg)
     deploy = OmegaConf.select(cfg, "eval.deploy")
     same_plant = [k for k, v in ENV_PLANTS.items() if v == ENV_PLANTS[cfg.env.name]]

@@ -67,9 +67,9 @@ class OnlineLearner:
     def _learn_fused(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor] | None:
         loss, keys = self.loss, self.loss.tensor_keys
         args = (
-            tensordict.get(keys.observation).detach(),
-            tensordict.get(keys.action).detach(),
-            tensordict.get(("next", keys.observation)).detach(),
+            loss.read(tensordict, keys.observation).detach(),
+            loss.read(tensordict, keys.action).detach(),
+            loss.read(tensordict, ("next", keys.observation)).detach(),
             loss.learn_mask(tensordict),
             loss.fused_width(),
             loss.trajectory_done(tensordict),

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import statistics
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -14,17 +15,43 @@ class ResultsFile:
     """``results.jsonl``: one JSON object per run, appended (and flushed) when the run ends.
 
     Reading it back skips nothing silently: a line that is not a complete record raises ``ValueError``
-    naming the line, except a torn last line (an interrupted write), which is dropped.
+    naming the line, except a torn last line (an interrupted write), which is dropped. Appending after a
+    torn last line first moves the fragment aside, to ``<name>.torn`` (a complete record that only lacks
+    its newline gets the newline instead), so new records never join it; each append is one write, flushed
+    and synced.
     """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
 
     def append(self, records: Iterable[dict]) -> None:
+        text = "".join(json.dumps(record, allow_nan=True) + "\n" for record in records)
+        self._mend_torn_tail()
         with self.path.open("a") as f:
-            for record in records:
-                f.write(json.dumps(record, allow_nan=True) + "\n")
+            f.write(text)
             f.flush()
+            os.fsync(f.fileno())
+
+    def _mend_torn_tail(self) -> None:
+        if not self.path.exists() or self.path.stat().st_size == 0:
+            return
+        data = self.path.read_bytes()
+        if data.endswith(b"\n"):
+            return
+        cut = data.rfind(b"\n") + 1
+        fragment = data[cut:]
+        try:
+            complete = all(k in json.loads(fragment) for k in RECORD_FIELDS)
+        except (json.JSONDecodeError, UnicodeDecodeError, TypeError):
+            complete = False
+        if complete:
+            with self.path.open("ab") as f:
+                f.write(b"\n")
+            return
+        with self.path.with_name(self.path.name + ".torn").open("ab") as f:
+            f.write(fragment + b"\n")
+        with self.path.open("r+b") as f:
+            f.truncate(cut)
 
     def read(self) -> list[dict]:
         if not self.path.exists():
@@ -61,12 +88,23 @@ def _median_components(lists: Sequence[list[float] | None]) -> list[float] | Non
     return [statistics.median(column) for column in zip(*lists, strict=True)]
 
 
+DIVERGED_COST_RATIO = 1e6
+
+
+def frozen_policy_diverged(record: dict) -> bool:
+    """Whether a run's frozen policy diverged from some test state: ``J`` is not finite, or over
+    ``DIVERGED_COST_RATIO`` times LQR's ``J`` on the same states (the state has grown by orders of magnitude)."""
+    J, J_lqr = record["J"], record.get("J_lqr")
+    return not math.isfinite(J) or (J_lqr is not None and math.isfinite(J_lqr) and J > DIVERGED_COST_RATIO * J_lqr)
+
+
 def summarize(records: Sequence[dict]) -> dict:
     """Table III's aggregates: success rate; min, max and mean trials over successful runs; mean J and ratios."""
     ok = [r for r in records if r["success"]]
     trials = [r["trials"] for r in ok]
-    # a frozen policy that drives some test state to a non-finite value has no J; count those apart
-    finite = [r for r in ok if math.isfinite(r["J"])]
+    # a frozen policy that drives some test state to a non-finite value, or whose cost is over a million
+    # times LQR's (a state blown up by orders of magnitude), has no meaningful J; count those apart
+    finite = [r for r in ok if not frozen_policy_diverged(r)]
     summary = {
         "runs": len(records),
         "success_rate": len(ok) / len(records) if records else float("nan"),
@@ -88,7 +126,7 @@ def summarize(records: Sequence[dict]) -> dict:
         "wall_s_max": max((r["wall_s"] for r in records), default=float("nan")),
     }
     if any("J_deploy" in r for r in records):  # scheme 1: frozen policies deployed on eval.deploy
-        accepted = [r for r in records if r.get("accepted") and math.isfinite(r["J"])]
+        accepted = [r for r in records if r.get("accepted") and not frozen_policy_diverged(r)]
         summary.update(
             deploy_env=records[0].get("deploy_env"),
             accepted_rate=len(accepted) / len(records),
@@ -121,7 +159,7 @@ def summary_markdown(summary: dict, *, title: str, settings: dict | None = None)
         ("success rate", f"{100 * s['success_rate']:.0f}%" if s["runs"] else "-"),
         ("avg trials (min-max), successful runs", trials),
         ("avg interaction steps, successful runs", _fmt(s["steps_mean"], 6)),
-        ("frozen policies that diverge from a test state (J not finite)", _fmt(s["diverged"])),
+        ("frozen policies that diverge from a test state (J not finite or over 1e6 J_lqr)", _fmt(s["diverged"])),
         ("J (frozen policy; successful runs with a finite J)", _fmt(s["J_mean"])),
         ("J_lqr (same test states)", _fmt(s["J_lqr"])),
         ("J / J_lqr", _fmt(s["J_over_J_lqr"])),
