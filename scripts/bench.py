@@ -191,12 +191,15 @@ def bench_critic(args: argparse.Namespace) -> str:
 
 # ------------------------------------------------------- complete learning step
 def learner_config(*overrides: str):
-    """The default experiment config (``algo=kdhp``) with ``overrides``."""
+    """The experiment config with ``overrides`` (the algo is among them)."""
     with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
         return compose(config_name="config", overrides=["progress=false", *overrides])
 
 
-def build_learner(R: int, *, algo: str = "kdhp", dtype: str = "float64", capacity: int | None = None,
+KDHP = "kdhp_v0"  # the KDHP settings docs/benchmarks.md was measured with (RLS-TD(0), no forgetting)
+
+
+def build_learner(R: int, *, algo: str = KDHP, dtype: str = "float64", capacity: int | None = None,
                   compiled: bool = False, seed: int = 0):
     """Env and agent of the default config for R runs; with ``capacity``, a dictionary prefilled to it."""
     overrides = [f"algo={algo}", f"dtype={dtype}", f"compile={str(compiled).lower()}"]
@@ -255,7 +258,7 @@ def bench_step(args: argparse.Namespace) -> str:
         "One complete online learning step of one run (R = 1), as `run_protocol` runs it: the policy, "
         "`env.step_and_maybe_reset` (resets included), the plant's Jacobians and cost gradient, the ALD test, "
         "the kernel RLS-TD step, the actor's forward/backward and SGD step, the trial bookkeeping. KDHP, default "
-        "config (`algo=kdhp`: Gaussian sigma 1.8, bootstrap critic, odd 4-5-1 actor) with the dictionary "
+        "config of its time (`algo=kdhp_v0`: Gaussian sigma 1.8, bootstrap RLS-TD(0) critic, odd 4-5-1 actor) with the dictionary "
         "prefilled by ALD to its capacity d (so every step runs the full ALD test, without insertion). "
         "compile = true: the same step with `compile=true` (the critic's step and the actor's gradient fused "
         "in `KDHPLoss.fused_step` through `torch.compile`, the acting policy and the env's dynamics compiled; "
@@ -289,7 +292,7 @@ def state_bytes(env, agent) -> int:
 def bench_throughput(args: argparse.Namespace) -> str:
     host = machine()
     Rs = (1, 100) if args.quick else (1, 10, 100, 1000)
-    algos = ("kdhp",) if args.quick else ("kdhp", "dhp")
+    algos = (KDHP,) if args.quick else (KDHP, "dhp")
     modes = (False, True) if args.compiled else (False,)
     steps = 200 if args.quick else args.steps
     header = (
@@ -306,7 +309,7 @@ def bench_throughput(args: argparse.Namespace) -> str:
                 med = float(np.median(dts))
                 rate = R / med
                 results[(algo, compiled, R)] = rate
-                size = f"{float(agent.critic.size.double().mean()):.0f}" if algo == "kdhp" else "-"
+                size = f"{float(agent.critic.size.double().mean()):.0f}" if algo == KDHP else "-"
                 row = (f"| {algo} | {'true' if compiled else 'false'} | {R} | {med * 1e3:.3f} | {rate:,.0f} "
                        f"| {size} | {state_bytes(env, agent) / 1e6:.2f} | {len(dts)} |")
                 print(row if rows else header + "\n" + row, flush=True)
@@ -467,8 +470,8 @@ def main(argv: list[str] | None = None) -> None:
             out |= {
                 f"step_median_ms_d100{suffix}": round(step[("float64", compiled, 100)][0], 4),
                 f"step_p99_ms_d100{suffix}": round(step[("float64", compiled, 100)][1], 4),
-                f"batched_steps_per_s_R1{suffix}": round(thr[("kdhp", compiled, 1)], 1),
-                f"batched_steps_per_s_R100{suffix}": round(thr[("kdhp", compiled, 100)], 1),
+                f"batched_steps_per_s_R1{suffix}": round(thr[(KDHP, compiled, 1)], 1),
+                f"batched_steps_per_s_R100{suffix}": round(thr[(KDHP, compiled, 100)], 1),
             }
         print(json.dumps(out | {"load_average": round(os.getloadavg()[0], 2)}))
 
