@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from torchrl_kdhp import make_env, make_plant
-from torchrl_kdhp.control import LQRPolicy, discounted_cost, lqr_gain, optimal_cost
+from torchrl_kdhp.control import LQRPolicy, discounted_cost, lqr_gain, optimal_cost, refine_optimal_control
 from torchrl_kdhp.plants import PlantModel
 from torchrl_kdhp.training.evaluate import test_states as draw_test_states
 
@@ -82,6 +82,8 @@ def test_optimal_cost_bad_input():
         optimal_cost(plant, x0, gamma=GAMMA, action_bound=10.0, feedback=policy, horizon=0)
     with pytest.raises(ValueError, match="max_iter must be >= 1"):
         optimal_cost(plant, x0, gamma=GAMMA, action_bound=10.0, feedback=policy, max_iter=0)
+    with pytest.raises(ValueError, match=r"actions \(S, T, 1\)"):
+        refine_optimal_control(plant, x0, torch.zeros(2, 5, 2, dtype=torch.float64), gamma=GAMMA, action_bound=10.0)
 
 
 def _check_script():

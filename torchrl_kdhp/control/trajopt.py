@@ -61,15 +61,14 @@ def _backward_pass(F, G, cx, cu, Q2, R2, u, bound, gamma, mu):
 
     ``F (S, T, n, n)``, ``G (S, T, n, m)``, ``cx (S, T, n)``, ``cu (S, T, m)``: the model and cost derivatives
     along the current trajectory; ``Q2 = 2Q``, ``R2 = 2R`` the cost Hessians; ``mu (S,)`` the regularization
-    added to ``Q_uu``. Returns the feedforward ``k (S, T, m)`` (within the bound around ``u``), the gains
-    ``K (S, T, m, n)`` (zero on a clamped component) and the predicted first-order decrease ``(S,)``."""
+    added to ``Q_uu``. Returns the feedforward ``k (S, T, m)`` (within the bound around ``u``) and the gains
+    ``K (S, T, m, n)`` (zero on a clamped component)."""
     S, T, n, m = G.shape
     Vx = cx.new_zeros(S, n)
     Vxx = cx.new_zeros(S, n, n)
     eye = torch.eye(m, dtype=cx.dtype, device=cx.device)
     k = cx.new_zeros(S, T, m)
     K = cx.new_zeros(S, T, m, n)
-    decrease = cx.new_zeros(S)
     for t in reversed(range(T)):
         Ft, Gt = F[:, t], G[:, t]
         Qx = cx[:, t] + gamma * (Ft.mT @ Vx[..., None])[..., 0]
@@ -85,12 +84,11 @@ def _backward_pass(F, G, cx, cu, Q2, R2, u, bound, gamma, mu):
         free = (step > lo) & (step < hi)  # a clamped component gets no feedback: it stays on the bound
         Kt = torch.where(free[..., None], -torch.linalg.solve(H, Qux), 0.0)
         k[:, t], K[:, t] = kt, Kt
-        decrease = decrease + (Qu * kt).sum(-1) + 0.5 * (kt[..., None, :] @ Quu @ kt[..., None])[..., 0, 0]
         # the value's expansion under the new local policy du = k + K dx
         Vx = Qx + (Kt.mT @ (Quu @ kt[..., None] + Qu[..., None]))[..., 0] + (Qux.mT @ kt[..., None])[..., 0]
         Vxx = Qxx + Kt.mT @ Quu @ Kt + Kt.mT @ Qux + Qux.mT @ Kt
         Vxx = 0.5 * (Vxx + Vxx.mT)
-    return k, K, decrease
+    return k, K
 
 
 def _forward_pass(plant, x0, states, actions, k, K, alpha, bound, gamma):
@@ -130,22 +128,31 @@ def refine_optimal_control(
     stalled. Returns ``(J (S,), actions, states (S, T + 1, n), iterations)``; never a higher cost than the
     input's."""
     bound = check_positive("action_bound", action_bound)
-    S, T, m = actions.shape
-    n = plant.state_dim
+    if not 0.0 < gamma < 1.0:
+        raise ValueError(f"gamma must be in (0, 1), got {gamma}")
+    n, m = plant.state_dim, plant.action_dim
+    if x0.ndim != 2 or x0.shape[-1] != n or actions.ndim != 3 or actions.shape[::2] != (x0.shape[0], m):
+        raise ValueError(
+            f"x0 must have shape (S, {n}) and actions (S, T, {m}), got {tuple(x0.shape)} and {tuple(actions.shape)}"
+        )
+    if max_iter < 1:
+        raise ValueError(f"max_iter must be >= 1, got {max_iter}")
+    S, T, _ = actions.shape
+    dev = x0.device
     actions = actions.detach().clamp(-bound, bound)
     J, states = discounted_cost(plant, x0, actions, gamma)
     Q2 = 2 * plant.Q.to(x0.dtype)
     R2 = 2 * plant.R.to(x0.dtype)
     mu_min = 1e-7  # a floor on Q_uu's damping (the cost has R = 0: undamped Newton steps overshoot)
-    mu = torch.full((S,), mu_min, dtype=x0.dtype)
-    active = torch.ones(S, dtype=torch.bool)
+    mu = torch.full((S,), mu_min, dtype=x0.dtype, device=dev)
+    active = torch.ones(S, dtype=torch.bool, device=dev)
     it = 0
     for it in range(1, max_iter + 1):
         F, G, cx, cu = plant.derivatives(states[:, :-1].reshape(S * T, n), actions.reshape(S * T, m))
         F, G = F.reshape(S, T, n, n), G.reshape(S, T, n, m)
-        k, K, _ = _backward_pass(F, G, cx.reshape(S, T, n), cu.reshape(S, T, m), Q2, R2, actions, bound, gamma, mu)
-        accepted = torch.zeros(S, dtype=torch.bool)
-        alpha = torch.ones(S, dtype=x0.dtype)
+        k, K = _backward_pass(F, G, cx.reshape(S, T, n), cu.reshape(S, T, m), Q2, R2, actions, bound, gamma, mu)
+        accepted = torch.zeros(S, dtype=torch.bool, device=dev)
+        alpha = torch.ones(S, dtype=x0.dtype, device=dev)
         new_J, new_u, new_x = J.clone(), actions.clone(), states.clone()
         for _ in range(11):
             trial_J, trial_u, trial_x = _forward_pass(plant, x0, states, actions, k, K, alpha, bound, gamma)
