@@ -156,6 +156,8 @@ def run_protocol(
         diverged_step=torch.full((R,), -1, dtype=torch.int64, device=dev),
         trial_lengths=[[] for _ in range(R)],
     )
+    # a learner other than OnlineLearner may have no loss with finite_runs: then nothing is checked
+    finite_runs = getattr(getattr(learner, "loss", None), "finite_runs", None)
     start = time.perf_counter()
     td = env.reset()
     t = 0
@@ -172,8 +174,8 @@ def run_protocol(
         truncated = td.get(("next", "truncated")).reshape(R)
         state.steps += active
         state.trial_length += active
-        if learner is not None:  # a run whose weights became inf or NaN stops here, unsuccessful
-            diverged = active & ~learner.loss.finite_runs()
+        if finite_runs is not None:  # a run whose weights became inf or NaN stops here, unsuccessful
+            diverged = active & ~finite_runs()
             if bool(diverged.any()):
                 state.diverged_step[diverged] = state.steps[diverged]
                 state.finished |= diverged
