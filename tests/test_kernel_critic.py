@@ -25,8 +25,9 @@ def _critic(**kw) -> KernelCritic:
     return KernelCritic(**cfg)
 
 
-def _naive_ald(kernel, samples, threshold, capacity):
-    """ALD Steps 1-4 with a fresh solve each step (eqs. 10-12), indices of accepted samples."""
+def _naive_ald(kernel, samples, threshold, capacity, margins=None):
+    """ALD Steps 1-4 with a fresh solve each step (eqs. 10-12), indices of accepted samples; each test's
+    ``|delta - threshold|`` is appended to ``margins`` when given."""
     kept = []
     for t in range(samples.shape[0]):
         x = samples[t : t + 1]
@@ -38,6 +39,8 @@ def _naive_ald(kernel, samples, threshold, capacity):
         Dm = samples[kept]
         k = kernel(Dm, x)[:, 0]
         delta = kernel.diag(x)[0] - k @ torch.linalg.solve(kernel(Dm, Dm), k)
+        if margins is not None:
+            margins.append(abs(float(delta) - threshold))
         if delta > threshold:
             kept.append(t)
     return kept
@@ -54,9 +57,15 @@ def test_ald_dictionary_and_incremental_inverse(threshold):
     assert int(n_added) == size and 10 < size < 300
     Dm = critic.dictionary
     assert Dm.shape == (size, 3)
-    # the same greedy choice as a from-scratch ALD: exact, the dictionary holds the chosen samples themselves
-    # (a choice could differ only if some delta lay within rounding of the threshold)
-    torch.testing.assert_close(Dm, samples[_naive_ald(kernel, samples, threshold, 300)], rtol=0, atol=0)
+    # the same greedy choice as a from-scratch ALD. Equal bit for bit on any CPU and thread count: the
+    # dictionary holds copies of the chosen samples (no arithmetic on them), and the choice is the same
+    # wherever no test's delta lies within rounding of the threshold; every delta here is at least 1e-6
+    # from it (1.3e-5 and 2.0e-5 measured), far above the rounding of either computation of delta
+    # (incremental or fresh solve: about cond(K) * eps, cond(K) below 5e6, so ~1e-9)
+    margins = []
+    chosen = _naive_ald(kernel, samples, threshold, 300, margins)
+    assert min(margins) > 1e-6
+    assert torch.equal(Dm, samples[chosen])
     # every sample is approximately linearly dependent on the final dictionary
     K = kernel(Dm, Dm)
     k = kernel(Dm, samples)
@@ -67,8 +76,10 @@ def test_ald_dictionary_and_incremental_inverse(threshold):
     Kr = K + critic.ridge * torch.eye(size, dtype=F64)
     Kinv_direct = torch.linalg.inv(Kr)
     tol = max(1e-8, size * float(torch.linalg.cond(Kr)) * torch.finfo(F64).eps)
+    # an absolute bound relative to the largest entry (not elementwise-relative: small entries carry the
+    # same absolute rounding), with the rounding bound above, so it holds whatever the BLAS kernels
     scale = Kinv_direct.abs().max()
-    torch.testing.assert_close(critic.Kinv[:size, :size] / scale, Kinv_direct / scale, rtol=0, atol=tol)
+    assert float((critic.Kinv[:size, :size] - Kinv_direct).abs().max() / scale) <= tol
     assert torch.count_nonzero(critic.Kinv[size:]) == 0 and torch.count_nonzero(critic.Kinv[:, size:]) == 0
 
 
@@ -388,8 +399,10 @@ def test_krls_growth_is_engels_kernel_rls():
         critic.add_to_dictionary(x)
         critic.rls_update(x, y)
     assert int(critic.size) == len(dic) and torch.equal(critic.dictionary, X[dic])
-    scale = np.abs(alpha).max()  # within 1e-8 of the weights' scale (the same recursion, other rounding)
-    np.testing.assert_allclose(critic.alpha[: len(dic)].numpy() / scale, alpha / scale, rtol=0, atol=1e-8)
+    # within 1e-8 of the weights' largest entry (the same recursion in other rounding: an absolute bound
+    # relative to the scale, far above the last-bit differences of any BLAS kernel or thread count)
+    scale = np.abs(alpha).max()
+    assert np.abs(critic.alpha[: len(dic)].numpy() - alpha).max() / scale <= 1e-8
     # and it fits far better than zero growth with p0 = 1 (each new element at alpha = 0, a fresh prior)
     Xt = torch.rand(200, 4, generator=_gen(12), dtype=F64) * 2 - 1
     Yt = torch.stack([torch.sin(2 * Xt[:, 0]) * Xt[:, 1], torch.cos(Xt.sum(-1)) + Xt[:, 2] ** 2], -1)
