@@ -19,13 +19,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from hydra import compose, initialize_config_module
 
 from torchrl_kdhp import make_env, make_plant
 from torchrl_kdhp.control import LQRPolicy, optimal_cost
 from torchrl_kdhp.training.evaluate import test_states
-
-LQR_R = {"cartpole": 1e-6, "double_cartpole": 1e-3}  # the env configs' lqr_R: the warm start
-
 
 def ipopt_optimum(plant, x0: np.ndarray, gamma: float, bound: float, T: int) -> float:
     """The minimum of ``sum_{t<T} gamma^t x_t^T Q x_t`` over ``|u_t| <= bound`` from ``x0``, by IPOPT."""
@@ -69,6 +67,12 @@ def ipopt_optimum(plant, x0: np.ndarray, gamma: float, bound: float, T: int) -> 
     return float(opti.solve().value(J))
 
 
+def env_config(name: str):
+    """The env config group's entry ``name`` (``torchrl_kdhp/conf/env/<name>.yaml``)."""
+    with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+        return compose(config_name="config", overrides=[f"env={name}"]).env
+
+
 def compare(env_name: str, states: int, gamma: float = 0.95, bound: float = 10.0, seed: int = 20140101) -> dict:
     """Per test state: our J_opt, IPOPT's, and the relative difference; with the wall times."""
     torch.set_num_threads(1)
@@ -76,7 +80,7 @@ def compare(env_name: str, states: int, gamma: float = 0.95, bound: float = 10.0
     x0 = test_states(make_env(env_name, batch_size=[1]), states, seed=seed)
     T = math.ceil(math.log(1e-6) / math.log(gamma))
     start = time.perf_counter()
-    lqr = LQRPolicy(plant, R=LQR_R[env_name], action_bound=bound)
+    lqr = LQRPolicy(plant, R=env_config(env_name).lqr_R, action_bound=bound)  # the tables' warm start
     opt = optimal_cost(plant, x0, gamma=gamma, action_bound=bound, feedback=lqr.module)
     ours_s = time.perf_counter() - start
     start = time.perf_counter()

@@ -31,28 +31,28 @@ class OptimalControl:
     iterations: int
 
 
-def discounted_cost(plant: PlantModel, x0: torch.Tensor, actions: torch.Tensor, gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(J (S,), states (S, T + 1, n))`` of the open-loop sequence ``actions (S, T, m)`` from ``x0 (S, n)``."""
-    x, J, states = x0, x0.new_zeros(x0.shape[:-1]), [x0]
-    for t in range(actions.shape[-2]):
-        u = actions[..., t, :]
-        J = J + gamma**t * plant.cost(x, u)
-        x = plant(x, u)
-        states.append(x)
-    return J, torch.stack(states, dim=-2)
-
-
-def _closed_loop(plant, x0, feedback, bound, gamma, T):
-    """Roll out ``u_t = pi(x_t)``, pulled in to 0.995 of the bound, for ``T`` steps: ``J (S,)``, ``actions (S, T, m)``,
-    ``states (S, T + 1, n)``; the same arithmetic as :func:`discounted_cost` of those actions."""
+def _rollout(plant, x0, control, T, gamma):
+    """Roll out ``u_t = control(t, x_t)`` for ``T`` steps from ``x0 (S, n)``: ``J (S,)`` (the discounted cost
+    ``sum_{t<T} gamma^t c(x_t, u_t)``), ``actions (S, T, m)`` and ``states (S, T + 1, n)``."""
     x, J, actions, states = x0, x0.new_zeros(x0.shape[:-1]), [], [x0]
     for t in range(T):
-        u = feedback(x).clamp(-0.995 * bound, 0.995 * bound)
+        u = control(t, x)
         J = J + gamma**t * plant.cost(x, u)
         x = plant(x, u)
         actions.append(u)
         states.append(x)
     return J, torch.stack(actions, dim=-2), torch.stack(states, dim=-2)
+
+
+def discounted_cost(plant: PlantModel, x0: torch.Tensor, actions: torch.Tensor, gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(J (S,), states (S, T + 1, n))`` of the open-loop sequence ``actions (S, T, m)`` from ``x0 (S, n)``."""
+    J, _, states = _rollout(plant, x0, lambda t, x: actions[..., t, :], actions.shape[-2], gamma)
+    return J, states
+
+
+def _closed_loop(plant, x0, feedback, bound, gamma, T):
+    """The rollout of ``u_t = pi(x_t)``, pulled in to 0.995 of the bound, for ``T`` steps (see :func:`_rollout`)."""
+    return _rollout(plant, x0, lambda t, x: feedback(x).clamp(-0.995 * bound, 0.995 * bound), T, gamma)
 
 
 def _backward_pass(F, G, cx, cu, Q2, R2, u, bound, gamma, mu):
@@ -93,15 +93,12 @@ def _backward_pass(F, G, cx, cu, Q2, R2, u, bound, gamma, mu):
 
 def _forward_pass(plant, x0, states, actions, k, K, alpha, bound, gamma):
     """The new trajectory under ``u_t = clip(u_t + alpha k_t + K_t (x'_t - x_t))``: ``J (S,)``, actions, states."""
-    x, J, us, xs = x0, x0.new_zeros(x0.shape[:-1]), [], [x0]
-    for t in range(actions.shape[-2]):
+
+    def control(t, x):
         du = alpha[:, None] * k[:, t] + (K[:, t] @ (x - states[:, t])[..., None])[..., 0]
-        u = (actions[:, t] + du).clamp(-bound, bound)
-        J = J + gamma**t * plant.cost(x, u)
-        x = plant(x, u)
-        us.append(u)
-        xs.append(x)
-    return J, torch.stack(us, dim=-2), torch.stack(xs, dim=-2)
+        return (actions[:, t] + du).clamp(-bound, bound)
+
+    return _rollout(plant, x0, control, actions.shape[-2], gamma)
 
 
 @torch.no_grad()
