@@ -18,7 +18,10 @@ from pathlib import Path
 
 from hydra import compose, initialize_config_module
 
-from torchrl_kdhp.training import ResultsFile, run_experiment, summarize
+from torchrl_kdhp.experiment import run_experiment
+
+# group -> name -> (what differs from the group's default, overrides); the kdhp and critic groups' settings are
+from torchrl_kdhp.training import ResultsFile, summarize
 
 # group -> name -> (what differs from the group's default, overrides); the kdhp and critic groups' settings are
 # differences from algo=kdhp_v0 (the same settings on every plant) unless they name an algo themselves

@@ -1,4 +1,4 @@
-"""Issue 7's comparison, from the run directories: the tables of docs/results/baselines.md and its figure.
+"""KDHP against TorchRL's DDPG, TD3 and SAC, from the run directories: the tables of docs/results/baselines.md and its figure.
 
     python scripts/baselines_report.py [--root outputs/baselines] [--doc docs/results/baselines.md] \
         [--figure docs/results/figures/baselines_learning.png]
@@ -227,7 +227,7 @@ def run_table(groups: list[Group]) -> list[str]:
 
 
 def goal(groups: list[Group], plant: str) -> list[str]:
-    """The issue's goal on ``plant``: the baselines' steps over KDHP's mean, both ways of counting KDHP's: the
+    """The comparison's goal on ``plant``: the baselines' steps over KDHP's mean, both ways of counting KDHP's: the
     best baseline run's, the median successful run's, and the median of the algorithm whose median is least."""
     kdhp = next((g for g in groups if g.plant == plant and g.algo == "kdhp"), None)
     algos = [g for g in groups if g.plant == plant and not batched(g)]

@@ -27,12 +27,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from hydra import compose, initialize_config_module
 
+from torchrl_kdhp.algorithms import build_agent
 from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.kernels import GaussianKernel
-from torchrl_kdhp.training.agents import build_agent, build_env
+from torchrl_kdhp.training import build_env
 from torchrl_kdhp.training.protocol import run_protocol
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
@@ -285,7 +285,7 @@ def state_bytes(env, agent) -> int:
     if agent.critic is not None:
         tensors += list(agent.critic.parameters()) + list(agent.critic.buffers())
         tensors += [p.grad for p in agent.critic.parameters() if p.grad is not None]
-    tensors.append(env._state)
+    tensors.append(env.state)
     return sum(t.numel() * t.element_size() for t in tensors)
 
 

@@ -24,7 +24,8 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.checkpoint import Checkpoint
 
-from torchrl_kdhp.training.agents import build_agent, build_env
+from torchrl_kdhp.algorithms import OnlineAlgorithm, build_agent, get_algorithm
+from torchrl_kdhp.training import build_env
 from torchrl_kdhp.training.evaluate import steps_balanced, test_states
 
 
@@ -33,12 +34,16 @@ def check(run_dir: Path) -> list[dict]:
     if not cfg_file.exists():
         raise SystemExit(f"{run_dir}: no .hydra/config.yaml (not a kdhp-train run directory)")
     cfg = OmegaConf.load(cfg_file)
-    if cfg.algo.name not in ("kdhp", "dhp", "lqr"):
-        raise SystemExit(f"{run_dir}: algo {cfg.algo.name!r}; this check is for kdhp, dhp and lqr (baselines check themselves)")
+    if "algorithm" not in cfg.algo:  # a run directory written before configs named their algorithm
+        cfg.algo.algorithm = str(cfg.algo.name).split("_")[0]
+    algorithm = get_algorithm(cfg)
+    if not isinstance(algorithm, OnlineAlgorithm):
+        raise SystemExit(f"{run_dir}: algo {cfg.algo.name!r}; this check is for the online protocol's algorithms "
+                         "(the off-policy baselines check themselves)")
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     T = int(cfg.env.max_steps)
-    if cfg.algo.name == "lqr":  # a fixed controller: nothing to load
+    if not algorithm.learns:  # a fixed controller: nothing to load
         env = build_env(cfg, [cfg.seed])
         policy = build_agent(cfg, env, [cfg.seed]).actor
         held = steps_balanced(env, policy, test_states(env, cfg.eval.states, seed=cfg.eval.seed), T, seed=cfg.eval.seed)

@@ -28,12 +28,12 @@ import torch  # noqa: E402
 from torchrl.checkpoint import Checkpoint  # noqa: E402
 
 import reproduce_paper as rp  # noqa: E402  (scripts/ is on sys.path when this file runs)
+from torchrl_kdhp.algorithms import build_agent, get_algorithm  # noqa: E402
 from torchrl_kdhp.control import LQRPolicy  # noqa: E402
-from torchrl_kdhp.training import ResultsFile  # noqa: E402
-from torchrl_kdhp.training.results import frozen_policy_diverged  # noqa: E402
-from torchrl_kdhp.training.agents import build_agent, build_env  # noqa: E402
+from torchrl_kdhp.training import ResultsFile, build_env  # noqa: E402
 from torchrl_kdhp.training.evaluate import rollout_cost, test_states  # noqa: E402
 from torchrl_kdhp.training.protocol import run_protocol  # noqa: E402
+from torchrl_kdhp.training.results import frozen_policy_diverged  # noqa: E402
 
 DEG = 180.0 / math.pi
 COLORS = {"DHP": "tab:orange", "KDHP": "tab:blue", "LQR": "tab:gray"}
@@ -60,7 +60,7 @@ def median_run(records: list[dict]) -> dict | None:
 def learning_curves(table: str, out: Path, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     for name, (cfg, records) in _cells(table, out).items():
-        if cfg.algo.name == "lqr" or not records:
+        if not get_algorithm(cfg).learns or not records:
             continue
         longest = max(len(r["trial_lengths"]) for r in records)
         # a finished run keeps its last trial's length (10,000 once it has succeeded)
@@ -142,7 +142,7 @@ def responses(table: str, on: str | None, out: Path, path: Path, seconds: float 
     fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.3 * len(panels)), sharex=True)
     t = np.arange(steps + 1) * plant.dt
     for name, (cfg_row, records) in rows.items():
-        if cfg_row.algo.name == "lqr":
+        if not get_algorithm(cfg_row).learns:
             policy, shape = LQRPolicy(plant, R=cfg.env.lqr_R, action_bound=env.action_bound).module, (1,)
             label = "LQR"
         else:

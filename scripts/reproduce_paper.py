@@ -31,16 +31,16 @@ import torch
 from hydra import compose, initialize_config_module
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_kdhp.algorithms import get_algorithm
 from torchrl_kdhp.control import LQRPolicy, optimal_cost
-from torchrl_kdhp.training import ResultsFile, run_experiment, summarize
-from torchrl_kdhp.training.agents import build_env
-from torchrl_kdhp.training.config import validate
+from torchrl_kdhp.experiment import run_experiment, validate
+from torchrl_kdhp.training import ResultsFile, build_env, summarize
 from torchrl_kdhp.training.evaluate import test_states
 
 TABLES = ("table1", "table2", "table3", "table4", "table5", "kernels")
 # settings that do not change a run's results: left out of the directory's hash
 NEUTRAL = ("runs", "threads", "progress", "resume", "log_every", "checkpoint", "experiment", "compile")
-TARGETS = {  # the goals for KDHP; the table says whether each is met
+TARGETS = {  # our goals for KDHP (README); the table says whether each is met
     "table3": {"success": 0.99, "trials_mean": 10.0, "J_over_J_opt": 1.05},
     "table5": {"success": 0.90},
 }
@@ -136,7 +136,7 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
                 lines.append("| " + " | ".join([cell.name, f"0 of {n}", *paper] + ["not run"] + [""] * 8) + " |")
                 continue
             s = summarize(subset)
-            if cfg.algo.name == "lqr":
+            if not get_algorithm(cfg).learns:
                 lqr_ratio = s["J_mean"] / ref["J_opt"]
             count = f"{len(subset)}" + ("" if len(subset) == n else f" of {n}")
             lines.append("| " + " | ".join([cell.name, count, *paper, *_ours(s, ref)]) + " |")
@@ -212,7 +212,7 @@ def main() -> None:
             if not (directory / "commit").exists():  # the code the runs start on (a resume keeps the first)
                 (directory / "commit").write_text(_commit() + "\n")
             print(f"== {table}: {cfg.algo.name} on {cfg.env.name} -> {directory}", flush=True)
-            if args.compile and cfg.algo.name.startswith("kdhp"):  # neutral: the same directory either way
+            if args.compile and get_algorithm(cfg).compile_exact:  # neutral: the same directory either way
                 cfg = OmegaConf.merge(cfg, {"compile": True})
             run_experiment(cfg, directory)
     for table in tables:

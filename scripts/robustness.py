@@ -19,7 +19,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 from hydra import compose, initialize_config_module  # noqa: E402
 
 from torchrl_kdhp.envs import PRESETS  # noqa: E402
-from torchrl_kdhp.training import ResultsFile, run_experiment, summarize  # noqa: E402
+from torchrl_kdhp.experiment import run_experiment  # noqa: E402
+from torchrl_kdhp.training import ResultsFile, summarize  # noqa: E402
 
 PRESET_NOISE = list(PRESETS["cartpole_real"].sensor_noise_std)
 # axis -> (label, levels, overrides for a level)

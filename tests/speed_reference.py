@@ -56,7 +56,8 @@ def fingerprint(algo: str, *overrides: str, fused: bool = False, perturb: float 
     import torch
     from hydra import compose, initialize_config_module
 
-    from torchrl_kdhp.training.agents import build_agent, build_env
+    from torchrl_kdhp.algorithms import build_agent
+    from torchrl_kdhp.training import build_env
     from torchrl_kdhp.training.protocol import OnlineLearner, run_protocol
 
     with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
@@ -74,7 +75,7 @@ def fingerprint(algo: str, *overrides: str, fused: bool = False, perturb: float 
     per_run = lambda t: t.detach().reshape(len(seeds), -1).tolist()  # one list per run
     rec = {
         "trial_lengths": state.trial_lengths,
-        "env_state": per_run(env._state),
+        "env_state": per_run(env.state),
         "actor": [per_run(p) for p in agent.actor.parameters()],
     }
     c = agent.critic

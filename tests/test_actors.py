@@ -257,7 +257,8 @@ def test_policy_in_collector():
     ],
 )
 def test_bad_arguments_name_the_field(kwargs, field):
-    with pytest.raises(ValueError, match=field):
+    wrong_type = kwargs == {"action_bound": "10"}  # a value of the wrong type: TypeError
+    with pytest.raises(TypeError if wrong_type else ValueError, match=field):
         MLPActor(**(dict(in_dim=N) | kwargs))
 
 

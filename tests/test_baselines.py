@@ -6,11 +6,13 @@ import torch
 from hydra import compose, initialize_config_module
 from torchrl.objectives import DDPGLoss, SACLoss, SoftUpdate, TD3Loss
 
-from torchrl_kdhp.baselines import build_baseline, steps_balanced, training_env
+from torchrl_kdhp.algorithms import ALGORITHMS
 from torchrl_kdhp.control import LQRPolicy
-from torchrl_kdhp.training import ResultsFile, run_experiment
+from torchrl_kdhp.experiment import run_experiment
+from torchrl_kdhp.training import ResultsFile, build_env
 from torchrl_kdhp.training import test_states as draw_test_states  # not collected as a test
-from torchrl_kdhp.training.agents import build_env
+from torchrl_kdhp.training.evaluate import steps_balanced
+from torchrl_kdhp.training.offpolicy import training_env
 
 LOSSES = {"ddpg": DDPGLoss, "td3": TD3Loss, "sac": SACLoss}
 TINY = [
@@ -30,7 +32,7 @@ def test_baseline_trains_end_to_end_and_writes_complete_records(tmp_path, algo, 
     # the double link's linear plant needs the float64 state it is given: the networks cast, not the env
     cfg = config(f"algo={algo}", f"env={env}", *TINY)
     env = build_env(cfg, [0])
-    agent = build_baseline(cfg, training_env(cfg, env).action_spec[0], env.plant.state_dim)
+    agent = ALGORITHMS[cfg.algo.algorithm].build_agent(cfg, training_env(cfg, env).action_spec[0], env.plant.state_dim)
     assert isinstance(agent.loss, LOSSES[algo]) and isinstance(agent.target_updater, SoftUpdate)
     summary = run_experiment(cfg, tmp_path)
     (record,) = ResultsFile(tmp_path / "results.jsonl").read()

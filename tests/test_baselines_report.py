@@ -122,7 +122,8 @@ def test_frozen_criterion_of_kdhp_runs_agrees_with_their_frozen_test(tmp_path):
     spec = importlib.util.spec_from_file_location("frozen_criterion", SCRIPT.parent / "frozen_criterion.py")
     criterion = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(criterion)
-    from torchrl_kdhp.training import ResultsFile, run_experiment
+    from torchrl_kdhp.experiment import run_experiment
+    from torchrl_kdhp.training import ResultsFile
 
     overrides = ["progress=false", "runs=4", "seed=21", "env.max_steps=300", "eval.balance_steps=300", "eval.states=3", "max_trials=6"]
     with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
@@ -142,6 +143,6 @@ def test_frozen_criterion_of_kdhp_runs_agrees_with_their_frozen_test(tmp_path):
     (tmp_path / "lqr" / ".hydra").mkdir(parents=True)
     OmegaConf.save(lqr, tmp_path / "lqr" / ".hydra" / "config.yaml")
     assert criterion.check(tmp_path / "lqr") == [{"run": 0, "seed": 21, "steps_balanced": [300] * 3, "meets": True}]
-    OmegaConf.save(OmegaConf.merge(cfg, {"algo": {"name": "sac"}}), tmp_path / "lqr" / ".hydra" / "config.yaml")
-    with pytest.raises(SystemExit, match="this check is for kdhp, dhp and lqr"):
+    OmegaConf.save(OmegaConf.merge(cfg, {"algo": {"name": "sac", "algorithm": "sac"}}), tmp_path / "lqr" / ".hydra" / "config.yaml")
+    with pytest.raises(SystemExit, match="this check is for the online protocol's algorithms"):
         criterion.check(tmp_path / "lqr")

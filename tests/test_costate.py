@@ -8,8 +8,9 @@ from hydra import compose, initialize_config_module
 from scipy.linalg import solve_discrete_lyapunov
 
 from torchrl_kdhp import make_env, make_plant
+from torchrl_kdhp.algorithms import build_agent
 from torchrl_kdhp.control import LQRPolicy, closed_loop_costate, cost_weights, costate_accuracy
-from torchrl_kdhp.training.agents import build_agent, build_env
+from torchrl_kdhp.training import build_env
 from torchrl_kdhp.training.evaluate import test_states as draw_test_states
 
 F64 = torch.float64

@@ -8,7 +8,7 @@ import pytest
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
-from torchrl_kdhp.training.config import validate
+from torchrl_kdhp.experiment import validate
 
 EXPERIMENTS = sorted(p.name[:-5] for p in files("torchrl_kdhp.conf").joinpath("experiment").iterdir() if p.name.endswith(".yaml"))
 

@@ -299,32 +299,33 @@ def test_load_mismatched_checkpoint_fails_clearly(other, match):
 @pytest.mark.parametrize(
     "kw,match",
     [
-        (dict(capacity=0), r"critic\.capacity must be a positive int"),
-        (dict(ald_threshold=0.0), r"critic\.ald_threshold must be > 0"),
-        (dict(ald_threshold=-1.0), r"critic\.ald_threshold must be > 0"),
-        (dict(p0=0.0), r"critic\.p0 must be > 0"),
-        (dict(forgetting=0.0), r"critic\.forgetting must be in \(0, 1\]"),
-        (dict(forgetting=1.5), r"critic\.forgetting must be in \(0, 1\]"),
+        (dict(capacity=0), r"critic\.capacity must be an integer >= 1, got 0"),
+        (dict(ald_threshold=0.0), r"critic\.ald_threshold must be a number > 0"),
+        (dict(ald_threshold=-1.0), r"critic\.ald_threshold must be a number > 0"),
+        (dict(p0=0.0), r"critic\.p0 must be a number > 0"),
+        (dict(forgetting=0.0), r"critic\.forgetting must be a number in \(0, 1\]"),
+        (dict(forgetting=1.5), r"critic\.forgetting must be a number in \(0, 1\]"),
         (dict(td_mode="gradient"), r"critic\.td_mode must be one of"),
-        (dict(ridge=-1.0), r"critic\.ridge must be >= 0"),
-        (dict(trace_decay=1.0), r"critic\.trace_decay must be in \[0, 1\), got 1\.0"),
-        (dict(trace_decay=-0.1), r"critic\.trace_decay must be in \[0, 1\)"),
-        (dict(bounded_forgetting=1), r"critic\.bounded_forgetting must be a bool"),
-        (dict(bounded_trace="yes"), r"critic\.bounded_trace must be a bool"),
+        (dict(ridge=-1.0), r"critic\.ridge must be a number >= 0"),
+        (dict(trace_decay=1.0), r"critic\.trace_decay must be a number in \[0, 1\), got 1\.0"),
+        (dict(trace_decay=-0.1), r"critic\.trace_decay must be a number in \[0, 1\)"),
+        (dict(bounded_forgetting=1), r"critic\.bounded_forgetting must be true or false, got 1 \(int\)"),
+        (dict(bounded_trace="yes"), r"critic\.bounded_trace must be true or false"),
         (dict(growth="engel"), r"critic\.growth must be one of"),
         (dict(growth="krls", td_mode="lstd"), r"growth='krls' is implemented for td_mode='bootstrap' only"),
         (dict(growth="krls", trace_decay=0.6), r"growth='krls' needs trace_decay = 0, got 0\.6"),
-        (dict(in_dim=0), r"critic\.in_dim must be a positive int"),
+        (dict(in_dim=0), r"critic\.in_dim must be an integer >= 1"),
         (dict(kernel=GaussianKernel(scale=[1.0, 1.0, 1.0])), r"kernel\.scale must have length in_dim = 2"),
     ],
 )
 def test_invalid_config(kw, match):
-    with pytest.raises(ValueError, match=match):
+    wrong_type = "true or false" in match  # a value of the wrong type is a TypeError, one out of range a ValueError
+    with pytest.raises(TypeError if wrong_type else ValueError, match=match):
         _critic(**kw)
 
 
 def test_kernel_sigma_validation():
-    with pytest.raises(ValueError, match=r"kernel\.sigma must be > 0, got -1\.0"):
+    with pytest.raises(ValueError, match=r"kernel\.sigma must be a number > 0, got -1\.0"):
         _critic(kernel=GaussianKernel(sigma=-1.0))
 
 

@@ -6,7 +6,12 @@ import pytest
 import torch
 
 from torchrl_kdhp.kernels import (
-    GaussianKernel, LinearGaussianKernel, LinearKernel, OddKernel, PolynomialKernel, SigmoidKernel,
+    GaussianKernel,
+    LinearGaussianKernel,
+    LinearKernel,
+    OddKernel,
+    PolynomialKernel,
+    SigmoidKernel,
 )
 
 KERNELS = [
@@ -94,21 +99,22 @@ def test_gradcheck_in_inputs(kernel):
 
 
 @pytest.mark.parametrize(
-    "make,match",
+    "make,error,match",
     [
-        (lambda: GaussianKernel(sigma=-1.0), r"kernel\.sigma must be > 0, got -1\.0"),
-        (lambda: GaussianKernel(sigma=0.0), r"kernel\.sigma must be > 0"),
-        (lambda: PolynomialKernel(degree=0), r"kernel\.degree must be a positive int"),
-        (lambda: PolynomialKernel(degree=2.5), r"kernel\.degree must be a positive int"),
-        (lambda: SigmoidKernel(k=0.0), r"kernel\.k must be > 0"),
-        (lambda: SigmoidKernel(theta=float("nan")), r"kernel\.theta must be finite"),
-        (lambda: LinearKernel(scale=[1.0, 0.0]), r"kernel\.scale must be > 0"),
-        (lambda: LinearKernel(scale=[[1.0]]), r"kernel\.scale must be a 1-D"),
-        (lambda: LinearGaussianKernel(weight=0.0), r"kernel\.weight must be > 0, got 0\.0"),
+        (lambda: GaussianKernel(sigma=-1.0), ValueError, r"kernel\.sigma must be a number > 0, got -1\.0"),
+        (lambda: GaussianKernel(sigma=0.0), ValueError, r"kernel\.sigma must be a number > 0"),
+        (lambda: GaussianKernel(sigma="wide"), TypeError, r"kernel\.sigma must be a number > 0, got 'wide' \(str\)"),
+        (lambda: PolynomialKernel(degree=0), ValueError, r"kernel\.degree must be an integer >= 1"),
+        (lambda: PolynomialKernel(degree=2.5), TypeError, r"kernel\.degree must be an integer >= 1"),
+        (lambda: SigmoidKernel(k=0.0), ValueError, r"kernel\.k must be a number > 0"),
+        (lambda: SigmoidKernel(theta=float("nan")), ValueError, r"kernel\.theta must be a finite number"),
+        (lambda: LinearKernel(scale=[1.0, 0.0]), ValueError, r"kernel\.scale must be > 0"),
+        (lambda: LinearKernel(scale=[[1.0]]), ValueError, r"kernel\.scale must be a 1-D"),
+        (lambda: LinearGaussianKernel(weight=0.0), ValueError, r"kernel\.weight must be a number > 0, got 0\.0"),
     ],
 )
-def test_invalid_hyperparameters(make, match):
-    with pytest.raises(ValueError, match=match):
+def test_invalid_hyperparameters(make, error, match):
+    with pytest.raises(error, match=match):
         make()
 
 

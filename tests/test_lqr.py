@@ -43,7 +43,7 @@ def test_lqr_balances_100_initial_states_for_a_full_trial(name):
 
 def test_lqr_bad_input():
     plant = make_plant("cartpole")
-    with pytest.raises(ValueError, match="R must be > 0"):
+    with pytest.raises(ValueError, match="R must be a number > 0"):
         LQRPolicy(plant, R=0.0)
     with pytest.raises(ValueError, match="gamma must be in"):
         LQRPolicy(plant, gamma=1.5)

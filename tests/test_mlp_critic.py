@@ -146,8 +146,8 @@ def test_init_range_and_seeding():
     "kwargs, field",
     [
         (dict(in_dim=0), "in_dim"),
-        (dict(in_dim=2.5), "in_dim"),
-        (dict(in_dim=True), "in_dim"),
+        (dict(in_dim=2.5), "in_dim"),  # a wrong type: TypeError
+        (dict(in_dim=True), "in_dim"),  # a bool is not a count
         (dict(out_dim=-1), "out_dim"),
         (dict(hidden=0), "hidden"),
         (dict(init_range=0.0), "init_range"),
@@ -160,7 +160,8 @@ def test_init_range_and_seeding():
 )
 def test_bad_constructor_arguments_name_the_field(kwargs, field):
     full = dict(in_dim=N_IN, out_dim=N_OUT) | kwargs
-    with pytest.raises(ValueError, match=field):
+    wrong_type = isinstance(kwargs.get("in_dim"), (bool, float))
+    with pytest.raises(TypeError if wrong_type else ValueError, match=field):
         BatchedMLP(**full)
 
 

@@ -153,3 +153,21 @@ def test_a_missing_input_key_is_named():
     loss.set_keys(action="u")
     renamed = td.rename_key_("action", "u")
     assert torch.isfinite(loss(renamed)["loss_actor"]).all()
+
+
+def test_a_transition_written_in_place_gets_fresh_model_derivatives_and_forward_needs_no_critic_step():
+    # the loss caches F, G, dc/dx, dc/du per transition; a state written in place is another transition
+    plant = make_plant("cartpole")
+    actor = MLPActor(in_dim=4, batch_shape=(R,), dtype=F64, odd=True)
+    critic = KernelCritic(kernel=GaussianKernel(sigma=1.8), in_dim=4, out_dim=4, capacity=20, batch_shape=(R,), dtype=F64)
+    loss = KDHPLoss(actor, critic, plant)
+    td = transition(plant, actor)
+    loss.update_critic(td)
+    td["observation"].mul_(5)
+    F, G, dcdx, dcdu = loss.model_derivatives(td["observation"], td["action"])
+    F_ref, G_ref, dcdx_ref, dcdu_ref = plant.derivatives(td["observation"], td["action"])
+    for a, b in ((F, F_ref), (G, G_ref), (dcdx, dcdx_ref), (dcdu, dcdu_ref)):
+        assert torch.equal(a, b)
+    # the actor's loss after a critic step on the transition (u(x_t) cached) is a fresh loss's, which has no cache
+    loss.update_critic(td)
+    assert torch.equal(loss(td)["loss_actor"], KDHPLoss(actor, critic, plant)(td)["loss_actor"])

@@ -204,7 +204,7 @@ def test_config_presets_are_the_python_presets(name):
         ({"sensor_noise_std": [0.1, 0.0]}, "sensor_noise_std"),
         ({"action_noise_std": -1.0}, "action_noise_std"),
         ({"delay": -1}, "delay"),
-        ({"delay": 1.5}, "delay"),
+        ({"delay": 1.5}, "delay"),  # a wrong type: TypeError
         ({"actuator_tau": 0.0}, "actuator_tau"),
         ({"actuator_tau": -0.01}, "actuator_tau"),
         ({"angle_resolution": -1.0}, "angle_resolution"),
@@ -216,14 +216,15 @@ def test_config_presets_are_the_python_presets(name):
     ],
 )
 def test_bad_values_raise_naming_the_field(real, field):
-    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+    wrong_type = real == {"delay": 1.5}
+    with pytest.raises(TypeError if wrong_type else ValueError, match=field.replace(".", r"\.")):
         make_env("cartpole_real", real=real)
 
 
 def test_bad_config_block_is_rejected_naming_the_key():
     from hydra import compose, initialize_config_module
 
-    from torchrl_kdhp.training.config import validate
+    from torchrl_kdhp.experiment import validate
 
     with initialize_config_module("torchrl_kdhp.conf", version_base=None):
         validate(compose("config", overrides=["env=double_cartpole_real"]))

@@ -24,7 +24,8 @@ from speed_reference import PATH, SEEDS, STEPS, fingerprint
 
 from torchrl_kdhp import make_plant
 from torchrl_kdhp._compile import compile_step
-from torchrl_kdhp.training.agents import build_agent, build_env
+from torchrl_kdhp.algorithms import build_agent
+from torchrl_kdhp.training import build_env
 from torchrl_kdhp.training.protocol import OnlineLearner, run_protocol
 
 REFERENCE = json.loads(PATH.read_text())
@@ -159,17 +160,15 @@ def test_compiled_learner_falls_back_to_the_two_calls_when_compilation_fails():
         env = build_env(cfg, [0, 1])
         agent = build_agent(cfg, env, [0, 1])
         if broken_compiler:
-            learner = OnlineLearner(agent.learner.loss, agent.learner.optimizer, fused=True)
-
             def broken(*args):
                 raise torch._dynamo.exc.BackendCompilerFailed("inductor", RuntimeError("no compiler here"), None)
 
-            learner._fused = broken
-            agent.learner = learner
+            agent.learner = OnlineLearner(agent.learner.loss, agent.learner.optimizer, compile=True,
+                                          compiler=lambda step: broken)  # fmt: skip
         with pytest.warns(UserWarning, match="falling back to eager") if broken_compiler else contextlib.nullcontext():
             run_protocol(env, agent.policy, agent.learner, max_total_steps=20)
         if broken_compiler:
-            assert agent.learner._fused is None
+            assert agent.learner.fused_step is None
         runs.append([p.detach().clone() for p in agent.actor.parameters()] + [agent.critic.alpha.clone()])
     for a, b in zip(*runs, strict=True):
         assert torch.equal(a, b)

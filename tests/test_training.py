@@ -11,11 +11,11 @@ import pytest
 import torch
 from hydra import compose, initialize_config_module
 
-import torchrl_kdhp.training.experiment as experiment
+import torchrl_kdhp.training.online as online
 from torchrl_kdhp import make_env
-from torchrl_kdhp.training import ResultsFile, run_experiment, run_protocol, summarize
-from torchrl_kdhp.training.agents import build_agent, build_env
-from torchrl_kdhp.training.config import validate
+from torchrl_kdhp.algorithms import ALGORITHMS, build_agent
+from torchrl_kdhp.experiment import run_experiment, validate
+from torchrl_kdhp.training import ResultsFile, build_env, run_protocol, summarize
 
 
 def config(*overrides: str):
@@ -79,7 +79,7 @@ def test_finished_runs_stop_learning():
 
 def test_interrupted_experiment_keeps_finished_runs_and_resumes(tmp_path, monkeypatch):
     cfg = config("runs=4", "env.max_steps=100", "eval.balance_steps=300", "eval.states=3")
-    real = experiment.run_protocol
+    real = online.run_protocol
 
     def interrupted(*args, on_step=None, **kwargs):
         def step(t, metrics, state):
@@ -89,7 +89,7 @@ def test_interrupted_experiment_keeps_finished_runs_and_resumes(tmp_path, monkey
 
         return real(*args, on_step=step, **kwargs)
 
-    monkeypatch.setattr(experiment, "run_protocol", interrupted)
+    monkeypatch.setattr(online, "run_protocol", interrupted)
     with pytest.raises(KeyboardInterrupt):
         run_experiment(cfg, tmp_path)
     first = ResultsFile(tmp_path / "results.jsonl").read()
@@ -97,7 +97,7 @@ def test_interrupted_experiment_keeps_finished_runs_and_resumes(tmp_path, monkey
     for r in first:
         assert r["trials"] == len(r["trial_lengths"]) and r["steps"] == sum(r["trial_lengths"])
         assert all(r[k] is not None for k in ("J", "J_lqr", "dict_size", "wall_s"))
-    monkeypatch.setattr(experiment, "run_protocol", real)
+    monkeypatch.setattr(online, "run_protocol", real)
     run_experiment(cfg, tmp_path)
     runs = [r["run"] for r in ResultsFile(tmp_path / "results.jsonl").read()]
     assert sorted(runs) == [0, 1, 2, 3]
@@ -133,7 +133,14 @@ def test_finished_runs_tested_together_get_the_records_of_runs_tested_alone(tmp_
         ("algo.critic.td_mode=exact", "algo.critic.td_mode"),
         ("algo.critic.trace_decay=1", "algo.critic.trace_decay"),
         ("algo.critic.growth=engel", "algo.critic.growth"),
-        ("algo.critic.odd=yes", "algo.critic.odd"),
+        ("algo.critic.odd=yes", "algo.critic.odd"),  # a wrong type: TypeError
+        ("runs=2.5", "runs"),
+        ("+algo.max_trials=5", "algo.max_trials"),  # not a key of the algo block (max_trials is top-level)
+        ("+wrong=1", "wrong"),
+        ("algo.algorithm=dhpp", "algo.algorithm"),
+        ("env.actor_scale=[1,2,3]", "env.actor_scale"),  # one per state component
+        ("eval.validate_impulses.rate=60", "eval.validate_impulses.rate"),  # at most 1/dt = 50 per s
+        ("env=cartpole_real env.real.delay=-1", "env.real.delay"),
         ("kernel=linear_gaussian kernel.weight=-1", "kernel.weight"),
         ("env.theta_limit_deg=-3", "env.theta_limit_deg"),
         ("eval.balance_steps=10", "eval.balance_steps"),
@@ -143,7 +150,8 @@ def test_finished_runs_tested_together_get_the_records_of_runs_tested_alone(tmp_
 )
 def test_bad_config_is_rejected_before_training(tmp_path, override, key):
     cfg = config(*override.split())
-    with pytest.raises(ValueError, match=f"config key {key} must be"):
+    wrong_type = override in ("algo.critic.odd=yes", "runs=2.5")
+    with pytest.raises(TypeError if wrong_type else ValueError, match=f"config key {key} (must be|is not a setting)"):
         run_experiment(cfg, tmp_path / "out")
     assert not (tmp_path / "out").exists()
 
@@ -240,12 +248,12 @@ def test_records_name_a_learner_whose_weights_became_non_finite():
     actor = MLPActor(in_dim=4, batch_shape=(4,), odd=True)
     critic = KernelCritic(kernel=GaussianKernel(scale=[1.0, 1.0, 1.0, 1.0]), in_dim=4, out_dim=4, capacity=5,
                           batch_shape=(4,))
-    assert experiment._finite_runs(actor, 4).all() and experiment._finite_runs(critic, 4).all()
+    assert online.finite_runs(actor, 4).all() and online.finite_runs(critic, 4).all()
     with torch.no_grad():
         next(actor.parameters())[1].view(-1)[0] = float("nan")
     critic.alpha[2, 0, 0] = float("inf")
-    assert experiment._finite_runs(actor, 4).tolist() == [True, False, True, True]
-    assert experiment._finite_runs(critic, 4).tolist() == [True, True, False, True]  # not fooled by scale (4,)
+    assert online.finite_runs(actor, 4).tolist() == [True, False, True, True]
+    assert online.finite_runs(critic, 4).tolist() == [True, True, False, True]  # not fooled by scale (4,)
 
 
 def test_a_run_whose_weights_become_non_finite_stops_there_and_the_others_go_on():
@@ -274,12 +282,15 @@ def test_a_run_whose_weights_become_non_finite_stops_there_and_the_others_go_on(
 
 
 def test_records_say_which_runs_diverged_and_why(tmp_path, monkeypatch):
+    kdhp = ALGORITHMS["kdhp"]
+    build = kdhp.build
+
     def poisoned(cfg, env, seeds):  # run 1's critic starts with an infinite P
-        agent = build_agent(cfg, env, seeds)
+        agent = build(cfg, env, seeds)
         agent.critic.P[1] = float("inf")
         return agent
 
-    monkeypatch.setattr(experiment, "build_agent", poisoned)
+    monkeypatch.setattr(kdhp, "build", poisoned)
     cfg = config("runs=2", "max_trials=3", "env.max_steps=100", "eval.balance_steps=300", "eval.states=2")
     run_experiment(cfg, tmp_path)
     records = {r["run"]: r for r in ResultsFile(tmp_path / "results.jsonl").read()}

@@ -74,7 +74,7 @@ def test_optimal_cost_bad_input():
     x0 = torch.zeros(2, 4, dtype=torch.float64)
     with pytest.raises(ValueError, match="gamma must be in"):
         optimal_cost(plant, x0, gamma=1.0, action_bound=10.0, feedback=policy)
-    with pytest.raises(ValueError, match="action_bound must be > 0"):
+    with pytest.raises(ValueError, match="action_bound must be a number > 0"):
         optimal_cost(plant, x0, gamma=GAMMA, action_bound=0.0, feedback=policy)
     with pytest.raises(ValueError, match=r"x0 must have shape \(S, 4\)"):
         optimal_cost(plant, torch.zeros(2, 3, dtype=torch.float64), gamma=GAMMA, action_bound=10.0, feedback=policy)

@@ -11,6 +11,7 @@ from tensordict.utils import NestedKey
 
 from torchrl_kdhp._compile import call_compiled, compile_step
 from torchrl_kdhp.nets import BatchedMLP, WrapsBatchedMLP
+from torchrl_kdhp.validation import NULL, POSITIVE, check, one_of
 
 __all__ = ["MLPActor", "make_actor_policy", "BOUND_MODES"]
 
@@ -46,11 +47,11 @@ class MLPActor(WrapsBatchedMLP):
     optionally made odd and bounded:
 
     - ``odd=True``: ``u(s) = net(s) - net(-s)`` with no output bias, so ``u(0) = 0`` and
-      ``u(-s) = -u(s)`` (a prototype finding: it learns markedly better on the pendulums,
-      whose optimal controller is odd).
+      ``u(-s) = -u(s)``: the pendulums' optimal controller is odd, and KDHP learns in 9.2 trials
+      with it against 41.2 without (docs/results/kdhp_settings.md, row ``plain_actor``).
     - ``action_bound``: ``|u| <= action_bound``, applied per ``bound_mode``:
       ``"straight_through"`` clamps in the forward pass and passes the gradient through
-      unchanged (prototype finding: a plain clamp stalls learning once the actor saturates),
+      unchanged (a plain clamp has no gradient once the actor saturates, so learning stalls there),
       ``"clamp"`` is a plain clamp (zero gradient beyond the bound),
       ``"tanh"`` is ``bound * tanh(net / bound)`` (smooth, never reaches the bound).
 
@@ -102,14 +103,8 @@ class MLPActor(WrapsBatchedMLP):
         generator: torch.Generator | None = None,
     ) -> None:
         super().__init__()
-        if action_bound is not None and (
-            isinstance(action_bound, bool)
-            or not isinstance(action_bound, (int, float))
-            or not action_bound > 0
-        ):
-            raise ValueError(f"action_bound must be a number > 0 or None, got {action_bound!r}")
-        if bound_mode not in BOUND_MODES:
-            raise ValueError(f"bound_mode must be one of {list(BOUND_MODES)}, got {bound_mode!r}")
+        check("action_bound", action_bound, NULL | POSITIVE)
+        check("bound_mode", bound_mode, one_of(BOUND_MODES))
         self.action_bound = None if action_bound is None else float(action_bound)
         self.bound_mode = bound_mode
         self.odd = bool(odd)

@@ -5,7 +5,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from torchrl_kdhp.training.experiment import run_experiment
+from torchrl_kdhp.experiment import run_experiment
 
 
 @hydra.main(version_base=None, config_path="conf", config_name="config")

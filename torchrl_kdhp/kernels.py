@@ -9,23 +9,18 @@ their inputs.
 """
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
+from torchrl_kdhp.validation import POSITIVE, POSITIVE_INT, REAL, check, check_config, one_of, positive, setting
+
 __all__ = [
-    "Kernel", "LinearKernel", "PolynomialKernel", "GaussianKernel", "LinearGaussianKernel", "SigmoidKernel",
+    "KERNELS", "make_kernel", "check_kernel_config", "Kernel", "LinearKernel", "PolynomialKernel", "GaussianKernel", "LinearGaussianKernel", "SigmoidKernel",
     "OddKernel",
 ]
-
-
-def _check_positive(name: str, value: float) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"kernel.{name} must be > 0, got {value}")
-    return value
 
 
 class Kernel(nn.Module):
@@ -124,8 +119,7 @@ class PolynomialKernel(Kernel):
     """
 
     def __init__(self, *, degree: int = 2, scale: Sequence[float] | torch.Tensor | None = None) -> None:
-        if isinstance(degree, bool) or not isinstance(degree, int) or degree < 1:
-            raise ValueError(f"kernel.degree must be a positive int, got {degree!r}")
+        check("kernel.degree", degree, POSITIVE_INT)
         super().__init__(scale=scale)
         self.degree = degree
 
@@ -158,7 +152,7 @@ class GaussianKernel(Kernel):
     """
 
     def __init__(self, *, sigma: float = 1.8, scale: Sequence[float] | torch.Tensor | None = None) -> None:
-        sigma = _check_positive("sigma", sigma)
+        sigma = positive("kernel.sigma", sigma)
         super().__init__(scale=scale)
         self.sigma = sigma
 
@@ -198,7 +192,7 @@ class LinearGaussianKernel(GaussianKernel):
     def __init__(
         self, *, sigma: float = 1.8, weight: float = 1.0, scale: Sequence[float] | torch.Tensor | None = None
     ) -> None:
-        weight = _check_positive("weight", weight)
+        weight = positive("kernel.weight", weight)
         super().__init__(sigma=sigma, scale=scale)
         self.weight = weight
 
@@ -232,7 +226,9 @@ class OddKernel(Kernel):
     """
 
     def __init__(self, base: Kernel) -> None:
-        if not isinstance(base, Kernel) or isinstance(base, OddKernel):
+        if not isinstance(base, Kernel):
+            raise TypeError(f"OddKernel's base must be a Kernel, got {type(base).__name__}")
+        if isinstance(base, OddKernel):  # k(x, y) - k(x, -y) of an odd kernel is twice itself, not a new kernel
             raise ValueError(f"OddKernel's base must be a Kernel symmetric under (x, y) -> (-x, -y), got {base!r}")
         nn.Module.__init__(self)  # no scale of its own: the base's applies
         self.base = base
@@ -275,10 +271,8 @@ class SigmoidKernel(Kernel):
     def __init__(
         self, *, k: float = 2.0, theta: float = 0.5, scale: Sequence[float] | torch.Tensor | None = None
     ) -> None:
-        k = _check_positive("k", k)
-        theta = float(theta)
-        if not math.isfinite(theta):
-            raise ValueError(f"kernel.theta must be finite, got {theta}")
+        k = positive("kernel.k", k)
+        theta = float(check("kernel.theta", theta, REAL))
         super().__init__(scale=scale)
         self.k = k
         self.theta = theta
@@ -291,3 +285,60 @@ class SigmoidKernel(Kernel):
 
     def _hparams(self) -> dict[str, float | int]:
         return {"k": self.k, "theta": self.theta}
+
+
+# each kernel's parameters in a ``kernel`` config block (beside its ``name``), with their rules
+@dataclass
+class GaussianKernelConfig:
+    sigma: float = setting(rule=POSITIVE)  # eq. (32)
+
+
+@dataclass
+class SigmoidKernelConfig:
+    k: float = setting(rule=POSITIVE)  # eq. (33)
+    theta: float = setting(rule=REAL)
+
+
+@dataclass
+class LinearKernelConfig:
+    pass  # eq. (30): no parameter
+
+
+@dataclass
+class PolynomialKernelConfig:
+    degree: int = setting(rule=POSITIVE_INT)  # eq. (31)
+
+
+@dataclass
+class LinearGaussianKernelConfig(GaussianKernelConfig):
+    weight: float = setting(rule=POSITIVE)  # the linear part's
+
+
+# every kernel a config can name (conf/kernel/<name>.yaml): its class and its config's schema; a new
+# kernel is a class above, a schema, an entry here and a config file
+KERNELS: dict[str, tuple[type[Kernel], type]] = {
+    "gaussian": (GaussianKernel, GaussianKernelConfig),
+    "sigmoid": (SigmoidKernel, SigmoidKernelConfig),
+    "linear": (LinearKernel, LinearKernelConfig),
+    "polynomial": (PolynomialKernel, PolynomialKernelConfig),
+    "linear_gaussian": (LinearGaussianKernel, LinearGaussianKernelConfig),
+}
+
+
+def check_kernel_config(block: Mapping) -> None:
+    """Check a ``kernel`` config block (``name`` and that kernel's parameters); errors name ``kernel.<key>``."""
+    name = block.get("name") if isinstance(block, Mapping) else None
+    check("config key kernel.name", name, one_of(KERNELS))
+    params = {k: v for k, v in block.items() if k != "name"}
+    check_config(KERNELS[name][1], params, "kernel.", label=f"kernel={name}")
+
+
+def make_kernel(block: Mapping, scale: Sequence[float] | torch.Tensor | None = None) -> Kernel:
+    """The kernel of a ``kernel`` config block, e.g. ``{"name": "gaussian", "sigma": 1.8}``, on inputs divided by ``scale``.
+
+    Examples:
+        >>> make_kernel({"name": "sigmoid", "k": 2.0, "theta": 0.5})
+        SigmoidKernel(k=2.0, theta=0.5)
+    """
+    check_kernel_config(block)
+    return KERNELS[block["name"]][0](**{k: v for k, v in block.items() if k != "name"}, scale=scale)

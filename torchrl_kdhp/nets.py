@@ -9,31 +9,16 @@ share one forward and one backward pass.
 from __future__ import annotations
 
 import copy
-import math
 from collections.abc import Sequence
 
 import torch
 from torch import nn
 
+from torchrl_kdhp.validation import batch_shape_of, positive, positive_int
+
 __all__ = ["BatchedMLP", "ACTIVATIONS"]
 
 ACTIVATIONS = {"sigmoid": torch.sigmoid, "tanh": torch.tanh}
-
-
-def _check_positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return value
-
-
-def _check_batch_shape(batch_shape) -> torch.Size:
-    try:
-        shape = torch.Size(batch_shape)
-    except TypeError:
-        raise ValueError(f"batch_shape must be a sequence of ints >= 0, got {batch_shape!r}") from None
-    if any(d < 0 for d in shape):
-        raise ValueError(f"batch_shape must be a sequence of ints >= 0, got {batch_shape!r}")
-    return shape
 
 
 def _check_input_scale(input_scale, in_dim: int, dtype, device) -> torch.Tensor | None:
@@ -119,20 +104,14 @@ class BatchedMLP(nn.Module):
         generator: torch.Generator | Sequence[torch.Generator] | None = None,
     ) -> None:
         super().__init__()
-        self.in_dim = _check_positive_int("in_dim", in_dim)
-        self.out_dim = _check_positive_int("out_dim", out_dim)
-        self.hidden = _check_positive_int("hidden", hidden)
-        self.batch_shape = _check_batch_shape(batch_shape)
+        self.in_dim = positive_int("in_dim", in_dim)
+        self.out_dim = positive_int("out_dim", out_dim)
+        self.hidden = positive_int("hidden", hidden)
+        self.batch_shape = batch_shape_of("batch_shape", batch_shape)
         if activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
         self.activation = activation
-        if (
-            isinstance(init_range, bool)
-            or not isinstance(init_range, (int, float))
-            or not 0 < init_range < math.inf
-        ):
-            raise ValueError(f"init_range must be a finite number > 0, got {init_range!r}")
-        self.init_range = float(init_range)
+        self.init_range = positive("init_range", init_range)
         self.register_buffer("input_scale", _check_input_scale(input_scale, in_dim, dtype, device))
 
         B = self.batch_shape

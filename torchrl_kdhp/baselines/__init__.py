@@ -1,8 +1,10 @@
-"""TorchRL's own DDPG, TD3 and SAC on the same plants and protocol measures, for comparison with KDHP."""
+"""TorchRL's own DDPG, TD3 and SAC, wired for the balancing envs, for comparison with KDHP.
+
+Their training loop is :mod:`torchrl_kdhp.training.offpolicy`; ``algo=ddpg|td3|sac`` runs them
+(:mod:`torchrl_kdhp.algorithms.offpolicy`).
+"""
 from __future__ import annotations
 
-from torchrl_kdhp.baselines.agents import BASELINES, Baseline, build_baseline
-from torchrl_kdhp.baselines.runner import run_baselines, train_run, training_env
-from torchrl_kdhp.training.evaluate import steps_balanced
+from torchrl_kdhp.baselines.agents import Baseline, InputScale, build_ddpg, build_sac, build_td3
 
-__all__ = ["BASELINES", "Baseline", "build_baseline", "run_baselines", "steps_balanced", "train_run", "training_env"]
+__all__ = ["Baseline", "InputScale", "build_ddpg", "build_sac", "build_td3"]

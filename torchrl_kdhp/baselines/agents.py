@@ -4,7 +4,7 @@ Nothing of the algorithms is re-implemented here: the losses are TorchRL's :clas
 :class:`~torchrl.objectives.TD3Loss` and :class:`~torchrl.objectives.SACLoss`, the target networks follow
 :class:`~torchrl.objectives.SoftUpdate`, exploration is TorchRL's
 :class:`~torchrl.modules.AdditiveGaussianModule` (DDPG, TD3) or the policy's own ``TanhNormal`` (SAC).
-This module only wires them, and :meth:`Baseline.update` does one gradient step in the order TorchRL's
+This module only wires them (:func:`build_ddpg`, :func:`build_td3`, :func:`build_sac`), and :meth:`Baseline.update` does one gradient step in the order TorchRL's
 reference scripts (``sota-implementations/{ddpg,td3,sac}``) use.
 """
 from __future__ import annotations
@@ -20,8 +20,6 @@ from torch import nn
 from torchrl.data import TensorSpec
 from torchrl.modules import MLP, AdditiveGaussianModule, ProbabilisticActor, TanhModule, TanhNormal, ValueOperator
 from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Loss, ValueEstimators
-
-BASELINES = ("ddpg", "td3", "sac")
 
 
 class InputScale(nn.Module):
@@ -58,9 +56,9 @@ class Baseline:
 
     ``update(batch, step)`` does one gradient step on a replay sample and returns the loss's metrics;
     ``step`` is the update's index (TD3 updates its actor and targets every ``policy_delay`` steps).
+    ``critic_loss`` names the loss's critic entry (``loss_value`` for DDPG, ``loss_qvalue`` for TD3 and SAC).
     """
 
-    name: str
     loss: LossModule
     actor: TensorDictModule
     explore: TensorDictModule
@@ -68,6 +66,7 @@ class Baseline:
     critic_optim: torch.optim.Optimizer
     alpha_optim: torch.optim.Optimizer | None
     target_updater: SoftUpdate
+    critic_loss: str = "loss_qvalue"
     policy_delay: int = 1
 
     def update(self, batch: TensorDictBase, step: int) -> dict[str, float]:
@@ -77,8 +76,7 @@ class Baseline:
         self.actor_optim.zero_grad()
         if self.alpha_optim is not None:
             self.alpha_optim.zero_grad()
-        critic_key = "loss_value" if self.name == "ddpg" else "loss_qvalue"
-        total = out[critic_key]
+        total = out[self.critic_loss]
         if update_actor:
             total = total + out["loss_actor"]
             if self.alpha_optim is not None:
@@ -93,50 +91,72 @@ class Baseline:
         return {k: float(v.detach()) for k, v in out.items() if v.numel() == 1}
 
 
-def build_baseline(cfg: DictConfig, action_spec: TensorSpec, state_dim: int) -> Baseline:
-    """The TorchRL agent of ``cfg.algo`` (``ddpg | td3 | sac``), float32 networks, for states of ``state_dim``.
+def _qvalue(a: DictConfig, scale: Sequence[float] | None, n: int, m: int) -> ValueOperator:
+    return ValueOperator(_Scaled(InputScale(scale, n), n + m, 1, a), in_keys=["observation", "action"])
+
+
+def _deterministic_actor(a: DictConfig, scale: Sequence[float] | None, n: int, action_spec: TensorSpec):
+    """A tanh-squashed deterministic actor (DDPG, TD3) and the same with TorchRL's Gaussian exploration noise."""
+    m = action_spec.shape[-1]
+    net = TensorDictModule(_Scaled(InputScale(scale, n), n, m, a), in_keys=["observation"], out_keys=["param"])
+    actor = TensorDictSequential(net, TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec))
+    noise = AdditiveGaussianModule(action_spec, sigma_init=a.exploration_noise, sigma_end=a.exploration_noise,
+                                   annealing_num_steps=1)  # fmt: skip
+    return actor, TensorDictSequential(actor, noise)
+
+
+def _assemble(a: DictConfig, loss: LossModule, actor, explore, critic_params, **kwargs) -> Baseline:
+    """The optimizers (Adam), the target updater (``SoftUpdate``) and TD(0) targets around a TorchRL loss."""
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
+    actor_params = list(loss.actor_network_params.flatten_keys().values())
+    return Baseline(
+        loss=loss, actor=actor, explore=explore,
+        actor_optim=torch.optim.Adam(actor_params, lr=a.lr_actor),
+        critic_optim=torch.optim.Adam(list(critic_params().flatten_keys().values()), lr=a.lr_critic),
+        target_updater=SoftUpdate(loss, tau=a.tau), **kwargs,
+    )  # fmt: skip
+
+
+def _scale(cfg: DictConfig) -> list[float] | None:
+    return list(cfg.env.actor_scale) if cfg.algo.scale_inputs else None
+
+
+def build_ddpg(cfg: DictConfig, action_spec: TensorSpec, state_dim: int) -> Baseline:
+    """TorchRL's DDPG for ``cfg.algo``: a deterministic tanh actor, one Q-network, target actor and critic.
 
     ``action_spec`` is the (float32, bounded) action spec of the training env; actions are squashed into
     its bounds by ``tanh``. With ``algo.scale_inputs`` the networks divide the state by ``env.actor_scale``.
     """
-    a = cfg.algo
-    n, m = state_dim, action_spec.shape[-1]
-    scale = list(cfg.env.actor_scale) if a.scale_inputs else None
-    qvalue = ValueOperator(_Scaled(InputScale(scale, n), n + m, 1, a), in_keys=["observation", "action"])
-    if a.name == "sac":
-        body = TensorDictModule(nn.Sequential(_Scaled(InputScale(scale, n), n, 2 * m, a), NormalParamExtractor()),
-                                in_keys=["observation"], out_keys=["loc", "scale"])  # fmt: skip
-        actor = ProbabilisticActor(
-            body, in_keys=["loc", "scale"], spec=action_spec, distribution_class=TanhNormal,
-            distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
-        )  # fmt: skip
-        loss = SACLoss(actor, qvalue, num_qvalue_nets=2, alpha_init=a.alpha_init, action_spec=action_spec,
-                       loss_function="l2")  # fmt: skip
-        explore = actor
-    else:
-        net = TensorDictModule(_Scaled(InputScale(scale, n), n, m, a), in_keys=["observation"], out_keys=["param"])
-        actor = TensorDictSequential(net, TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec))
-        if a.name == "ddpg":
-            loss = DDPGLoss(actor, qvalue, loss_function="l2", delay_actor=True, delay_value=True)
-        else:
-            loss = TD3Loss(actor, qvalue, action_spec=action_spec, num_qvalue_nets=2, loss_function="l2",
-                           policy_noise=a.policy_noise, noise_clip=a.noise_clip)  # fmt: skip
-        noise = AdditiveGaussianModule(action_spec, sigma_init=a.exploration_noise, sigma_end=a.exploration_noise,
-                                       annealing_num_steps=1)  # fmt: skip
-        explore = TensorDictSequential(actor, noise)
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
-    critic = loss.value_network_params if a.name == "ddpg" else loss.qvalue_network_params
-    critic_params = list(critic.flatten_keys().values())
-    actor_params = list(loss.actor_network_params.flatten_keys().values())
-    alpha_optim = torch.optim.Adam([loss.log_alpha], lr=a.lr_alpha) if a.name == "sac" else None
-    return Baseline(
-        name=a.name,
-        loss=loss,
-        actor=actor,
-        explore=explore,
-        actor_optim=torch.optim.Adam(actor_params, lr=a.lr_actor),
-        critic_optim=torch.optim.Adam(critic_params, lr=a.lr_critic),
-        alpha_optim=alpha_optim,
-        target_updater=SoftUpdate(loss, tau=a.tau),
-        policy_delay=a.policy_delay if a.name == "td3" else 1,
-    )
+    a, n = cfg.algo, state_dim
+    qvalue = _qvalue(a, _scale(cfg), n, action_spec.shape[-1])  # first: the networks draw their weights in this order
+    actor, explore = _deterministic_actor(a, _scale(cfg), n, action_spec)
+    loss = DDPGLoss(actor, qvalue, loss_function="l2",
+                    delay_actor=True, delay_value=True)  # fmt: skip
+    return _assemble(a, loss, actor, explore, lambda: loss.value_network_params, alpha_optim=None, critic_loss="loss_value")
+
+
+def build_td3(cfg: DictConfig, action_spec: TensorSpec, state_dim: int) -> Baseline:
+    """TorchRL's TD3 for ``cfg.algo``: two Q-networks, target policy smoothing, a delayed actor (see :func:`build_ddpg`)."""
+    a, n = cfg.algo, state_dim
+    qvalue = _qvalue(a, _scale(cfg), n, action_spec.shape[-1])
+    actor, explore = _deterministic_actor(a, _scale(cfg), n, action_spec)
+    loss = TD3Loss(actor, qvalue, action_spec=action_spec,
+                   num_qvalue_nets=2, loss_function="l2", policy_noise=a.policy_noise, noise_clip=a.noise_clip)  # fmt: skip
+    return _assemble(a, loss, actor, explore, lambda: loss.qvalue_network_params, alpha_optim=None,
+                     policy_delay=a.policy_delay)  # fmt: skip
+
+
+def build_sac(cfg: DictConfig, action_spec: TensorSpec, state_dim: int) -> Baseline:
+    """TorchRL's SAC for ``cfg.algo``: a TanhNormal actor, two Q-networks, a learned entropy weight (see :func:`build_ddpg`)."""
+    a, n, m = cfg.algo, state_dim, action_spec.shape[-1]
+    qvalue = _qvalue(a, _scale(cfg), n, m)
+    body = TensorDictModule(nn.Sequential(_Scaled(InputScale(_scale(cfg), n), n, 2 * m, a), NormalParamExtractor()),
+                            in_keys=["observation"], out_keys=["loc", "scale"])  # fmt: skip
+    actor = ProbabilisticActor(
+        body, in_keys=["loc", "scale"], spec=action_spec, distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+    )  # fmt: skip
+    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, alpha_init=a.alpha_init,
+                   action_spec=action_spec, loss_function="l2")  # fmt: skip
+    return _assemble(a, loss, actor, actor, lambda: loss.qvalue_network_params,
+                     alpha_optim=torch.optim.Adam([loss.log_alpha], lr=a.lr_alpha))  # fmt: skip

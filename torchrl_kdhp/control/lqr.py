@@ -8,7 +8,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from torchrl_kdhp.plants import PlantModel
-from torchrl_kdhp.plants.model import check_positive
+from torchrl_kdhp.validation import positive
 
 
 def cost_weights(plant: PlantModel) -> tuple[torch.Tensor, torch.Tensor]:
@@ -78,11 +78,11 @@ class LQRPolicy(TensorDictModule):
         in_key: str = "observation",
         out_key: str = "action",
     ) -> None:
-        R = check_positive("R", R)
+        R = positive("R", R)
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {gamma}")
         if action_bound is not None:
-            action_bound = check_positive("action_bound", action_bound)
+            action_bound = positive("action_bound", action_bound)
         A, B = (J.detach() for J in plant.linearize())
         Q, _ = cost_weights(plant)
         Rm = R * np.eye(plant.action_dim)

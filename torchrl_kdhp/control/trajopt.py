@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 
 from torchrl_kdhp.plants import PlantModel
-from torchrl_kdhp.plants.model import check_positive
+from torchrl_kdhp.validation import positive
 
 
 @dataclass
@@ -124,7 +124,7 @@ def refine_optimal_control(
     sit on it (the optimal control chatters at ``|u| = action_bound`` from larger states) are optimal, not
     stalled. Returns ``(J (S,), actions, states (S, T + 1, n), iterations)``; never a higher cost than the
     input's."""
-    bound = check_positive("action_bound", action_bound)
+    bound = positive("action_bound", action_bound)
     if not 0.0 < gamma < 1.0:
         raise ValueError(f"gamma must be in (0, 1), got {gamma}")
     n, m = plant.state_dim, plant.action_dim
@@ -222,7 +222,7 @@ def optimal_cost(
     """
     if not 0.0 < gamma < 1.0:
         raise ValueError(f"gamma must be in (0, 1), got {gamma}")
-    bound = check_positive("action_bound", action_bound)
+    bound = positive("action_bound", action_bound)
     if x0.ndim != 2 or x0.shape[-1] != plant.state_dim:
         raise ValueError(f"x0 must have shape (S, {plant.state_dim}), got {tuple(x0.shape)}")
     T = math.ceil(math.log(1e-6) / math.log(gamma)) if horizon is None else int(horizon)

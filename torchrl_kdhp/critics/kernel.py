@@ -17,24 +17,12 @@ import torch
 from torch import nn
 
 from torchrl_kdhp.kernels import Kernel
+from torchrl_kdhp.validation import BOOL, NON_NEGATIVE, batch_shape_of, check, number, one_of, positive, positive_int
 
 __all__ = ["KernelCritic"]
 
 TD_MODES = ("bootstrap", "lstd")
 GROWTHS = ("zero", "krls")
-
-
-def _positive_int(name: str, value: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"critic.{name} must be a positive int, got {value!r}")
-    return value
-
-
-def _positive_float(name: str, value: float) -> float:
-    value = float(value)
-    if not value > 0 or value == float("inf"):
-        raise ValueError(f"critic.{name} must be > 0, got {value}")
-    return value
 
 
 class KernelCritic(nn.Module):
@@ -137,32 +125,18 @@ class KernelCritic(nn.Module):
     ) -> None:
         super().__init__()
         if not isinstance(kernel, Kernel):
-            raise ValueError(f"critic.kernel must be a torchrl_kdhp.kernels.Kernel, got {type(kernel).__name__}")
-        self.in_dim = _positive_int("in_dim", in_dim)
-        self.out_dim = _positive_int("out_dim", out_dim)
-        self.capacity = _positive_int("capacity", capacity)
-        self.ald_threshold = _positive_float("ald_threshold", ald_threshold)
-        self.p0 = _positive_float("p0", p0)
-        forgetting = float(forgetting)
-        if not 0.0 < forgetting <= 1.0:
-            raise ValueError(f"critic.forgetting must be in (0, 1], got {forgetting}")
-        self.forgetting = forgetting
-        ridge = float(ridge)
-        if not 0.0 <= ridge < float("inf"):
-            raise ValueError(f"critic.ridge must be >= 0, got {ridge}")
-        self.ridge = ridge
-        trace_decay = float(trace_decay)
-        if not 0.0 <= trace_decay < 1.0:
-            raise ValueError(f"critic.trace_decay must be in [0, 1), got {trace_decay}")
-        self.trace_decay = trace_decay
-        if not isinstance(bounded_forgetting, bool):
-            raise ValueError(f"critic.bounded_forgetting must be a bool, got {bounded_forgetting!r}")
-        self.bounded_forgetting = bounded_forgetting
-        if td_mode not in TD_MODES:
-            raise ValueError(f"critic.td_mode must be one of {TD_MODES}, got {td_mode!r}")
-        self.td_mode = td_mode
-        if growth not in GROWTHS:
-            raise ValueError(f"critic.growth must be one of {GROWTHS}, got {growth!r}")
+            raise TypeError(f"critic.kernel must be a torchrl_kdhp.kernels.Kernel, got {type(kernel).__name__}")
+        self.in_dim = positive_int("critic.in_dim", in_dim)
+        self.out_dim = positive_int("critic.out_dim", out_dim)
+        self.capacity = positive_int("critic.capacity", capacity)
+        self.ald_threshold = positive("critic.ald_threshold", ald_threshold)
+        self.p0 = positive("critic.p0", p0)
+        self.forgetting = float(check("critic.forgetting", forgetting, number(0, 1, low_open=True)))
+        self.ridge = float(check("critic.ridge", ridge, NON_NEGATIVE))
+        self.trace_decay = trace_decay = float(check("critic.trace_decay", trace_decay, number(0, 1, high_open=True)))
+        self.bounded_forgetting = check("critic.bounded_forgetting", bounded_forgetting, BOOL)
+        self.td_mode = check("critic.td_mode", td_mode, one_of(TD_MODES))
+        check("critic.growth", growth, one_of(GROWTHS))
         if growth == "krls" and td_mode != "bootstrap":
             raise ValueError("critic.growth='krls' is implemented for td_mode='bootstrap' only, got td_mode='lstd'")
         if growth == "krls" and trace_decay > 0:
@@ -170,13 +144,8 @@ class KernelCritic(nn.Module):
             # delta); a trace would carry that gain on to later errors, and did diverge (NaN within 200 steps)
             raise ValueError(f"critic.growth='krls' needs trace_decay = 0, got {trace_decay}")
         self.growth = growth
-        if not isinstance(bounded_trace, bool):
-            raise ValueError(f"critic.bounded_trace must be a bool, got {bounded_trace!r}")
-        self.bounded_trace = bounded_trace
-        batch_shape = tuple(batch_shape)
-        if not all(isinstance(b, int) and not isinstance(b, bool) and b >= 0 for b in batch_shape):
-            raise ValueError(f"critic.batch_shape must be a sequence of non-negative ints, got {batch_shape}")
-        self.batch_shape = torch.Size(batch_shape)
+        self.bounded_trace = check("critic.bounded_trace", bounded_trace, BOOL)
+        self.batch_shape = batch_shape_of("critic.batch_shape", batch_shape)
         if kernel.scale is not None and kernel.scale.shape[0] != in_dim:
             raise ValueError(f"kernel.scale must have length in_dim = {in_dim}, got {kernel.scale.shape[0]}")
         self.kernel = kernel.to(dtype=dtype, device=device)
@@ -221,14 +190,14 @@ class KernelCritic(nn.Module):
         if mask is not None:
             self._check("mask", mask)
             if mask.dtype != torch.bool:
-                raise ValueError(f"mask must be a bool tensor, got {mask.dtype}")
+                raise TypeError(f"mask must be a bool tensor, got {mask.dtype}")
 
     # ---------------------------------------------------------------- features
     def _refresh_fill(self) -> None:
         """``_fill (*B, d)``: 1.0 in the slots that hold a dictionary element, 0.0 elsewhere."""
         self._fill.copy_(self._slots < self.count.unsqueeze(-1))
 
-    def _width(self, extra: int = 0) -> int:
+    def width(self, extra: int = 0) -> int:
         """The slots any learner uses (plus ``extra``, at most capacity): the hot paths work on this
         leading block of the padded buffers, so their cost follows the fill, not the capacity."""
         return min(int(self.count.max()) + extra, self.capacity)
@@ -254,7 +223,7 @@ class KernelCritic(nn.Module):
                 f"x must have shape (*S, *batch_shape, in_dim) = (*S, {tuple(self.batch_shape)}, {self.in_dim}), "
                 f"got {tuple(x.shape)}"
             )
-        return self.evaluate(x, self._width())
+        return self.evaluate(x, self.width())
 
     def evaluate(self, x: torch.Tensor, width: int) -> torch.Tensor:
         """:meth:`forward` over the leading ``width`` slots (at least the fill), without shape checks: the
@@ -275,7 +244,7 @@ class KernelCritic(nn.Module):
     def ald_residual(self, x: torch.Tensor) -> torch.Tensor:
         """ALD residual delta (eq. 12) of ``x (*B, in_dim)`` against each dictionary: ``(*B,)``."""
         self._check("x", x, self.in_dim)
-        return self._ald(x, self._width())[0]
+        return self._ald(x, self.width())[0]
 
     @torch.no_grad()
     def add_to_dictionary(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -293,7 +262,7 @@ class KernelCritic(nn.Module):
         """
         self._check("x", x, self.in_dim)
         self._check_mask(mask)
-        w = self._width(extra=1)  # the filled block and the one new slot it may take
+        w = self.width(extra=1)  # the filled block and the one new slot it may take
         delta, c = self._ald(x, w)
         added = self._ald_accepts(delta, mask)
         if not bool(added.any()):
@@ -476,7 +445,7 @@ class KernelCritic(nn.Module):
         self._check("x", x, self.in_dim)
         self._check("target", target, self.out_dim)
         self._check_mask(mask)
-        w = self._width()
+        w = self.width()
         phi = self.features(x, w)
         err = target - (phi.unsqueeze(-2) @ self.alpha[..., :w, :]).squeeze(-2)
         if self.td_mode == "bootstrap":
@@ -525,7 +494,7 @@ class KernelCritic(nn.Module):
         self._check_mask(mask)
         if done is not None:
             self._check("done", done)
-        return self.td_step(x, x_next, grad_cost, D, gamma, mask, self._width(), done)
+        return self.td_step(x, x_next, grad_cost, D, gamma, mask, self.width(), done)
 
     def td_step(
         self, x: torch.Tensor, x_next: torch.Tensor, grad_cost: torch.Tensor, D: torch.Tensor | None,

@@ -11,7 +11,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_kdhp._compile import call_compiled, compile_step
 from torchrl_kdhp.plants import PlantModel
-from torchrl_kdhp.plants.model import check_positive
+from torchrl_kdhp.validation import positive, positive_int
 
 
 class PendulumEnv(EnvBase):
@@ -67,13 +67,11 @@ class PendulumEnv(EnvBase):
         device: torch.device | str | None = None,
     ) -> None:
         if not isinstance(plant, PlantModel):
-            raise ValueError(f"plant must be a PlantModel, got {type(plant).__name__}")
-        self.action_bound = check_positive("action_bound", action_bound)
-        self.theta_limit = check_positive("theta_limit", theta_limit)
-        self.x_limit = check_positive("x_limit", x_limit)
-        if int(max_steps) != max_steps or max_steps < 1:
-            raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
-        self.max_steps = int(max_steps)
+            raise TypeError(f"plant must be a PlantModel, got {type(plant).__name__}")
+        self.action_bound = positive("action_bound", action_bound)
+        self.theta_limit = positive("theta_limit", theta_limit)
+        self.x_limit = positive("x_limit", x_limit)
+        self.max_steps = positive_int("max_steps", max_steps)
         device = torch.device("cpu") if device is None else torch.device(device)
         super().__init__(device=device, batch_size=torch.Size(batch_size))
         self.plant = plant.to(dtype=dtype, device=device)
@@ -202,6 +200,12 @@ class PendulumEnv(EnvBase):
             batch_size=self.batch_size,
             device=self.device,
         )
+
+    @property
+    def state(self) -> torch.Tensor:
+        """The plant's current state, ``(*batch_size, n)`` (on an emulated rig the true state, which the
+        observation only measures). Read-only: :meth:`reset` with ``set_state=True`` sets it."""
+        return self._state
 
     def rng_state(self) -> list[torch.Tensor]:
         """The per-element generator states, for checkpoints (see :meth:`set_rng_state`)."""

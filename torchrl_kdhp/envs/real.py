@@ -1,4 +1,4 @@
-"""An emulated "real plant": the nominal pendulum plus seeded imperfections (issue 5).
+"""An emulated "real plant": the nominal pendulum plus seeded imperfections.
 
 The paper learns online on a physical rig whose dynamics its model does not capture, through noisy
 sensors and actuators. :class:`RealPendulumEnv` emulates one: a hidden *true* plant (``env.true_plant``,
@@ -44,14 +44,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
+from importlib.resources import files
 
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from torchrl.data.tensor_specs import Unbounded
 
 from torchrl_kdhp.envs.pendulum_env import PendulumEnv
 from torchrl_kdhp.plants import CartPole, DoubleCartPole, PlantModel
+from torchrl_kdhp.validation import BOOL, NON_NEGATIVE, NON_NEGATIVE_INT, NULL, POSITIVE, check, positive, sequence
 from torchrl_kdhp.plants.double_cartpole import zoh_discretize
 
 NOISE_BLOCK = 512  # control periods of noise drawn at once per element (amortizes the per-element loop)
@@ -156,9 +159,7 @@ class RealDoubleCartPole(DoubleCartPole):
         dt: float = 0.02,
     ) -> None:
         super().__init__(dt=dt)
-        for name, value in (("A_scale", A_scale), ("B_scale", B_scale)):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {value}")
+        A_scale, B_scale = positive("A_scale", A_scale), positive("B_scale", B_scale)
         A, B = self.A_cont.clone(), self.B_cont.clone()
         A[4:] *= A_scale
         B[4:] *= B_scale
@@ -253,20 +254,13 @@ class Imperfections:
         nonneg = ("cart_viscous", "cart_coulomb", "joint_viscous", "joint_coulomb", "action_noise_std",
                   "angle_resolution", "position_resolution", "impulse_rate", "impulse_std")  # fmt: skip
         for name in nonneg:
-            value = getattr(self, name)
-            if not (_finite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        tau = self.actuator_tau
-        if tau is not None and not (_finite(tau) and tau > 0):
-            raise ValueError(f"actuator_tau must be null (an ideal servo) or a number > 0 in s, got {tau!r}")
-        if not (isinstance(self.delay, int) and not isinstance(self.delay, bool) and self.delay >= 0):
-            raise ValueError(f"delay must be an integer >= 0, got {self.delay!r}")
-        if not isinstance(self.velocity_from_differences, bool):
-            raise ValueError(f"velocity_from_differences must be true or false, got {self.velocity_from_differences!r}")
+            check(name, getattr(self, name), NON_NEGATIVE)
+        check("actuator_tau", self.actuator_tau, NULL | replace(POSITIVE, allowed="a number > 0 (s)"))
+        check("delay", self.delay, NON_NEGATIVE_INT)
+        check("velocity_from_differences", self.velocity_from_differences, BOOL)
         std = self.sensor_noise_std
         if std is not None:
-            if isinstance(std, (str, bytes)) or not all(_finite(s) and s >= 0 for s in std):
-                raise ValueError(f"sensor_noise_std must be null or a list of numbers >= 0, got {std!r}")
+            check("sensor_noise_std", std, NULL | sequence(NON_NEGATIVE))
             object.__setattr__(self, "sensor_noise_std", tuple(float(s) for s in std))
         if not all(isinstance(k, str) and _finite(v) for k, v in dict(self.mismatch).items()):
             raise ValueError(f"mismatch must map parameter names to numbers, got {self.mismatch!r}")
@@ -334,7 +328,7 @@ class RealPendulumEnv(PendulumEnv):
     def __init__(self, plant: PlantModel, *, imperfections: Imperfections | None = None, **kwargs) -> None:
         imp = Imperfections() if imperfections is None else imperfections
         if not isinstance(imp, Imperfections):
-            raise ValueError(f"imperfections must be an Imperfections, got {type(imp).__name__}")
+            raise TypeError(f"imperfections must be an Imperfections, got {type(imp).__name__}")
         self.imperfections = imp
         true_plant = make_true_plant(plant, imp)
         n = plant.state_dim
@@ -490,26 +484,17 @@ class RealPendulumEnv(PendulumEnv):
         )  # fmt: skip
 
 
-# The emulated rigs of make_env("<plant>_real"); docs/real_plant.md gives the reasons and the LQR numbers.
-_RIG = dict(  # what both presets share: the Googol-like servo, encoders and disturbances
-    cart_viscous=0.5,
-    cart_coulomb=0.05,
-    joint_viscous=0.05,
-    joint_coulomb=0.02,
-    actuator_tau=0.01,
-    action_noise_std=0.05,
-    angle_resolution=2 * math.pi / 2400,
-    position_resolution=1e-4,
-    velocity_from_differences=True,
-    delay=0,
-    impulse_rate=0.1,
-    impulse_std=0.05,
-)
-PRESETS: dict[str, Imperfections] = {
-    "cartpole_real": Imperfections(
-        mismatch={"pole_mass": 0.12, "half_length": 0.235}, sensor_noise_std=(1e-4, 0.0, 2e-4, 0.0), **_RIG
-    ),
-    "double_cartpole_real": Imperfections(
-        mismatch={"A_scale": 1.05, "B_scale": 0.95}, sensor_noise_std=(1e-4, 2e-4, 2e-4, 0.0, 0.0, 0.0), **_RIG
-    ),
-}
+def _load_presets() -> dict[str, Imperfections]:
+    """The emulated rigs of ``make_env("<plant>_real")``: each one's ``real`` block of its config
+    ``torchrl_kdhp/conf/env/<plant>_real.yaml``, the one place their values (and the reasons for them) are
+    written; docs/real_plant.md gives the LQR numbers."""
+    directory = files("torchrl_kdhp.conf").joinpath("env")
+    presets = {}
+    for entry in sorted(directory.iterdir(), key=lambda e: e.name):
+        if entry.name.endswith("_real.yaml"):
+            block = OmegaConf.to_container(OmegaConf.create(entry.read_text()).real)
+            presets[entry.name.removesuffix(".yaml")] = Imperfections.from_dict(block)
+    return presets
+
+
+PRESETS: dict[str, Imperfections] = _load_presets()

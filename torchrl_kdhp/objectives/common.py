@@ -16,6 +16,21 @@ from torchrl_kdhp.actors import MLPActor
 from torchrl_kdhp.plants import PlantModel
 
 
+class _TensorKey:
+    """What a cache of values computed from ``tensors`` must match: the same tensors (held, so that no other
+    tensor can take their place) at the same versions (an in-place write such as ``x.mul_(5)`` bumps it)."""
+
+    def __init__(self, *tensors: torch.Tensor) -> None:
+        self.tensors = tensors
+        self.versions = tuple(t._version for t in tensors)
+
+    def __eq__(self, other: object) -> bool:
+        return (
+            isinstance(other, _TensorKey) and len(other.tensors) == len(self.tensors)
+            and all(a is b for a, b in zip(self.tensors, other.tensors)) and self.versions == other.versions
+        )  # fmt: skip
+
+
 @dataclass
 class TransitionTerms:
     """The model quantities of one transition, per run: the inputs of eqs. (13), (14) and (19).
@@ -86,7 +101,7 @@ class DualHeuristicLoss(LossModule):
         super().__init__()
         actor = actor_network.module if isinstance(actor_network, TensorDictModule) else actor_network
         if not isinstance(actor, MLPActor):
-            raise ValueError(f"actor_network must be an MLPActor (or a TensorDictModule of one), got {type(actor).__name__}")
+            raise TypeError(f"actor_network must be an MLPActor (or a TensorDictModule of one), got {type(actor).__name__}")
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {gamma}")
         if actor.in_dim != plant.state_dim or actor.out_dim != plant.action_dim:
@@ -131,12 +146,14 @@ class DualHeuristicLoss(LossModule):
 
     def model_derivatives(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """``F, G, dc/dx, dc/du`` at ``(x_t, u_t)``: they do not depend on the actor, so one computation
-        serves both :meth:`update_critic` and :meth:`forward` on the same transition (cached by identity)."""
+        serves both :meth:`update_critic` and :meth:`forward` on the same transition. The cache holds the
+        tensors and their versions: a new tensor, or the same one written in place, is computed afresh."""
+        key = _TensorKey(x, u)
         cached = self._derivative_cache
-        if cached is not None and cached[0] is x and cached[1] is u:
-            return cached[2]
+        if cached is not None and cached[0] == key:
+            return cached[1]
         F, G, dcdx, dcdu = self.plant.derivatives(x, u)  # eq. (14)'s model Jacobians at the applied action
-        self._derivative_cache = (x, u, (F, G, dcdx, dcdu))
+        self._derivative_cache = (key, (F, G, dcdx, dcdu))
         return F, G, dcdx, dcdu
 
     def transition_terms(
@@ -160,7 +177,7 @@ class DualHeuristicLoss(LossModule):
             return TransitionTerms(u=u, D=None, G=G, grad_cost=None, dcost_du=dcdu)
         u, dudx = self.actor_network.forward_and_input_jacobian(x)  # dudx (*B, m, n)
         if not need_u:  # a closed-form critic step: keep u(x_t) and its graph for the actor's step on this transition
-            self._actor_cache, u = (x_t, self._actor_versions(), u), None
+            self._actor_cache, u = (_TensorKey(x_t), self._actor_versions(), u), None
         D, grad_cost = self._through_actor(F, G, dcdx, dcdu, dudx)
         return TransitionTerms(u=u, D=D, G=G, grad_cost=grad_cost, dcost_du=dcdu)
 
@@ -180,7 +197,7 @@ class DualHeuristicLoss(LossModule):
         cotangent ``dL/du (*B, m)`` to the gradient of each named actor parameter (``"actor_network." + name``).
         """
         actor = self.actor_network
-        F, G, dcdx, dcdu = self.plant._derivatives(x, u_applied)
+        F, G, dcdx, dcdu = self.plant.derivatives_eager(x, u_applied)
         params = {k: p.detach() for k, p in actor.named_parameters()}
         u, pullback = vjp(lambda p, s: functional_call(actor, p, (s,), {"surrogate": True}), params, x)
         m = u.shape[-1]
@@ -214,10 +231,12 @@ class DualHeuristicLoss(LossModule):
         return tuple(p._version for p in self.actor_network.parameters())
 
     def _cached_u(self, x_t: torch.Tensor) -> torch.Tensor | None:
-        """``u(x_t)`` kept by the critic step's :meth:`transition_terms` on the same transition, if the actor's
-        parameters have not moved since (the cache is used once: its graph is freed by the backward)."""
+        """``u(x_t)`` kept by the critic step's :meth:`transition_terms` on the same transition, if neither
+        ``x_t`` nor the actor's parameters have changed since (the cache is used once: its graph is freed by the
+        backward). Without it (no critic step before, or another transition) ``u`` is computed afresh, so
+        :meth:`forward` may be called alone or in any order."""
         cached, self._actor_cache = self._actor_cache, None
-        if cached is not None and cached[0] is x_t and cached[1] == self._actor_versions():
+        if cached is not None and cached[0] == _TensorKey(x_t) and cached[1] == self._actor_versions():
             return cached[2]
         return None
 

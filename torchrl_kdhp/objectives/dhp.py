@@ -48,13 +48,17 @@ class DHPLoss(DualHeuristicLoss):
             lam_next = self.critic_network(self.read(tensordict, ("next", self.tensor_keys.observation)))
         residual, loss_critic = self._critic_loss(terms, lam, lam_next, mask)
         loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
-        return TensorDict(
-            loss_actor=loss_actor,
-            loss_critic=loss_critic,
-            td_residual=self.masked_mean(residual.detach().norm(dim=-1), mask),
-            dJ_du=self.masked_mean(dJdu.norm(dim=-1).detach(), mask),
-            batch_size=[],
-        )
+        return TensorDict(self._metrics(loss_actor, loss_critic, residual, dJdu, mask), batch_size=[])
+
+    def _metrics(self, loss_actor, loss_critic, residual, dJdu, mask) -> dict[str, torch.Tensor]:
+        """The step's metrics: the two losses and, means over the learning runs, the TD residual's norm and
+        eq. (19)'s ``dJ/du`` norm."""
+        return {
+            "loss_actor": loss_actor,
+            "loss_critic": loss_critic,
+            "td_residual": self.masked_mean(residual.detach().norm(dim=-1), mask),
+            "dJ_du": self.masked_mean(dJdu.norm(dim=-1).detach(), mask),
+        }
 
     def _critic_loss(
         self, terms: TransitionTerms, lam: torch.Tensor, lam_next: torch.Tensor, mask: torch.Tensor
@@ -84,11 +88,6 @@ class DHPLoss(DualHeuristicLoss):
         grads, loss_actor, dJdu = self.fused_actor_gradient(terms, actor_pullback, lam_next, mask)
         critic_grads = critic_pullback(torch.where(mask.unsqueeze(-1), -residual, 0.0))[0]
         grads |= {f"critic_network.{k}": g for k, g in critic_grads.items()}
-        metrics = {
-            "loss_actor": loss_actor,
-            "loss_critic": loss_critic,
-            "td_residual": self.masked_mean(residual.norm(dim=-1), mask),
-            "dJ_du": self.masked_mean(dJdu.norm(dim=-1), mask),
-            "actor_grad_norm": self.grad_norm(grads, mask),
-        }
+        metrics = self._metrics(loss_actor, loss_critic, residual, dJdu, mask)
+        metrics["actor_grad_norm"] = self.grad_norm(grads, mask)
         return grads, metrics

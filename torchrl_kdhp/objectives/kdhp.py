@@ -63,7 +63,7 @@ class KDHPLoss(DualHeuristicLoss):
         grow_dictionary: bool = True,
     ) -> None:
         if not isinstance(critic_network, KernelCritic):
-            raise ValueError(f"critic_network must be a KernelCritic, got {type(critic_network).__name__}")
+            raise TypeError(f"critic_network must be a KernelCritic, got {type(critic_network).__name__}")
         super().__init__(actor_network, critic_network, plant, gamma=gamma)
         self.grow_dictionary = bool(grow_dictionary)
 
@@ -84,11 +84,24 @@ class KDHPLoss(DualHeuristicLoss):
         residual = self.critic_network.td_update(
             x, x_next, terms.grad_cost, terms.D, gamma=self.gamma, mask=mask, done=self.trajectory_done(tensordict)
         )  # eqs. (13)-(17)
-        return TensorDict(
-            td_residual=self.masked_mean(residual.norm(dim=-1), mask),
-            dict_size=self.masked_mean(self.critic_network.size.to(residual.dtype), mask),
-            batch_size=[],
-        )
+        return TensorDict(self._critic_metrics(residual, mask), batch_size=[])
+
+    def _critic_metrics(self, residual: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The critic step's metrics, means over the learning runs: ``td_residual`` (the norm of the TD
+        residual before the step) and ``dict_size``."""
+        return {
+            "td_residual": self.masked_mean(residual.norm(dim=-1), mask),
+            "dict_size": self.masked_mean(self.critic_network.size.to(residual.dtype), mask),
+        }
+
+    def _actor_metrics(self, loss_actor: torch.Tensor, dJdu: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The actor step's metrics: ``loss_actor`` and, means over the learning runs, ``dJ_du`` (eq. 19's
+        ``dJ/du`` norm) and ``dict_size``."""
+        return {
+            "loss_actor": loss_actor,
+            "dJ_du": self.masked_mean(dJdu.norm(dim=-1).detach(), mask),
+            "dict_size": self.masked_mean(self.critic_network.size.to(dJdu.dtype), mask),
+        }
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         mask = self.learn_mask(tensordict)
@@ -96,17 +109,11 @@ class KDHPLoss(DualHeuristicLoss):
         with torch.no_grad():
             lam_next = self.critic_network(self.read(tensordict, ("next", self.tensor_keys.observation)))
         loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
-        size = self.critic_network.size.to(dJdu.dtype)
-        return TensorDict(
-            loss_actor=loss_actor,
-            dJ_du=self.masked_mean(dJdu.norm(dim=-1).detach(), mask),
-            dict_size=self.masked_mean(size, mask),
-            batch_size=[],
-        )
+        return TensorDict(self._actor_metrics(loss_actor, dJdu, mask), batch_size=[])
 
     def fused_width(self) -> int:
         """The critic's filled block plus the one slot the ALD test may fill (the ``width`` of :meth:`fused_step`)."""
-        return self.critic_network._width(extra=1)
+        return self.critic_network.width(extra=1)
 
     def fused_step(
         self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int,
@@ -138,11 +145,6 @@ class KDHPLoss(DualHeuristicLoss):
             critic.ald_step(x, width, mask)  # eqs. (9)-(12)
         residual = critic.td_step(x, x_next, terms.grad_cost, terms.D, self.gamma, mask, width, done)  # eqs. (13)-(17)
         grads, loss_actor, dJdu = self.fused_actor_gradient(terms, pullback, critic.evaluate(x_next, width), mask)
-        metrics = {
-            "td_residual": self.masked_mean(residual.norm(dim=-1), mask),
-            "dict_size": self.masked_mean(critic.size.to(dJdu.dtype), mask),
-            "loss_actor": loss_actor,
-            "dJ_du": self.masked_mean(dJdu.norm(dim=-1), mask),
-            "actor_grad_norm": self.grad_norm(grads, mask),
-        }
+        metrics = self._critic_metrics(residual, mask) | self._actor_metrics(loss_actor, dJdu, mask)
+        metrics["actor_grad_norm"] = self.grad_norm(grads, mask)
         return grads, metrics

@@ -5,7 +5,8 @@ import math
 
 import torch
 
-from torchrl_kdhp.plants.model import PlantModel, check_positive
+from torchrl_kdhp.plants.model import PlantModel
+from torchrl_kdhp.validation import positive, positive_int
 
 DEG = math.pi / 180.0
 
@@ -62,14 +63,12 @@ class CartPole(PlantModel):
             init_low=(-0.1, -0.05, -2 * DEG, -2 * DEG),  # Sec. IV-A
             init_high=(0.1, 0.05, 2 * DEG, 2 * DEG),
         )
-        if int(substeps) != substeps or substeps < 1:
-            raise ValueError(f"substeps must be a positive integer, got {substeps}")
-        self.substeps = int(substeps)
-        self.pole_mass = check_positive("pole_mass", pole_mass)
-        self.half_length = check_positive("half_length", half_length)
-        self.gravity = check_positive("gravity", gravity)
+        self.substeps = positive_int("substeps", substeps)
+        self.pole_mass = positive("pole_mass", pole_mass)
+        self.half_length = positive("half_length", half_length)
+        self.gravity = positive("gravity", gravity)
         m, l = self.pole_mass, self.half_length
-        self.inertia = m * l**2 / 3 if inertia is None else check_positive("inertia", inertia)
+        self.inertia = m * l**2 / 3 if inertia is None else positive("inertia", inertia)
         self._ml_over_J = m * l / (self.inertia + m * l**2)  # m l / (I + m l^2), 1/s^2 per m/s^2
 
     def derivative(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:

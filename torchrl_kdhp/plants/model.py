@@ -7,14 +7,7 @@ import torch
 from torch import nn
 
 from torchrl_kdhp._compile import call_compiled
-
-
-def check_positive(name: str, value: float) -> float:
-    """Return ``float(value)`` or raise ``ValueError`` naming ``name`` if it is not > 0."""
-    value = float(value)
-    if not value > 0:
-        raise ValueError(f"{name} must be > 0, got {value}")
-    return value
+from torchrl_kdhp.validation import positive
 
 
 class PlantModel(nn.Module):
@@ -49,7 +42,7 @@ class PlantModel(nn.Module):
         init_high: Sequence[float],
     ) -> None:
         super().__init__()
-        self.dt = check_positive("dt", dt)
+        self.dt = positive("dt", dt)
         self.state_dim = len(state_cost)
         self.action_dim = len(action_cost)
         dtype = torch.float64
@@ -96,9 +89,11 @@ class PlantModel(nn.Module):
         self.check_inputs(x, u)
         x, u = x.detach(), u.detach()
         with torch.no_grad():  # torch.func.vjp ignores it; one grad mode means one compiled graph
-            return call_compiled(self, "_compiled_derivatives", self._derivatives, x, u)
+            return call_compiled(self, "_compiled_derivatives", self.derivatives_eager, x, u)
 
-    def _derivatives(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def derivatives_eager(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """:meth:`derivatives` without its input checks and never the compiled copy: for code that is itself
+        compiled as a whole (a fused learning step), where a nested compiled call would break the graph."""
         n, m, batch = self.state_dim, self.action_dim, x.shape[:-1]
         k = n + 1  # the n next-state components and the cost
 
@@ -118,7 +113,7 @@ class PlantModel(nn.Module):
         compilation fails, :meth:`derivatives` warns and falls back to eager. Returns ``self``.
         """
         compile_kwargs.setdefault("dynamic", False)
-        self._compiled_derivatives = torch.compile(self._derivatives, **compile_kwargs)
+        self._compiled_derivatives = torch.compile(self.derivatives_eager, **compile_kwargs)
         return self
 
     def cost(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""Build an experiment's learner from its config: actor, critic, loss and optimizer, batched over runs."""
+"""What every algorithm's agent is made of, and the batched env of an experiment's runs."""
 from __future__ import annotations
 
 import math
@@ -10,14 +10,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
-from torchrl_kdhp.actors import MLPActor, make_actor_policy
-from torchrl_kdhp.control import LQRPolicy
-from torchrl_kdhp.critics import KernelCritic, MLPCritic
 from torchrl_kdhp.envs import PendulumEnv, make_env
-from torchrl_kdhp.kernels import (
-    GaussianKernel, LinearGaussianKernel, LinearKernel, OddKernel, PolynomialKernel, SigmoidKernel,
-)
-from torchrl_kdhp.objectives import DHPLoss, KDHPLoss
 from torchrl_kdhp.training.protocol import OnlineLearner
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
@@ -57,92 +50,7 @@ def build_env(cfg: DictConfig, seeds: Sequence[int], *, name: str | None = None,
     return env
 
 
-def build_kernel(cfg: DictConfig, scale: Sequence[float] | None) -> nn.Module:
-    k = cfg.kernel
-    if k.name == "gaussian":
-        return GaussianKernel(sigma=k.sigma, scale=scale)
-    if k.name == "sigmoid":
-        return SigmoidKernel(k=k.k, theta=k.theta, scale=scale)
-    if k.name == "polynomial":
-        return PolynomialKernel(degree=k.degree, scale=scale)
-    if k.name == "linear_gaussian":
-        return LinearGaussianKernel(sigma=k.sigma, weight=k.weight, scale=scale)
-    return LinearKernel(scale=scale)
-
-
-def _generators(seeds: Sequence[int], stream: int) -> list[torch.Generator]:
-    # one generator per run and per network, so run i's weights depend only on its seed
+def run_generators(seeds: Sequence[int], stream: int) -> list[torch.Generator]:
+    """One generator per run (seeded ``seeds[i]``) for the random draw ``stream`` (0: the actor's weights, 1: the
+    critic's, 2: a prebuilt dictionary's states), so run ``i``'s draws depend only on its seed."""
     return [torch.Generator().manual_seed(int(s) * 1_000_003 + stream) for s in seeds]
-
-
-def build_agent(cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> Agent:
-    """The policy and learner of ``cfg.algo`` for the runs of ``env`` (seeded by ``seeds``)."""
-    a = cfg.algo
-    plant = env.plant
-    dtype = DTYPES[cfg.dtype]
-    if a.name == "lqr":
-        policy = LQRPolicy(plant, R=a.R, action_bound=env.action_bound)
-        return Agent(policy=policy, learner=None, actor=policy.module, critic=None)
-    compiled = bool(OmegaConf.select(cfg, "compile", default=False))
-    if compiled:  # the fused step calls the plant itself; these serve the two-call path it falls back to
-        plant.compile_derivatives()
-        if type(env) is PendulumEnv:  # an emulated rig steps its own way
-            env.compile_dynamics()
-    R, n = len(seeds), plant.state_dim
-    actor = MLPActor(
-        in_dim=n,
-        out_dim=plant.action_dim,
-        hidden=a.actor.hidden,
-        batch_shape=(R,),
-        activation=a.actor.activation,
-        init_range=a.actor.init_range,
-        input_scale=list(cfg.env.actor_scale) if a.actor.scale_inputs else None,
-        action_bound=env.action_bound,
-        odd=a.actor.odd,
-        bound_mode=a.actor.bound_mode,
-        dtype=dtype,
-        generator=_generators(seeds, 0),
-    )
-    critic_scale = list(cfg.env.kernel_scale) if a.critic.scale_inputs else None
-    if a.name.startswith("kdhp"):
-        kernel = build_kernel(cfg, critic_scale)
-        critic = KernelCritic(
-            kernel=OddKernel(kernel) if a.critic.odd else kernel,
-            in_dim=n,
-            out_dim=n,
-            capacity=a.critic.capacity,
-            ald_threshold=a.critic.ald_threshold,
-            forgetting=a.critic.forgetting,
-            p0=a.critic.p0,
-            trace_decay=a.critic.trace_decay,
-            bounded_forgetting=a.critic.bounded_forgetting,
-            growth=a.critic.growth,
-            bounded_trace=a.critic.bounded_trace,
-            batch_shape=(R,),
-            td_mode=a.critic.td_mode,
-            dtype=dtype,
-        )
-        prebuilt = a.critic.dictionary == "prebuilt"
-        if prebuilt:  # the paper's Step 1: ALD over states sampled before learning, uniform in +-kernel_scale
-            half = torch.tensor(list(cfg.env.kernel_scale), dtype=dtype)
-            draws = [torch.rand(a.critic.prebuilt_samples, n, generator=g, dtype=dtype) for g in _generators(seeds, 2)]
-            critic.build_dictionary((2 * torch.stack(draws) - 1) * half)
-        loss = KDHPLoss(actor, critic, plant, gamma=cfg.gamma, grow_dictionary=not prebuilt)
-        optimizer = torch.optim.SGD(actor.parameters(), lr=a.actor_lr)
-    else:
-        critic = MLPCritic(
-            in_dim=n,
-            hidden=a.critic.hidden,
-            batch_shape=(R,),
-            activation=a.critic.activation,
-            init_range=a.critic.init_range,
-            input_scale=critic_scale,
-            dtype=dtype,
-            generator=_generators(seeds, 1),
-        )
-        loss = DHPLoss(actor, critic, plant, gamma=cfg.gamma)
-        optimizer = torch.optim.SGD(
-            [{"params": actor.parameters(), "lr": a.actor_lr}, {"params": critic.parameters(), "lr": a.critic_lr}]
-        )
-    learner = OnlineLearner(loss, optimizer, compile=compiled)
-    return Agent(policy=make_actor_policy(actor, compile=compiled), learner=learner, actor=actor, critic=critic)

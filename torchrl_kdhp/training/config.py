@@ -1,193 +1,125 @@
-"""Validation of an experiment's config before any work starts: each error names the key and the range."""
+"""The experiment's config schema (everything but the ``algo`` block): dataclasses whose fields carry their checks.
+
+:func:`check_experiment` checks a composed config's top level, ``env`` and ``eval`` against these
+schemas before any work starts, including the limits derived from the values themselves (the frozen
+test's horizon from ``gamma``, the impulse rate from the plant's control period, the scale lists'
+length from its state dimension). The ``algo`` block is checked by its algorithm
+(:mod:`torchrl_kdhp.algorithms`), the ``kernel`` block by :func:`torchrl_kdhp.kernels.check_kernel_config`.
+"""
 from __future__ import annotations
 
-import math
-from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_kdhp.envs import ENV_NAMES, ENV_PLANTS, PRESETS, Imperfections
 from torchrl_kdhp.envs.real import make_true_plant
-from torchrl_kdhp.plants import PLANTS, make_plant
+from torchrl_kdhp.plants import make_plant
 from torchrl_kdhp.training.evaluate import horizon_for
+from torchrl_kdhp.validation import (
+    ANY,
+    BOOL,
+    NON_NEGATIVE,
+    NON_NEGATIVE_INT,
+    NULL,
+    POSITIVE,
+    POSITIVE_INT,
+    Rule,
+    check,
+    check_config,
+    integer,
+    nested,
+    number,
+    one_of,
+    sequence,
+    setting,
+)
 
-BASELINE_ALGOS = ("ddpg", "td3", "sac")  # TorchRL's own, in torchrl_kdhp.baselines
-ALGOS = ("kdhp", "kdhp_v0", "kdhp_paper", "dhp", "dhp_paper", "lqr", *BASELINE_ALGOS)
-KERNELS = ("gaussian", "sigmoid", "linear", "polynomial", "linear_gaussian")
 DTYPES = ("float64", "float32")
 
 
-def _positive_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool) and v > 0
+@dataclass
+class EnvConfig:
+    """``env``: the plant, its failure limits and the scales the learners divide states by (conf/env/*.yaml)."""
+
+    name: str = setting(rule=one_of(ENV_NAMES))
+    action_bound: float = setting(rule=POSITIVE)
+    theta_limit_deg: float = setting(rule=number(0, 90, low_open=True, high_open=True))
+    x_limit: float = setting(rule=POSITIVE)
+    max_steps: int = setting(rule=POSITIVE_INT)
+    actor_scale: Any = setting(rule=sequence(POSITIVE))  # its length, the plant's state dim: check_experiment
+    kernel_scale: Any = setting(rule=sequence(POSITIVE))
+    lqr_R: float = setting(rule=POSITIVE)
+    real: Any = setting(None, rule=NULL | Rule("a mapping of Imperfections' fields", lambda v: isinstance(v, dict)))
 
 
-def _positive(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 and math.isfinite(v)
+@dataclass
+class ImpulsesConfig:
+    """``eval.validate_impulses``: the disturbed simulation a scheme-1 policy must also balance."""
+
+    rate: float = setting(rule=NON_NEGATIVE)  # and at most 1/dt: check_experiment
+    std: float = setting(rule=NON_NEGATIVE)
 
 
-def _real(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+@dataclass
+class EvalConfig:
+    """``eval``: the frozen-policy test of every finished run (:mod:`torchrl_kdhp.training.evaluate`)."""
+
+    states: int = setting(rule=POSITIVE_INT)
+    seed: int = setting(rule=NON_NEGATIVE_INT)
+    balance_steps: int = setting(rule=POSITIVE_INT)  # and at least the discount's horizon: check_experiment
+    batch_runs: int = setting(rule=POSITIVE_INT)
+    max_wait_s: float = setting(rule=NON_NEGATIVE)
+    deploy: Any = setting(None, rule=NULL | one_of(ENV_NAMES))  # and of the same plant: check_experiment
+    validate_impulses: ImpulsesConfig = nested(ImpulsesConfig)
 
 
-def _choice(options) -> tuple[Callable, str]:
-    return (lambda v: v in options), f"one of {list(options)}"
+@dataclass
+class ExperimentConfig:
+    """The top level of ``kdhp-train``'s config (conf/config.yaml); ``algo`` and ``kernel`` have their own schemas."""
+
+    runs: int = setting(rule=POSITIVE_INT)
+    seed: int = setting(rule=NON_NEGATIVE_INT)
+    max_trials: int = setting(rule=POSITIVE_INT)
+    max_total_steps: Any = setting(None, rule=NULL | POSITIVE_INT)
+    # the frozen test's cost is discounted: 1 is excluded (its sum has no horizon)
+    gamma: float = setting(rule=number(0, 1, low_open=True, high_open=True))
+    dtype: str = setting(rule=one_of(DTYPES))
+    threads: Any = setting(None, rule=NULL | POSITIVE_INT)
+    compile: bool = setting(rule=BOOL)
+    resume: bool = setting(rule=BOOL)
+    log_every: int = setting(rule=POSITIVE_INT)
+    progress: bool = setting(rule=BOOL)
+    checkpoint: bool = setting(rule=BOOL)
+    env: EnvConfig = nested(EnvConfig)
+    eval: EvalConfig = nested(EvalConfig)
+    algo: Any = setting(rule=ANY)
+    kernel: Any = setting(rule=ANY)
+    experiment: Any = setting(None, rule=ANY)  # a paper experiment's description (conf/experiment/*.yaml)
 
 
-POSITIVE_INT = (_positive_int, "an integer > 0")
-POSITIVE = (_positive, "a number > 0")
-BOOL = ((lambda v: isinstance(v, bool)), "true or false")
-
-COMMON = {
-    "runs": POSITIVE_INT,
-    "seed": ((lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0), "an integer >= 0"),
-    "max_trials": POSITIVE_INT,
-    "max_total_steps": ((lambda v: v is None or _positive_int(v)), "null or an integer > 0"),
-    "gamma": ((lambda v: _real(v) and 0 < v < 1), "a number in (0, 1) (the frozen test's cost is discounted)"),
-    "dtype": _choice(DTYPES),
-    "threads": ((lambda v: v is None or _positive_int(v)), "null or an integer > 0"),
-    "resume": BOOL,
-    "compile": BOOL,
-    "log_every": POSITIVE_INT,
-    "progress": BOOL,
-    "checkpoint": BOOL,
-    "eval.states": POSITIVE_INT,
-    "eval.seed": ((lambda v: isinstance(v, int) and v >= 0), "an integer >= 0"),
-    "eval.balance_steps": (_positive_int, "an integer > 0"),  # and >= the discount's horizon: validate()
-    "eval.batch_runs": POSITIVE_INT,
-    "eval.max_wait_s": ((lambda v: _real(v) and v >= 0), "a number of seconds >= 0"),
-    "eval.validate_impulses.rate": ((lambda v: _real(v) and 0 <= v <= 50), "a number in [0, 50] (per s, at most 1/dt)"),
-    "eval.validate_impulses.std": ((lambda v: _real(v) and v >= 0), "a number >= 0"),
-    "env.name": _choice(ENV_NAMES),
-    "env.action_bound": POSITIVE,
-    "env.theta_limit_deg": ((lambda v: _positive(v) and v < 90), "a number in (0, 90)"),
-    "env.x_limit": POSITIVE,
-    "env.max_steps": POSITIVE_INT,
-    "env.lqr_R": POSITIVE,
-    "algo.name": _choice(ALGOS),
-}
-ACTOR = {
-    "algo.actor_lr": POSITIVE,
-    "algo.actor.hidden": POSITIVE_INT,
-    "algo.actor.activation": _choice(("sigmoid", "tanh")),
-    "algo.actor.init_range": POSITIVE,
-    "algo.actor.odd": BOOL,
-    "algo.actor.bound_mode": _choice(("straight_through", "clamp", "tanh")),
-    "algo.actor.scale_inputs": BOOL,
-}
-KERNEL_CRITIC = {
-    "algo.critic.capacity": POSITIVE_INT,
-    "algo.critic.ald_threshold": POSITIVE,
-    "algo.critic.forgetting": ((lambda v: _real(v) and 0 < v <= 1), "a number in (0, 1]"),
-    "algo.critic.p0": POSITIVE,
-    "algo.critic.td_mode": _choice(("bootstrap", "lstd")),
-    "algo.critic.scale_inputs": BOOL,
-    "algo.critic.odd": BOOL,
-    "algo.critic.trace_decay": ((lambda v: _real(v) and 0 <= v < 1), "a number in [0, 1)"),
-    "algo.critic.bounded_forgetting": BOOL,
-    "algo.critic.growth": _choice(("zero", "krls")),
-    "algo.critic.bounded_trace": BOOL,
-    "algo.critic.dictionary": _choice(("online", "prebuilt")),
-    "algo.critic.prebuilt_samples": POSITIVE_INT,
-    "kernel.name": _choice(KERNELS),
-}
-MLP_CRITIC = {
-    "algo.critic_lr": POSITIVE,
-    "algo.critic.hidden": POSITIVE_INT,
-    "algo.critic.activation": _choice(("sigmoid", "tanh")),
-    "algo.critic.init_range": POSITIVE,
-    "algo.critic.scale_inputs": BOOL,
-}
-KERNEL_PARAMS = {
-    "gaussian": {"kernel.sigma": POSITIVE},
-    "sigmoid": {"kernel.k": POSITIVE, "kernel.theta": (_real, "a finite number")},
-    "linear": {},
-    "polynomial": {"kernel.degree": POSITIVE_INT},
-    "linear_gaussian": {"kernel.sigma": POSITIVE, "kernel.weight": POSITIVE},
-}
-LQR = {"algo.R": POSITIVE}
-UNIT = ((lambda v: _real(v) and 0 < v <= 1), "a number in (0, 1]")
-NON_NEGATIVE = ((lambda v: _real(v) and v >= 0), "a number >= 0")
-NON_NEGATIVE_INT = ((lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0), "an integer >= 0")
-BASELINE = {
-    "algo.step_budget": POSITIVE_INT,
-    "algo.eval_every": POSITIVE_INT,
-    "algo.stop_on_success": BOOL,
-    "algo.gamma": UNIT,
-    "algo.alive_bonus": (_real, "a finite number"),
-    "algo.reward_scale": POSITIVE,
-    "algo.episode_steps": POSITIVE_INT,
-    "algo.init_random_frames": NON_NEGATIVE_INT,
-    "algo.frames_per_batch": POSITIVE_INT,
-    "algo.updates_per_step": POSITIVE_INT,
-    "algo.batch_size": POSITIVE_INT,
-    "algo.buffer_size": POSITIVE_INT,
-    "algo.hidden": POSITIVE_INT,
-    "algo.layers": POSITIVE_INT,
-    "algo.scale_inputs": BOOL,
-    "algo.lr_actor": POSITIVE,
-    "algo.lr_critic": POSITIVE,
-    "algo.tau": UNIT,
-}
-BASELINE_EXTRA = {
-    "ddpg": {"algo.exploration_noise": NON_NEGATIVE},
-    "td3": {"algo.exploration_noise": NON_NEGATIVE, "algo.policy_noise": NON_NEGATIVE,
-            "algo.noise_clip": NON_NEGATIVE, "algo.policy_delay": POSITIVE_INT},
-    "sac": {"algo.lr_alpha": POSITIVE, "algo.alpha_init": POSITIVE},
-}
-
-
-def _check(cfg: DictConfig, rules: dict) -> None:
-    for key, (ok, allowed) in rules.items():
-        value = OmegaConf.select(cfg, key, default="<missing>")
-        if isinstance(value, str) and value == "<missing>":
-            raise ValueError(f"config key {key} is missing; it must be {allowed}")
-        if not ok(value):
-            raise ValueError(f"config key {key} must be {allowed}, got {value!r}")
-
-
-def validate(cfg: DictConfig) -> None:
-    """Raise ``ValueError`` naming the first key whose value is out of range; return silently otherwise."""
-    _check(cfg, COMMON)
+def check_experiment(cfg: DictConfig) -> None:
+    """Raise ``TypeError`` / ``ValueError`` naming the first top-level, ``env`` or ``eval`` key out of range."""
+    top = {k: cfg[k] for k in cfg if k != "hydra"}
+    top.setdefault("experiment", None)
+    check_config(ExperimentConfig, top, "", label="the experiment")
     T = horizon_for(cfg.gamma)  # the frozen test's J sums the discounted cost this far
-    if cfg.eval.balance_steps < T:
-        raise ValueError(f"config key eval.balance_steps must be an integer >= {T} (gamma^T < 1e-6 for "
-                         f"gamma={cfg.gamma}), got {cfg.eval.balance_steps!r}")
-    _check_real(cfg)
-    deploy = OmegaConf.select(cfg, "eval.deploy")
+    check("config key eval.balance_steps", cfg.eval.balance_steps,
+          replace(integer(T), allowed=f"an integer >= {T} (gamma^T < 1e-6 for gamma={cfg.gamma})"))
+    plant = make_plant(ENV_PLANTS[cfg.env.name])
+    per_second = 1.0 / plant.dt
+    check("config key eval.validate_impulses.rate", cfg.eval.validate_impulses.rate,
+          replace(number(0, per_second), allowed=f"a number in [0, {per_second:g}] (per s, at most 1/dt)"))
+    n = plant.state_dim
+    for key in ("env.actor_scale", "env.kernel_scale"):
+        check(f"config key {key}", list(OmegaConf.select(cfg, key)), sequence(POSITIVE, n))
     same_plant = [k for k, v in ENV_PLANTS.items() if v == ENV_PLANTS[cfg.env.name]]
-    if deploy is not None and deploy not in same_plant:
-        raise ValueError(f"config key eval.deploy must be null or one of {same_plant}, got {deploy!r}")
-    algo = cfg.algo.name
-    if algo == "lqr":
-        _check(cfg, LQR)
-        return
-    if algo in BASELINE_ALGOS:
-        _check(cfg, BASELINE)
-        _check(cfg, BASELINE_EXTRA[algo])
-        for key in ("algo.eval_every", "algo.init_random_frames"):
-            if OmegaConf.select(cfg, key) % cfg.algo.frames_per_batch:
-                raise ValueError(f"config key {key} must be a multiple of algo.frames_per_batch "
-                                 f"({cfg.algo.frames_per_batch}), got {OmegaConf.select(cfg, key)!r}")
-        _check_scale(cfg, ("env.actor_scale",))
-        return
-    _check(cfg, ACTOR)
-    if algo.startswith("kdhp"):
-        _check(cfg, KERNEL_CRITIC)
-        _check(cfg, KERNEL_PARAMS[cfg.kernel.name])
-    else:
-        _check(cfg, MLP_CRITIC)
-    _check_scale(cfg, ("env.actor_scale", "env.kernel_scale"))
+    check("config key eval.deploy", OmegaConf.select(cfg, "eval.deploy"), NULL | one_of(same_plant))
+    _check_real(cfg, plant)
 
 
-def _check_scale(cfg: DictConfig, keys: tuple[str, ...]) -> None:
-    n = PLANTS[ENV_PLANTS[cfg.env.name]].state_dim
-    for key in keys:
-        value = OmegaConf.select(cfg, key)
-        if value is None or len(value) != n or not all(_positive(v) for v in value):
-            raise ValueError(f"config key {key} must be a list of {n} numbers > 0, got {value!r}")
-
-
-def _check_real(cfg: DictConfig) -> None:
+def _check_real(cfg: DictConfig, plant) -> None:
     """An emulated rig's ``env.real`` block must build its :class:`Imperfections` (each error names the field)."""
     real = OmegaConf.select(cfg, "env.real")
     if cfg.env.name not in PRESETS:
@@ -198,9 +130,8 @@ def _check_real(cfg: DictConfig) -> None:
         return
     try:
         imp = Imperfections.from_dict(OmegaConf.to_container(real))
-        make_true_plant(make_plant(ENV_PLANTS[cfg.env.name]), imp)  # checks the mismatch's names and values
+        make_true_plant(plant, imp)  # checks the mismatch's names and values
     except (ValueError, TypeError) as err:
-        raise ValueError(f"config key env.real.{err}") from None
-    n = PLANTS[ENV_PLANTS[cfg.env.name]].state_dim
-    if imp.sensor_noise_std is not None and len(imp.sensor_noise_std) != n:
-        raise ValueError(f"config key env.real.sensor_noise_std must be null or a list of {n} numbers >= 0, got {list(imp.sensor_noise_std)}")
+        raise type(err)(f"config key env.real.{err}") from None
+    if imp.sensor_noise_std is not None:
+        check("config key env.real.sensor_noise_std", list(imp.sensor_noise_std), sequence(NON_NEGATIVE, plant.state_dim))

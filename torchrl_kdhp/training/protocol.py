@@ -30,18 +30,25 @@ class OnlineLearner:
     (default: ``compile``) picks that function without compiling it when ``compile=False`` (slower than the
     two calls in eager mode; for tests and debugging). The width of the critic's block is a dynamic size, so
     the graph is compiled about three times in a run (widths 1, 2, then any), each a few seconds. If
-    compilation fails the learner warns once and stays eager. The compiled step does not re-check the
-    loss's attributes (gamma, the critic's capacity, ...) on each call: build a new learner after changing
-    them.
+    compilation fails the learner warns once and stays eager (:attr:`fused_step` is then None).
+    ``compiler`` (default :func:`~torchrl_kdhp._compile.compile_step`) compiles the fused step. The
+    compiled step does not re-check the loss's attributes (gamma, the critic's capacity, ...) on each call:
+    build a new learner after changing them.
     """
 
     def __init__(
-        self, loss: DualHeuristicLoss, optimizer: torch.optim.Optimizer, *, compile: bool = False, fused: bool | None = None
+        self, loss: DualHeuristicLoss, optimizer: torch.optim.Optimizer, *, compile: bool = False, fused: bool | None = None,
+        compiler: Callable[[Callable], Callable] = compile_step,
     ) -> None:
         self.loss = loss
         self.optimizer = optimizer
         step = getattr(loss, "fused_step", None) if (compile if fused is None else fused) else None
-        self._fused = compile_step(step) if step is not None and compile else step
+        self._fused = compiler(step) if step is not None and compile else step
+
+    @property
+    def fused_step(self) -> Callable | None:
+        """The fused (maybe compiled) step in use, or None: the two calls (none asked for, or compiling failed)."""
+        return self._fused
 
     def learn(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor]:
         """One learning step on a transition; returns the loss's metrics and ``actor_grad_norm``, the

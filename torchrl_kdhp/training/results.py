@@ -1,14 +1,79 @@
 """Per-run records (``results.jsonl``), resume, and the aggregate tables (Table III's format)."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import statistics
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
+
+@dataclass
+class RunRecord:
+    """One run's line of ``results.jsonl``, the same fields for every algorithm (None where one does not apply).
+
+    Attributes:
+        run, seed: the run's index in the experiment and its seed (``seed + run``).
+        success: whether the run learned to balance (a trial of ``env.max_steps`` steps; an off-policy
+            baseline: a frozen check that keeps every test state within the limits).
+        trials: trials used (the successful one's index when successful; a baseline: episodes ended).
+        steps: interaction steps used.
+        J, J_theta, balanced, drift: the frozen final policy's test
+            (:func:`~torchrl_kdhp.training.evaluate.evaluate_policy`); ``J_lqr`` and ``J_theta_lqr``: LQR's
+            on the same states.
+        dict_size: a kernel critic's dictionary size.
+        wall_s: the run's wall time.
+        trial_lengths: the online protocol's steps per trial.
+        costate_slope, costate_corr: the final critic against the exact costate of the linearized closed
+            loop, per state component (:func:`~torchrl_kdhp.control.costate_accuracy`).
+        nonfinite: the learner's modules whose weights became inf or NaN; ``diverged``: where, and when.
+        steps_to_success, curve: an off-policy baseline's steps to its first successful check, and its
+            learning curve (``[steps, mean steps balanced from the test states]`` per check).
+        deploy_env ... balanced_lqr_deploy: scheme 1 (learn in simulation, deploy frozen), with ``eval.deploy``.
+    """
+
+    run: int
+    seed: int
+    success: bool
+    trials: int
+    steps: int
+    J: float
+    J_lqr: float
+    J_theta: float
+    J_theta_lqr: float
+    balanced: float
+    drift: float
+    wall_s: float
+    dict_size: int | None = None
+    trial_lengths: list[int] | None = None
+    costate_slope: list[float] | None = None
+    costate_corr: list[float] | None = None
+    nonfinite: list[str] = field(default_factory=list)
+    diverged: str | None = None
+    steps_to_success: int | None = None
+    curve: list[list[float]] | None = None
+    deploy_env: str | None = None
+    balanced_disturbed: float | None = None
+    accepted: bool | None = None
+    J_deploy: float | None = None
+    J_lqr_deploy: float | None = None
+    balanced_deploy: float | None = None
+    balanced_lqr_deploy: float | None = None
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# the fields a line of results.jsonl must have to count as a run's record (older records lack the later ones)
 RECORD_FIELDS = ("run", "seed", "success", "trials", "steps", "J", "J_lqr", "wall_s")
+
+
+def is_record(value) -> bool:
+    """Whether a parsed line of ``results.jsonl`` is a complete run record (has every ``RECORD_FIELDS``)."""
+    return isinstance(value, dict) and all(k in value for k in RECORD_FIELDS)
 
 
 class ResultsFile:
@@ -24,8 +89,10 @@ class ResultsFile:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
 
-    def append(self, records: Iterable[dict]) -> None:
-        text = "".join(json.dumps(record, allow_nan=True) + "\n" for record in records)
+    def append(self, records: Iterable[RunRecord | dict]) -> None:
+        text = "".join(
+            json.dumps(r.to_dict() if isinstance(r, RunRecord) else r, allow_nan=True) + "\n" for r in records
+        )
         self._mend_torn_tail()
         with self.path.open("a") as f:
             f.write(text)
@@ -41,8 +108,8 @@ class ResultsFile:
         cut = data.rfind(b"\n") + 1
         fragment = data[cut:]
         try:
-            complete = all(k in json.loads(fragment) for k in RECORD_FIELDS)
-        except (json.JSONDecodeError, UnicodeDecodeError, TypeError):
+            complete = is_record(json.loads(fragment))
+        except (json.JSONDecodeError, UnicodeDecodeError):
             complete = False
         if complete:
             with self.path.open("ab") as f:
@@ -65,8 +132,8 @@ class ResultsFile:
                 if i == len(lines) - 1:
                     break  # torn final line from an interrupted write
                 raise ValueError(f"{self.path}:{i + 1} is not valid JSON") from None
-            missing = [k for k in RECORD_FIELDS if k not in record]
-            if missing:
+            if not is_record(record):
+                missing = [k for k in RECORD_FIELDS if k not in record] if isinstance(record, dict) else list(RECORD_FIELDS)
                 raise ValueError(f"{self.path}:{i + 1} is missing the fields {missing}")
             records.append(record)
         return records
@@ -125,7 +192,7 @@ def summarize(records: Sequence[dict]) -> dict:
         "costate_corr_median": _median_components([r.get("costate_corr") for r in ok]),
         "wall_s_max": max((r["wall_s"] for r in records), default=float("nan")),
     }
-    if any("J_deploy" in r for r in records):  # scheme 1: frozen policies deployed on eval.deploy
+    if any(r.get("J_deploy") is not None for r in records):  # scheme 1: frozen policies deployed on eval.deploy
         accepted = [r for r in records if r.get("accepted") and not frozen_policy_diverged(r)]
         summary.update(
             deploy_env=records[0].get("deploy_env"),

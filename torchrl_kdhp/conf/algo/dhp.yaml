@@ -1,14 +1,12 @@
 # MLP DHP, tuned as fairly as KDHP: the same actor as algo=kdhp, an MLP critic n-5-n.
+defaults:
+  - /algo_parts/actor@actor
+  - _self_
+
 name: dhp
+algorithm: dhp
 actor_lr: 3.0
 critic_lr: 0.1
-actor:
-  hidden: 5
-  activation: sigmoid
-  init_range: 0.5
-  odd: true
-  bound_mode: straight_through
-  scale_inputs: true
 critic:
   hidden: 5
   activation: sigmoid

@@ -1,14 +1,12 @@
 # KDHP, our default: the settings that learn (see README "KDHP: our settings and the paper's"), with each
 # plant's own settings on top (algo_env/kdhp_<env>.yaml: RLS-TD(0.6) everywhere, a wider kernel on the double link).
+defaults:
+  - /algo_parts/actor@actor
+  - _self_
+
 name: kdhp
+algorithm: kdhp
 actor_lr: 30.0              # SGD on the actor, one step per control period
-actor:
-  hidden: 5
-  activation: sigmoid
-  init_range: 0.5
-  odd: true                 # u(s) = net(s) - net(-s): u(0) = 0
-  bound_mode: straight_through
-  scale_inputs: true        # divide states by env.actor_scale
 critic:
   capacity: 300             # dictionary budget per run; when full it stops growing
   ald_threshold: 0.01

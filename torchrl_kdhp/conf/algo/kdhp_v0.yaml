@@ -1,25 +1,8 @@
 # KDHP with our defaults before they were chosen per plant: the same settings on every plant (RLS-TD(0),
-# no forgetting, sigma 1.8). algo=kdhp is these plus the per-plant settings of algo_env/kdhp_<env>.yaml.
+# no forgetting, sigma 1.8). algo=kdhp is these plus the per-plant settings of algo_env/kdhp_<env>.yaml
+# (which apply to the choice algo=kdhp only).
+defaults:
+  - kdhp
+  - _self_
+
 name: kdhp_v0
-actor_lr: 30.0              # SGD on the actor, one step per control period
-actor:
-  hidden: 5
-  activation: sigmoid
-  init_range: 0.5
-  odd: true                 # u(s) = net(s) - net(-s): u(0) = 0
-  bound_mode: straight_through
-  scale_inputs: true        # divide states by env.actor_scale
-critic:
-  capacity: 300             # dictionary budget per run; when full it stops growing
-  ald_threshold: 0.01
-  forgetting: 1.0
-  bounded_forgetting: false # with forgetting < 1: trace(P) capped at p0 per dictionary element (no wind-up)
-  trace_decay: 0.0          # lambda of RLS-TD(lambda) (the paper's Sec. IV-A: 0.6); 0 is eqs. (15)-(17)
-  growth: zero              # zero (a new element at alpha = 0, a fresh p0 block) | krls (Engel's exact growth; bootstrap)
-  bounded_trace: false      # with trace_decay > 0: D may turn the trace but not grow it
-  p0: 1.0
-  td_mode: bootstrap        # bootstrap | lstd
-  odd: false                # antisymmetrized kernel, k(x, y) - k(x, -y): lambda(-x) = -lambda(x), lambda(0) = 0
-  scale_inputs: true        # divide states by env.kernel_scale before the kernel
-  dictionary: online        # online (ALD on every x_t) | prebuilt (the paper's Step 1, from sampled states)
-  prebuilt_samples: 2000    # for `prebuilt`: states drawn uniformly in +-env.kernel_scale

@@ -1,8 +1,9 @@
 # The single-link pendulum on an emulated rig (torchrl_kdhp/envs/real.py): the learner's model is the
 # nominal eq. (28) (env.plant), the world is a hidden true plant behind an imperfect servo and encoders.
-# Limits, scales and lqr_R are cartpole.yaml's. The `real` block is the preset PRESETS["cartpole_real"]
-# (a test checks they agree); every key is off when 0 / null / false. Why these values and what nominal
-# LQR does on them: docs/real_plant.md (LQR still balances all runs for 10,000 steps, with larger swings).
+# Limits, scales and lqr_R are cartpole.yaml's.
+# The `real` block is the rig: make_env("cartpole_real") and envs.PRESETS read it from here.
+# Every key is off when 0 / null / false. Why these values and what nominal LQR does on them:
+# docs/real_plant.md (LQR still balances all runs for 10,000 steps, with larger swings).
 defaults:
   - cartpole
   - _self_

@@ -1,8 +1,8 @@
 # The double-link pendulum on an emulated rig (torchrl_kdhp/envs/real.py): the learner's model is the
 # nominal eq. (34) (env.plant), the world is a hidden true plant behind an imperfect servo and encoders.
-# Limits, scales and lqr_R are double_cartpole.yaml's. The `real` block is the preset
-# PRESETS["double_cartpole_real"] (a test checks they agree); every key is off when 0 / null / false.
-# Why these values and what nominal LQR does on them: docs/real_plant.md.
+# Limits, scales and lqr_R are double_cartpole.yaml's.
+# The `real` block is the rig: make_env("double_cartpole_real") and envs.PRESETS read it from here.
+# Every key is off when 0 / null / false. Why these values and what nominal LQR does on them: docs/real_plant.md.
 defaults:
   - double_cartpole
   - _self_

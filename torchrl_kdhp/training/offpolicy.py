@@ -1,4 +1,4 @@
-"""Train TorchRL's DDPG / TD3 / SAC on a balancing env, one run per seed, and measure steps to success.
+"""The off-policy experiment loop (TorchRL's DDPG / TD3 / SAC): one run per seed, steps to success measured.
 
 The comparison measure: every ``algo.eval_every`` interaction steps the deterministic policy is run frozen
 from the experiment's fixed test states (``eval.states`` of them, ``eval.seed``) for ``env.max_steps`` steps;
@@ -10,24 +10,42 @@ then tested like every other algorithm's, by :func:`~torchrl_kdhp.training.evalu
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Protocol
 
 import torch
 from omegaconf import DictConfig
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
 from torchrl.checkpoint import Checkpoint
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer, TensorSpec
 from torchrl.envs import Compose, DoubleToFloat, ExplorationType, RewardScaling, StepCounter, TransformedEnv
 from torchrl.envs.utils import set_exploration_type
 from torchrl.record.loggers.csv import CSVLogger
 
-from torchrl_kdhp.baselines.agents import Baseline, build_baseline
-from torchrl_kdhp.control import LQRPolicy
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.training.agents import build_env
-from torchrl_kdhp.training.evaluate import evaluate_policy, steps_balanced, test_states
-from torchrl_kdhp.training.results import ResultsFile
+from torchrl_kdhp.training.evaluate import steps_balanced
+from torchrl_kdhp.training.frozen import FrozenTest
+from torchrl_kdhp.training.results import ResultsFile, RunRecord
+
+
+class OffPolicyAgent(Protocol):
+    """What the loop needs of an agent (:class:`torchrl_kdhp.baselines.Baseline` is one): the exploring
+    policy for the collector, the deterministic actor, one gradient step on a replay sample, and its loss
+    (checkpointed)."""
+
+    explore: TensorDictModule
+    actor: TensorDictModule
+    loss: torch.nn.Module
+
+    def update(self, batch: TensorDictBase, step: int) -> dict[str, float]: ...
+
+
+# builds the agent of ``cfg.algo`` for the training env's (float32, bounded) action spec and the state dim
+AgentBuilder = Callable[[DictConfig, TensorSpec, int], OffPolicyAgent]
 
 
 def training_env(cfg: DictConfig, env: PendulumEnv) -> TransformedEnv:
@@ -60,18 +78,21 @@ def deterministic_policy(actor: torch.nn.Module, dtype: torch.dtype):
     return policy
 
 
-def train_run(cfg: DictConfig, seed: int, check_states: torch.Tensor, logger: CSVLogger | None = None) -> dict:
-    """One independent run of ``cfg.algo`` seeded ``seed``; returns its learning record (no frozen test yet).
+def train_run(
+    cfg: DictConfig, seed: int, check_states: torch.Tensor, build: AgentBuilder, logger: CSVLogger | None = None
+) -> tuple[dict, OffPolicyAgent, PendulumEnv]:
+    """One independent run of ``cfg.algo`` (its agent made by ``build``) seeded ``seed``.
 
-    The record holds ``success``, ``steps_to_success``, ``steps`` (interaction steps used), ``trials``
-    (training episodes ended), ``wall_s``, the learning curve ``curve`` (``[steps, mean steps balanced
-    from the check states]`` per check) and, under ``"_agent"`` and ``"_env"``, the agent and its bare env.
+    Returns its learning fields of :class:`RunRecord` (no frozen test yet): ``success``,
+    ``steps_to_success``, ``steps`` (interaction steps used), ``trials`` (training episodes ended),
+    ``wall_s``, the learning curve ``curve`` (``[steps, mean steps balanced from the check states]`` per
+    check); and the trained agent and its bare env.
     """
     a = cfg.algo
     torch.manual_seed(seed)
     env = build_env(cfg, [seed])
     train_env = training_env(cfg, env)
-    agent = build_baseline(cfg, train_env.action_spec[0], env.plant.state_dim)
+    agent = build(cfg, train_env.action_spec[0], env.plant.state_dim)
     policy = deterministic_policy(agent.actor, env.dtype)
     collector = Collector(
         train_env, agent.explore, frames_per_batch=a.frames_per_batch, total_frames=a.step_budget,
@@ -102,56 +123,29 @@ def train_run(cfg: DictConfig, seed: int, check_states: torch.Tensor, logger: CS
                     break
     wall_s = time.perf_counter() - start
     collector.shutdown()
-    return {
+    fields = {
         "success": success,
         "steps_to_success": curve[-1][0] if success else None,
         "steps": frames,
         "trials": episodes,
         "wall_s": wall_s,
         "curve": curve,
-        "_agent": agent,
-        "_env": env,
     }
+    return fields, agent, env
 
 
-def run_baselines(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) -> None:
+def run_offpolicy(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int], build: AgentBuilder) -> None:
     """Run ``todo`` (run indices; run ``i`` seeded ``cfg.seed + i``) one after the other, appending a record each.
 
-    Each record has the fields of every algorithm's record (``run``, ``seed``, ``success``, ``trials``,
-    ``steps``, ``J``, ``J_lqr``, ``J_theta``, ``balanced``, ``drift``, ``wall_s``) plus ``steps_to_success``
-    and the learning ``curve``; the final policy and critics are saved under ``checkpoints/run_<i>``.
+    Each :class:`RunRecord` has ``steps_to_success`` and the learning ``curve``; the final policy and critics
+    are saved under ``checkpoints/run_<i>``.
     """
-    probe = build_env(cfg, [cfg.seed])
-    states = test_states(probe, cfg.eval.states, seed=cfg.eval.seed)
-    states_theta = test_states(probe, cfg.eval.states, seed=cfg.eval.seed, zero_cart=True)
-    evaluate = lambda env, policy: evaluate_policy(
-        env, policy, batch_shape=(), gamma=cfg.gamma, states=states, states_theta=states_theta,
-        balance_steps=cfg.eval.balance_steps, seed=cfg.eval.seed,
-    )  # fmt: skip
-    lqr = LQRPolicy(probe.plant, R=cfg.env.lqr_R, action_bound=probe.action_bound)
-    lqr_eval = evaluate(probe, lqr.module)
+    test = FrozenTest(cfg, build_env(cfg, [cfg.seed]))
     logger = CSVLogger(exp_name="csv", log_dir=str(out_dir))
     for i in todo:
         seed = cfg.seed + i
-        run = train_run(cfg, seed, states, logger)
-        agent, env = run.pop("_agent"), run.pop("_env")
-        ev = evaluate(env, deterministic_policy(agent.actor, env.dtype))
-        results.append([{
-            "run": i,
-            "seed": seed,
-            "success": run["success"],
-            "trials": run["trials"],
-            "steps": run["steps"],
-            "steps_to_success": run["steps_to_success"],
-            "J": float(ev["J"]),
-            "J_lqr": float(lqr_eval["J"]),
-            "J_theta": float(ev["J_theta"]),
-            "J_theta_lqr": float(lqr_eval["J_theta"]),
-            "balanced": float(ev["balanced"]),
-            "drift": float(ev["drift"]),
-            "dict_size": None,
-            "wall_s": run["wall_s"],
-            "curve": run["curve"],
-        }])  # fmt: skip
+        fields, agent, env = train_run(cfg, seed, test.states, build, logger)
+        measured = test.measure(deterministic_policy(agent.actor, env.dtype), (), 1, torch.tensor([fields["success"]]))
+        results.append([RunRecord(run=i, seed=seed, **fields, **measured[0])])
         if cfg.checkpoint:
             Checkpoint(loss=agent.loss, seed=seed).save(out_dir / "checkpoints" / f"run_{i}")

@@ -1,0 +1,111 @@
+"""``algo.algorithm: kdhp``: Kernel DHP (Xu et al., 2014, Sec. III), a kernel critic learned in closed form."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl_kdhp.actors import MLPActor, make_actor_policy
+from torchrl_kdhp.algorithms.base import ActorCriticConfig, OnlineAlgorithm, register
+from torchrl_kdhp.critics import KernelCritic
+from torchrl_kdhp.critics.kernel import GROWTHS, TD_MODES
+from torchrl_kdhp.envs import PendulumEnv
+from torchrl_kdhp.kernels import OddKernel, make_kernel
+from torchrl_kdhp.objectives import KDHPLoss
+from torchrl_kdhp.training.agents import DTYPES, Agent, run_generators
+from torchrl_kdhp.training.protocol import OnlineLearner
+from torchrl_kdhp.validation import BOOL, POSITIVE, POSITIVE_INT, nested, number, one_of, setting
+
+
+@dataclass
+class KernelCriticConfig:
+    """``algo.critic`` of KDHP: :class:`~torchrl_kdhp.critics.KernelCritic`'s arguments (conf/algo/kdhp.yaml says each)."""
+
+    capacity: int = setting(rule=POSITIVE_INT)
+    ald_threshold: float = setting(rule=POSITIVE)
+    forgetting: float = setting(rule=number(0, 1, low_open=True))
+    bounded_forgetting: bool = setting(rule=BOOL)
+    trace_decay: float = setting(rule=number(0, 1, high_open=True))
+    growth: str = setting(rule=one_of(GROWTHS))
+    bounded_trace: bool = setting(rule=BOOL)
+    p0: float = setting(rule=POSITIVE)
+    td_mode: str = setting(rule=one_of(TD_MODES))
+    odd: bool = setting(rule=BOOL)
+    scale_inputs: bool = setting(rule=BOOL)
+    dictionary: str = setting(rule=one_of(("online", "prebuilt")))
+    prebuilt_samples: int = setting(rule=POSITIVE_INT)
+
+
+@dataclass
+class KDHPConfig(ActorCriticConfig):
+    """``algo`` of KDHP (conf/algo/kdhp.yaml, kdhp_v0.yaml, kdhp_paper.yaml)."""
+
+    algorithm: str = setting(rule=one_of(["kdhp"]))
+    critic: KernelCriticConfig = nested(KernelCriticConfig)
+
+
+def build_actor(cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> MLPActor:
+    """The batched MLP actor of ``cfg.algo.actor`` (KDHP's and DHP's), run ``i``'s weights drawn from ``seeds[i]``."""
+    a, plant = cfg.algo, env.plant
+    return MLPActor(
+        in_dim=plant.state_dim,
+        out_dim=plant.action_dim,
+        hidden=a.actor.hidden,
+        batch_shape=(len(seeds),),
+        activation=a.actor.activation,
+        init_range=a.actor.init_range,
+        input_scale=list(cfg.env.actor_scale) if a.actor.scale_inputs else None,
+        action_bound=env.action_bound,
+        odd=a.actor.odd,
+        bound_mode=a.actor.bound_mode,
+        dtype=DTYPES[cfg.dtype],
+        generator=run_generators(seeds, 0),
+    )
+
+
+def compile_env(cfg: DictConfig, env: PendulumEnv) -> bool:
+    """With ``cfg.compile``: compile the plant's derivatives (the fused step's fallback) and the env's dynamics."""
+    if not cfg.compile:
+        return False
+    env.plant.compile_derivatives()
+    if type(env) is PendulumEnv:  # an emulated rig steps its own way
+        env.compile_dynamics()
+    return True
+
+
+class KDHP(OnlineAlgorithm):
+    """KDHP: an ALD-sparsified kernel critic learned by kernel RLS-TD, an MLP actor by eq. (19), SGD."""
+
+    name = "kdhp"
+    config = KDHPConfig
+    uses_kernel = True
+    compile_exact = True
+
+    def settings(self, cfg: DictConfig) -> dict:
+        return {"kernel": OmegaConf.to_container(cfg.kernel)}
+
+    def build(self, cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> Agent:
+        a, n, dtype = cfg.algo, env.plant.state_dim, DTYPES[cfg.dtype]
+        compiled = compile_env(cfg, env)
+        actor = build_actor(cfg, env, seeds)
+        kernel = make_kernel(OmegaConf.to_container(cfg.kernel), list(cfg.env.kernel_scale) if a.critic.scale_inputs else None)
+        c = a.critic
+        critic = KernelCritic(
+            kernel=OddKernel(kernel) if c.odd else kernel, in_dim=n, out_dim=n, capacity=c.capacity,
+            ald_threshold=c.ald_threshold, forgetting=c.forgetting, p0=c.p0, trace_decay=c.trace_decay,
+            bounded_forgetting=c.bounded_forgetting, growth=c.growth, bounded_trace=c.bounded_trace,
+            batch_shape=(len(seeds),), td_mode=c.td_mode, dtype=dtype,
+        )  # fmt: skip
+        prebuilt = c.dictionary == "prebuilt"
+        if prebuilt:  # the paper's Step 1: ALD over states sampled before learning, uniform in +-kernel_scale
+            half = torch.tensor(list(cfg.env.kernel_scale), dtype=dtype)
+            draws = [torch.rand(c.prebuilt_samples, n, generator=g, dtype=dtype) for g in run_generators(seeds, 2)]
+            critic.build_dictionary((2 * torch.stack(draws) - 1) * half)
+        loss = KDHPLoss(actor, critic, env.plant, gamma=cfg.gamma, grow_dictionary=not prebuilt)
+        learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=a.actor_lr), compile=compiled)
+        return Agent(policy=make_actor_policy(actor, compile=compiled), learner=learner, actor=actor, critic=critic)
+
+
+register(KDHP())

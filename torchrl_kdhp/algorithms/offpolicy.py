@@ -1,0 +1,101 @@
+"""``algo.algorithm: ddpg | td3 | sac``: TorchRL's own off-policy agents, one loop for the three
+(:func:`~torchrl_kdhp.training.offpolicy.run_offpolicy`), each its own schema and agent builder."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+from torchrl_kdhp.algorithms.base import NAME, Algorithm, register
+from torchrl_kdhp.baselines import build_ddpg, build_sac, build_td3
+from torchrl_kdhp.training.offpolicy import AgentBuilder, run_offpolicy
+from torchrl_kdhp.training.results import ResultsFile
+from torchrl_kdhp.validation import (
+    BOOL,
+    NON_NEGATIVE,
+    NON_NEGATIVE_INT,
+    POSITIVE,
+    POSITIVE_INT,
+    REAL,
+    Rule,
+    check,
+    number,
+    one_of,
+    setting,
+)
+
+UNIT = number(0, 1, low_open=True)
+
+
+@dataclass
+class OffPolicyConfig:
+    """What DDPG, TD3 and SAC share (conf/algo/offpolicy/common.yaml says each)."""
+
+    name: str = setting(rule=NAME)
+    algorithm: str = setting(rule=one_of(["ddpg", "td3", "sac"]))
+    step_budget: int = setting(rule=POSITIVE_INT)
+    eval_every: int = setting(rule=POSITIVE_INT)  # a multiple of frames_per_batch: OffPolicy.check
+    stop_on_success: bool = setting(rule=BOOL)
+    gamma: float = setting(rule=UNIT)
+    alive_bonus: float = setting(rule=REAL)
+    reward_scale: float = setting(rule=POSITIVE)
+    episode_steps: int = setting(rule=POSITIVE_INT)
+    init_random_frames: int = setting(rule=NON_NEGATIVE_INT)  # a multiple of frames_per_batch
+    frames_per_batch: int = setting(rule=POSITIVE_INT)
+    updates_per_step: int = setting(rule=POSITIVE_INT)
+    batch_size: int = setting(rule=POSITIVE_INT)
+    buffer_size: int = setting(rule=POSITIVE_INT)
+    hidden: int = setting(rule=POSITIVE_INT)
+    layers: int = setting(rule=POSITIVE_INT)
+    scale_inputs: bool = setting(rule=BOOL)
+    lr_actor: float = setting(rule=POSITIVE)
+    lr_critic: float = setting(rule=POSITIVE)
+    tau: float = setting(rule=UNIT)
+
+
+@dataclass
+class DDPGConfig(OffPolicyConfig):
+    exploration_noise: float = setting(rule=NON_NEGATIVE)
+
+
+@dataclass
+class TD3Config(DDPGConfig):
+    policy_noise: float = setting(rule=NON_NEGATIVE)
+    noise_clip: float = setting(rule=NON_NEGATIVE)
+    policy_delay: int = setting(rule=POSITIVE_INT)
+
+
+@dataclass
+class SACConfig(OffPolicyConfig):
+    lr_alpha: float = setting(rule=POSITIVE)
+    alpha_init: float = setting(rule=POSITIVE)
+
+
+class OffPolicy(Algorithm):
+    """A TorchRL agent trained from a collector and a replay buffer, one run after another."""
+
+    def __init__(self, name: str, config: type, build_agent: AgentBuilder) -> None:
+        self.name, self.config, self.build_agent = name, config, build_agent
+
+    def __repr__(self) -> str:
+        return f"OffPolicy({self.name!r})"
+
+    def check(self, cfg: DictConfig) -> None:
+        super().check(cfg)
+        a = cfg.algo
+        multiple = Rule(f"a multiple of algo.frames_per_batch ({a.frames_per_batch})", lambda v: True,
+                        lambda v: v % a.frames_per_batch == 0)  # fmt: skip
+        for key in ("eval_every", "init_random_frames"):
+            check(f"config key algo.{key}", a[key], multiple)
+
+    def settings(self, cfg: DictConfig) -> dict:
+        return {"step_budget": cfg.algo.step_budget}
+
+    def run(self, cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int]) -> None:
+        run_offpolicy(cfg, out_dir, results, todo, self.build_agent)
+
+
+DDPG = register(OffPolicy("ddpg", DDPGConfig, build_ddpg))
+TD3 = register(OffPolicy("td3", TD3Config, build_td3))
+SAC = register(OffPolicy("sac", SACConfig, build_sac))

@@ -1,0 +1,7 @@
+# The MLP actor of the adaptive critic designs (KDHP, DHP), torchrl_kdhp.actors.MLPActor: algo.actor.
+hidden: 5
+activation: sigmoid         # sigmoid | tanh
+init_range: 0.5             # weights drawn uniformly in +-init_range
+odd: true                   # u(s) = net(s) - net(-s): u(0) = 0
+bound_mode: straight_through  # straight_through | clamp | tanh: how |u| <= env.action_bound is kept
+scale_inputs: true          # divide states by env.actor_scale

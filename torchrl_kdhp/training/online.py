@@ -1,0 +1,133 @@
+"""The online experiment loop: the paper's protocol over a batch of runs, each run's record written as it ends."""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig
+from torchrl.checkpoint import Checkpoint
+from torchrl.record.loggers.csv import CSVLogger
+from tqdm.auto import tqdm
+
+from torchrl_kdhp.control import costate_accuracy
+from torchrl_kdhp.critics import KernelCritic
+from torchrl_kdhp.envs import PendulumEnv
+from torchrl_kdhp.training.agents import Agent, build_env
+from torchrl_kdhp.training.frozen import FrozenTest, FrozenTestQueue
+from torchrl_kdhp.training.protocol import ProtocolState, run_protocol
+from torchrl_kdhp.training.results import ResultsFile, RunRecord
+
+AgentBuilder = Callable[[DictConfig, PendulumEnv, Sequence[int]], Agent]
+
+
+class OnlineExperiment:
+    """Runs ``todo`` (run indices; run ``i`` seeded ``cfg.seed + i``) as one batch under :func:`run_protocol`.
+
+    ``build(cfg, env, seeds)`` makes the agent for the batched env. Every finished run waits in a
+    :class:`FrozenTestQueue`, is tested by the experiment's :class:`FrozenTest` and appended to ``results``
+    as a :class:`RunRecord`; the CSV logger gets the learner's metrics every ``cfg.log_every`` steps (and the
+    costate's accuracy where the agent has a critic), and at the end the actor and critic of every run are
+    saved as a TorchRL checkpoint under ``out_dir/checkpoints``.
+    """
+
+    def __init__(self, cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int], build: AgentBuilder) -> None:
+        self.cfg, self.out_dir, self.results, self.todo = cfg, out_dir, results, todo
+        self.seeds = [cfg.seed + i for i in todo]
+        self.env = build_env(cfg, self.seeds)
+        self.agent = build(cfg, self.env, self.seeds)
+        self.test = FrozenTest(cfg, self.env)
+        self.queue = FrozenTestQueue(self.record_finished, batch_runs=cfg.eval.batch_runs, max_wait_s=cfg.eval.max_wait_s)
+        self.logger = CSVLogger(exp_name="csv", log_dir=str(out_dir))
+        self.bar = None
+
+    def costate(self) -> dict | None:
+        """The learned costate against the exact one of each run's linearized closed loop, on the test states
+        (None without a critic, or with one test state: a slope needs two)."""
+        if self.agent.critic is None or len(self.test.states) < 2:
+            return None
+        return costate_accuracy(self.agent.critic, self.agent.actor, self.env.plant, self.test.states,
+                                gamma=self.cfg.gamma, batch_shape=(len(self.seeds),))  # fmt: skip
+
+    def record_finished(self, idx: torch.Tensor, state: ProtocolState) -> None:
+        """Test the finished runs ``idx`` frozen and append their records."""
+        agent = self.agent
+        if agent.learner is None:  # a fixed controller: every run's frozen policy is the same
+            frozen, shape = agent.actor, ()
+        else:
+            frozen, shape = agent.actor.select_runs(idx), (len(idx),)
+        measured = self.test.measure(frozen, shape, len(idx), state.success[idx])
+        sizes = agent.critic.size[idx] if isinstance(agent.critic, KernelCritic) else None
+        acc = self.costate()
+        nonfinite = {} if agent.learner is None else {
+            name: ~finite_runs(m, len(self.seeds)) for name, m in (("actor", agent.actor), ("critic", agent.critic))
+            if m is not None
+        }  # fmt: skip
+        records = []
+        for j, i in enumerate(idx.tolist()):
+            records.append(RunRecord(
+                run=self.todo[i],
+                seed=self.seeds[i],
+                success=bool(state.success[i]),
+                trials=int(state.trials[i]),
+                steps=int(state.steps[i]),
+                wall_s=float(state.wall_s[i]),
+                dict_size=None if sizes is None else int(sizes[j]),
+                trial_lengths=state.trial_lengths[i],
+                costate_slope=None if acc is None else _finite_or_none(acc["slope"][i]),
+                costate_corr=None if acc is None else _finite_or_none(acc["corr"][i]),
+                # a learner whose weights became inf or NaN: which, and when (the run stopped there)
+                nonfinite=[name for name, bad in nonfinite.items() if bool(bad[i])],
+                diverged=state.divergence(i),
+                **measured[j],
+            ))  # fmt: skip
+        self.results.append(records)
+        self.bar.update(len(idx))
+
+    def log(self, t: int, metrics: dict, state: ProtocolState) -> None:
+        """Test the waiting runs if it is time; every ``cfg.log_every`` steps, one row of the CSV log."""
+        self.queue.poll()
+        if t % self.cfg.log_every:
+            return
+        row = {k: float(v) for k, v in metrics.items()}
+        row.update(runs_finished=float(state.finished.sum()), trials_mean=float(state.trials.double().mean()))
+        acc = self.costate()
+        if acc is not None:  # means over the learning runs whose closed loop has a costate
+            learning = ~state.finished
+            row["costate_available"] = float(acc["available"][learning].double().mean())
+            for key in ("slope", "corr"):
+                values = acc[key][learning & acc["available"]].mean(0)  # (n,); NaN where no run has one
+                row.update({f"costate_{key}_{j}": float(v) for j, v in enumerate(values)})
+        self.logger.log_metrics(row, step=t)
+        self.bar.set_postfix(step=t, trials=f"{row['trials_mean']:.1f}")
+
+    def run(self) -> None:
+        cfg, agent = self.cfg, self.agent
+        self.bar = tqdm(total=len(self.todo), desc=f"{cfg.algo.name} {cfg.env.name}", unit="run", disable=not cfg.progress)
+        try:
+            run_protocol(
+                self.env, agent.policy, agent.learner, max_trials=cfg.max_trials, max_total_steps=cfg.max_total_steps,
+                on_finished=self.queue.add, on_step=self.log,
+            )  # fmt: skip
+        finally:  # also when the protocol stopped early: the runs that finished keep their records
+            self.queue.flush()
+            self.bar.close()
+            if cfg.checkpoint:
+                components = {"actor": agent.actor, "runs": self.todo, "seeds": self.seeds}
+                if agent.critic is not None:
+                    components["critic"] = agent.critic
+                Checkpoint(**components).save(self.out_dir / "checkpoints" / f"runs_{self.todo[0]}-{self.todo[-1]}")
+
+
+def _finite_or_none(values: torch.Tensor) -> list[float] | None:
+    """A run's per-component values as a list, or None where the costate is not available (NaN)."""
+    return values.tolist() if bool(torch.isfinite(values).all()) else None
+
+
+def finite_runs(module: torch.nn.Module, runs: int) -> torch.Tensor:
+    """Whether each of ``runs`` runs' parameters and own buffers (leading dim ``runs``) are all finite: ``(runs,)``."""
+    ok = torch.ones(runs, dtype=torch.bool)
+    for t in [*module.parameters(), *module.buffers(recurse=False)]:
+        if t.is_floating_point() and t.ndim >= 1 and t.shape[0] == runs:
+            ok &= torch.isfinite(t.detach().reshape(runs, -1)).all(-1).cpu()
+    return ok
