@@ -131,8 +131,10 @@ def test_bad_loss_arguments():
         DHPLoss(make_actor(4), critic, plant, gamma=0.0)
     with pytest.raises(ValueError, match="actor must map 6 states"):
         DHPLoss(make_actor(4), critic, make_plant("double_cartpole"))
-    with pytest.raises(ValueError, match="critic_network must be a KernelCritic"):
+    with pytest.raises(TypeError, match="critic_network must be a KernelCritic"):
         KDHPLoss(make_actor(4), critic, plant)
+    with pytest.raises(TypeError, match="actor_network must be an MLPActor"):
+        DHPLoss(critic, critic, plant)
 
 
 def test_a_missing_input_key_is_named():
