@@ -21,21 +21,20 @@ import json
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 from torchrl.checkpoint import Checkpoint
 
 from torchrl_kdhp.algorithms import OnlineAlgorithm, build_agent, get_algorithm
+from torchrl_kdhp.experiment import run_config
 from torchrl_kdhp.training import build_env
 from torchrl_kdhp.training.evaluate import steps_balanced, test_states
 
 
 def check(run_dir: Path) -> list[dict]:
-    cfg_file, ckpts = run_dir / ".hydra" / "config.yaml", run_dir / "checkpoints"
-    if not cfg_file.exists():
-        raise SystemExit(f"{run_dir}: no .hydra/config.yaml (not a kdhp-train run directory)")
-    cfg = OmegaConf.load(cfg_file)
-    if "algorithm" not in cfg.algo:  # a run directory written before configs named their algorithm
-        cfg.algo.algorithm = str(cfg.algo.name).split("_")[0]
+    ckpts = run_dir / "checkpoints"
+    try:
+        cfg = run_config(run_dir)
+    except FileNotFoundError as err:
+        raise SystemExit(str(err)) from None
     algorithm = get_algorithm(cfg)
     if not isinstance(algorithm, OnlineAlgorithm):
         raise SystemExit(f"{run_dir}: algo {cfg.algo.name!r}; this check is for the online protocol's algorithms "

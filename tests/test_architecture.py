@@ -28,7 +28,7 @@ ALLOWED = {
     "baselines": set(),
     "training": CORE | {"objectives"},
     "algorithms": CORE | {"objectives", "baselines", "training"},
-    "experiment": {"algorithms", "training", "kernels"},
+    "experiment": {"algorithms", "training", "kernels", "actors"},
     "cli": {"experiment"},
 }
 

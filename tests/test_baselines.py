@@ -73,3 +73,19 @@ def test_bad_baseline_config_is_rejected(tmp_path, overrides, key):
     with pytest.raises(ValueError, match=f"config key {key} must be"):
         run_experiment(config(*overrides), tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def test_a_baselines_policy_loads_from_its_run_directory_and_repeats_its_frozen_test(tmp_path):
+    from torchrl_kdhp import load_agent, load_policy
+    from torchrl_kdhp.training import FrozenTest
+    from torchrl_kdhp.training.offpolicy import deterministic_policy
+
+    cfg = config("algo=td3", *TINY)
+    run_experiment(cfg, tmp_path)
+    (record,) = ResultsFile(tmp_path / "results.jsonl").read()
+    actor, critic = load_agent(tmp_path, 0)
+    env = build_env(cfg, [cfg.seed])
+    again = FrozenTest(cfg, env).evaluate(deterministic_policy(actor, env.dtype), ())
+    assert float(again["J"]) == pytest.approx(record["J"], rel=1e-6) and float(again["balanced"]) == record["balanced"]
+    assert critic is not None
+    assert load_policy(tmp_path)(env.reset())["action"].shape == (1, 1)  # the env of one run: batch [1]

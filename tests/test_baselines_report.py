@@ -129,6 +129,7 @@ def test_frozen_criterion_of_kdhp_runs_agrees_with_their_frozen_test(tmp_path):
     with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
         cfg = compose(config_name="config", overrides=overrides)
         lqr = compose(config_name="config", overrides=[*overrides, "algo=lqr"])
+        sac = compose(config_name="config", overrides=[*overrides, "algo=sac"])
     run_experiment(cfg, tmp_path / "kdhp")
     (tmp_path / "kdhp" / ".hydra").mkdir()
     OmegaConf.save(cfg, tmp_path / "kdhp" / ".hydra" / "config.yaml")
@@ -143,6 +144,6 @@ def test_frozen_criterion_of_kdhp_runs_agrees_with_their_frozen_test(tmp_path):
     (tmp_path / "lqr" / ".hydra").mkdir(parents=True)
     OmegaConf.save(lqr, tmp_path / "lqr" / ".hydra" / "config.yaml")
     assert criterion.check(tmp_path / "lqr") == [{"run": 0, "seed": 21, "steps_balanced": [300] * 3, "meets": True}]
-    OmegaConf.save(OmegaConf.merge(cfg, {"algo": {"name": "sac", "algorithm": "sac"}}), tmp_path / "lqr" / ".hydra" / "config.yaml")
+    OmegaConf.save(sac, tmp_path / "lqr" / ".hydra" / "config.yaml")
     with pytest.raises(SystemExit, match="this check is for the online protocol's algorithms"):
         criterion.check(tmp_path / "lqr")

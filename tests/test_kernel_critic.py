@@ -332,8 +332,10 @@ def test_kernel_sigma_validation():
 def test_mismatched_shapes():
     c = _critic(batch_shape=(3,))
     x = torch.zeros(3, 2, dtype=F64)
-    with pytest.raises(ValueError, match=r"x must have shape \(3, 2\)"):
+    with pytest.raises(ValueError, match=r"x must have shape \(\*S, \*batch_shape, in_dim\) = \(\*S, \(3,\), 2\), got \(3, 5\)"):
         c.add_to_dictionary(torch.zeros(3, 5, dtype=F64))
+    with pytest.raises(ValueError, match=r"mask must have shape \(7, 3\)"):  # a sample dim: the mask has it too
+        c.add_to_dictionary(torch.zeros(7, 3, 2, dtype=F64), mask=torch.ones(3, dtype=torch.bool))
     with pytest.raises(ValueError, match=r"x must have shape \(\*S, \*batch_shape, in_dim\) = \(\*S, \(3,\), 2\)"):
         c(torch.zeros(4, 2, dtype=F64))
     with pytest.raises(ValueError, match=r"target must have shape \(3, 2\)"):

@@ -1,7 +1,6 @@
 """The action network (eq. (8)), batched over independent runs, and its TorchRL policy."""
 from __future__ import annotations
 
-import copy
 
 from collections.abc import Sequence
 
@@ -13,7 +12,7 @@ from torchrl_kdhp._compile import call_compiled, compile_step
 from torchrl_kdhp.nets import BatchedMLP, WrapsBatchedMLP
 from torchrl_kdhp.validation import NULL, POSITIVE, check, one_of
 
-__all__ = ["MLPActor", "make_actor_policy", "BOUND_MODES"]
+__all__ = ["MLPActor", "make_actor_policy", "policy_actor", "BOUND_MODES"]
 
 BOUND_MODES = ("straight_through", "clamp", "tanh")
 
@@ -122,12 +121,6 @@ class MLPActor(WrapsBatchedMLP):
             generator=generator,
         )
 
-    def select_runs(self, index: torch.Tensor) -> MLPActor:
-        """A new actor holding copies of the runs ``index`` (e.g. to test finished runs frozen)."""
-        new = copy.copy(self)
-        new._modules = {"net": self.net.select_runs(index)}
-        return new
-
     def unbounded(self, x: torch.Tensor) -> torch.Tensor:
         """The net's output before the action bound, ``(*S, *B, out_dim)``."""
         if self.odd:
@@ -202,6 +195,13 @@ class MLPActor(WrapsBatchedMLP):
         return f"odd={self.odd}, action_bound={self.action_bound}, bound_mode={self.bound_mode!r}"
 
 
+def policy_actor(policy: TensorDictModule | MLPActor) -> MLPActor | None:
+    """The :class:`MLPActor` inside a policy made by :func:`make_actor_policy` (or the actor itself); None if none."""
+    module = policy.module if isinstance(policy, TensorDictModule) else policy
+    module = getattr(module, "actor", module)
+    return module if isinstance(module, MLPActor) else None
+
+
 def make_actor_policy(
     actor: MLPActor, *, in_key: NestedKey = "observation", out_key: NestedKey = "action", compile: bool = False
 ) -> TensorDictModule:
@@ -214,8 +214,9 @@ def make_actor_policy(
     the policy on tensordicts of the environment's batch size, so it works as long as the
     environment is a single batched env of ``batch_size == actor.batch_shape``; a
     ``ParallelEnv``/multi-worker collector that splits the runs would need one actor slice
-    per worker. The actor's dtype must match the environment's observation dtype. The
-    policy is stateless: pass ``auto_register_policy_transforms=False`` to the ``Collector``
+    per worker. An observation of another dtype than the actor's (e.g. float32 under TorchRL's
+    ``DoubleToFloat`` with the default float64 actor) is cast to the actor's, and the action back to the
+    observation's. The policy is stateless: pass ``auto_register_policy_transforms=False`` to the ``Collector``
     to silence torchrl 0.15's ``InitTracker`` ``FutureWarning`` (nothing needs registering).
     Collectors run the policy under ``no_grad``; :meth:`MLPActor.input_jacobian` still works
     there (it enables grad locally). ``compile=True`` runs :meth:`MLPActor.act` through
@@ -232,7 +233,22 @@ def make_actor_policy(
         torch.Size([3, 1])
     """
     module = _CompiledActing(actor) if compile else actor
-    return TensorDictModule(module, in_keys=[in_key], out_keys=[out_key])
+    return TensorDictModule(_InObservationDtype(module), in_keys=[in_key], out_keys=[out_key])
+
+
+class _InObservationDtype(torch.nn.Module):
+    """``module(x)`` computed in the module's own dtype, returned in ``x``'s (nothing is cast when they agree)."""
+
+    def __init__(self, module: torch.nn.Module) -> None:
+        super().__init__()
+        self.module = module
+        self.dtype = next(module.parameters()).dtype
+        self.__dict__["actor"] = getattr(module, "actor", module)  # the MLPActor inside (not a second submodule)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dtype == self.dtype:
+            return self.module(x)
+        return self.module(x.to(self.dtype)).to(x.dtype)
 
 
 class _CompiledActing(torch.nn.Module):

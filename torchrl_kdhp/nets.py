@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from torchrl_kdhp.validation import batch_shape_of, positive, positive_int
+from torchrl_kdhp.validation import batch_shape_of, check, integer, positive, positive_int
 
 __all__ = ["BatchedMLP", "ACTIVATIONS"]
 
@@ -135,18 +135,26 @@ class BatchedMLP(nn.Module):
         self.W2 = uniform(out_dim, hidden)
         self.b2 = uniform(out_dim) if output_bias else None
 
-    def select_runs(self, index: torch.Tensor) -> BatchedMLP:
-        """A new net holding copies of the runs ``index`` (1-D ``batch_shape``): ``batch_shape == (len(index),)``."""
+    def select_runs(self, index: torch.Tensor | int) -> BatchedMLP:
+        """A new net holding copies of the runs ``index`` (1-D ``batch_shape``): ``batch_shape == (len(index),)``
+        for a LongTensor of runs, ``()`` for one run's int (``net[i]``)."""
         if len(self.batch_shape) != 1:
             raise ValueError(f"select_runs needs a 1-D batch_shape, got {tuple(self.batch_shape)}")
+        one = isinstance(index, int)
+        if one and not -self.batch_shape[0] <= index < self.batch_shape[0]:
+            raise IndexError(f"run {index} is out of range for {self.batch_shape[0]} runs")
         new = copy.copy(self)
         new._parameters = {
             k: None if p is None else nn.Parameter(p.detach()[index].clone(), requires_grad=p.requires_grad)
             for k, p in self._parameters.items()
         }
         new._buffers = dict(self._buffers)
-        new.batch_shape = torch.Size([len(index)])
+        new.batch_shape = torch.Size([]) if one else torch.Size([len(index)])
         return new
+
+    def __getitem__(self, run: int) -> BatchedMLP:
+        """Run ``run``'s net alone (``batch_shape == ()``), a copy."""
+        return self.select_runs(check("run", run, integer()))
 
     def _uniform(self, shape, dtype, device, generator) -> torch.Tensor:
         w = torch.empty(*shape, dtype=dtype, device=device)
@@ -193,3 +201,13 @@ class WrapsBatchedMLP(nn.Module):
     @property
     def batch_shape(self) -> torch.Size:
         return self.net.batch_shape
+
+    def select_runs(self, index: torch.Tensor | int):
+        """A new module holding copies of the runs ``index`` (a LongTensor; an int for one run, ``batch_shape == ()``)."""
+        new = copy.copy(self)
+        new._modules = {**self._modules, "net": self.net.select_runs(index)}
+        return new
+
+    def __getitem__(self, run: int):
+        """Run ``run`` alone (``batch_shape == ()``), a copy: e.g. one run's actor of a batched experiment."""
+        return self.select_runs(check("run", run, integer()))

@@ -11,18 +11,33 @@ Options beyond the paper's eqs.: RLS-TD(lambda) (``trace_decay``), forgetting wi
 """
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import torch
 from torch import nn
 
 from torchrl_kdhp.kernels import Kernel
-from torchrl_kdhp.validation import BOOL, NON_NEGATIVE, batch_shape_of, check, number, one_of, positive, positive_int
+from torchrl_kdhp.validation import (
+    BOOL, NON_NEGATIVE, batch_shape_of, check, integer, number, one_of, positive, positive_int,
+)
 
-__all__ = ["KernelCritic"]
+__all__ = ["KernelCritic", "in_order"]
 
 TD_MODES = ("bootstrap", "lstd")
 GROWTHS = ("zero", "krls")
+
+
+def in_order(samples: torch.Size, step, *tensors: torch.Tensor | None) -> torch.Tensor:
+    """``step`` on each sample of ``tensors`` (each ``(*samples, ...)``, or None), one after the other in
+    row-major order (a time-ordered batch in time order); its results stacked as ``(*samples, ...)``.
+    With no sample dims, ``step(*tensors)``."""
+    if not samples:
+        return step(*tensors)
+    N = samples.numel()
+    flat = [None if t is None else t.reshape(N, *t.shape[len(samples):]) for t in tensors]
+    out = [step(*(None if t is None else t[i] for t in flat)) for i in range(N)]
+    return torch.stack(out).reshape(*samples, *out[0].shape)
 
 
 class KernelCritic(nn.Module):
@@ -181,16 +196,28 @@ class KernelCritic(nn.Module):
         return self.points
 
     # ------------------------------------------------------------- shape checks
-    def _check(self, name: str, t: torch.Tensor, *trailing: int) -> None:
-        expected = (*self.batch_shape, *trailing)
+    def _check(self, name: str, t: torch.Tensor, *trailing: int, samples: tuple[int, ...] = ()) -> None:
+        expected = (*samples, *self.batch_shape, *trailing)
         if tuple(t.shape) != expected:
-            raise ValueError(f"{name} must have shape {expected} (*batch_shape, ...), got {tuple(t.shape)}")
+            raise ValueError(f"{name} must have shape {expected} (*S, *batch_shape, ...), got {tuple(t.shape)}")
 
-    def _check_mask(self, mask: torch.Tensor | None) -> None:
+    def _check_mask(self, mask: torch.Tensor | None, name: str = "mask", samples: tuple[int, ...] = ()) -> None:
         if mask is not None:
-            self._check("mask", mask)
+            self._check(name, mask, samples=samples)
             if mask.dtype != torch.bool:
-                raise TypeError(f"mask must be a bool tensor, got {mask.dtype}")
+                raise TypeError(f"{name} must be a bool tensor, got {mask.dtype}")
+
+    def sample_shape(self, x: torch.Tensor) -> torch.Size:
+        """The leading sample dims ``S`` of ``x (*S, *batch_shape, in_dim)``; a ``ValueError`` naming the
+        expected shape if ``x`` has another."""
+        nb = len(self.batch_shape)
+        if x.ndim < nb + 1 or x.shape[-1] != self.in_dim or tuple(x.shape[x.ndim - 1 - nb : -1]) != self.batch_shape:
+            raise ValueError(
+                f"x must have shape (*S, *batch_shape, in_dim) = (*S, {tuple(self.batch_shape)}, {self.in_dim}), "
+                f"got {tuple(x.shape)}"
+            )
+        return x.shape[: x.ndim - 1 - nb]
+
 
     # ---------------------------------------------------------------- features
     def _refresh_fill(self) -> None:
@@ -217,12 +244,7 @@ class KernelCritic(nn.Module):
         leading sample dims ``S`` broadcast against the learners. Padded slots contribute
         exactly 0 because their alpha rows are 0.
         """
-        nb = len(self.batch_shape)
-        if x.ndim < nb + 1 or x.shape[-1] != self.in_dim or tuple(x.shape[x.ndim - 1 - nb : -1]) != self.batch_shape:
-            raise ValueError(
-                f"x must have shape (*S, *batch_shape, in_dim) = (*S, {tuple(self.batch_shape)}, {self.in_dim}), "
-                f"got {tuple(x.shape)}"
-            )
+        self.sample_shape(x)
         return self.evaluate(x, self.width())
 
     def evaluate(self, x: torch.Tensor, width: int) -> torch.Tensor:
@@ -251,17 +273,21 @@ class KernelCritic(nn.Module):
         """ALD test of one sample per learner (eqs. 9-12, Steps 2-3); adds it where delta > ald_threshold.
 
         An empty dictionary accepts its first sample; a full one accepts nothing.
-        K^-1 is updated by the Schur complement in O(d^2).
+        K^-1 is updated by the Schur complement in O(d^2). Leading sample dims ``S`` are tested one
+        sample after the other, in row-major order (each sees the dictionary the ones before it left).
 
         Args:
-            x (torch.Tensor): ``(*batch_shape, in_dim)``.
-            mask (torch.Tensor, optional): bool ``(*batch_shape,)``; False learners are unchanged.
+            x (torch.Tensor): ``(*S, *batch_shape, in_dim)``.
+            mask (torch.Tensor, optional): bool ``(*S, *batch_shape)``; False learners are unchanged.
 
         Returns:
-            bool ``(*batch_shape,)``: which learners added their sample.
+            bool ``(*S, *batch_shape)``: which learners added their sample.
         """
-        self._check("x", x, self.in_dim)
-        self._check_mask(mask)
+        S = self.sample_shape(x)
+        self._check_mask(mask, samples=S)
+        return in_order(S, self._add_one, x, mask)
+
+    def _add_one(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         w = self.width(extra=1)  # the filled block and the one new slot it may take
         delta, c = self._ald(x, w)
         added = self._ald_accepts(delta, mask)
@@ -432,19 +458,24 @@ class KernelCritic(nn.Module):
         """One RLS step of lambda(x) towards ``target`` on the current dictionary.
 
         In "lstd" mode the same step runs on the (d n)^2 P (P kron I_n while only this
-        method is used), so both modes give the same weights.
+        method is used), so both modes give the same weights. Leading sample dims ``S`` are one RLS step
+        each, in row-major order: with ``forgetting = 1`` the weights after them are the regularized
+        least-squares fit to all of them, whatever their order.
 
         Args:
-            x (torch.Tensor): ``(*batch_shape, in_dim)``.
-            target (torch.Tensor): ``(*batch_shape, out_dim)``.
-            mask (torch.Tensor, optional): bool ``(*batch_shape,)``; False learners are unchanged.
+            x (torch.Tensor): ``(*S, *batch_shape, in_dim)``.
+            target (torch.Tensor): ``(*S, *batch_shape, out_dim)``.
+            mask (torch.Tensor, optional): bool ``(*S, *batch_shape)``; False learners are unchanged.
 
         Returns:
-            ``(*batch_shape, out_dim)``: the error target - lambda(x) before the update.
+            ``(*S, *batch_shape, out_dim)``: the error target - lambda(x) before each update.
         """
-        self._check("x", x, self.in_dim)
-        self._check("target", target, self.out_dim)
-        self._check_mask(mask)
+        S = self.sample_shape(x)
+        self._check("target", target, self.out_dim, samples=S)
+        self._check_mask(mask, samples=S)
+        return in_order(S, self._rls_one, x, target, mask)
+
+    def _rls_one(self, x: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         w = self.width()
         phi = self.features(x, w)
         err = target - (phi.unsqueeze(-2) @ self.alpha[..., :w, :]).squeeze(-2)
@@ -465,47 +496,62 @@ class KernelCritic(nn.Module):
         gamma: float = 0.95,
         mask: torch.Tensor | None = None,
         done: torch.Tensor | None = None,
+        terminal: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """One kernel RLS-TD step of lambda(x_t) ~ dc/dx_t + gamma D^T lambda(x_{t+1}), eqs. (13)-(17).
 
+        Leading sample dims ``S`` are one step each, in row-major order, so a time-ordered batch (a
+        trajectory ``(T, *batch_shape, ...)``) is learned as it was lived, traces included. A shuffled replay
+        sample is learned in the order given: each step bootstraps on the weights the steps before it left,
+        so its result depends on that order (the least-squares fixed point it moves towards does not).
+
         Args:
-            x (torch.Tensor): x_t, ``(*batch_shape, in_dim)``.
-            x_next (torch.Tensor): x_{t+1}, ``(*batch_shape, in_dim)``.
-            grad_cost (torch.Tensor): the total derivative dc/dx_t, ``(*batch_shape, out_dim)``
+            x (torch.Tensor): x_t, ``(*S, *batch_shape, in_dim)``.
+            x_next (torch.Tensor): x_{t+1}, ``(*S, *batch_shape, in_dim)``.
+            grad_cost (torch.Tensor): the total derivative dc/dx_t, ``(*S, *batch_shape, out_dim)``
                 (the cost itself for an HDP critic with out_dim = 1).
             D (torch.Tensor, optional): the total derivative dx_{t+1}/dx_t of eq. (14),
-                ``(*batch_shape, out_dim, out_dim)``; None means identity.
+                ``(*S, *batch_shape, out_dim, out_dim)``; None means identity.
             gamma (float): discount. Defaults to 0.95.
-            mask (torch.Tensor, optional): bool ``(*batch_shape,)``; False learners are unchanged.
-            done (torch.Tensor, optional): bool ``(*batch_shape,)``: the trajectory ends with this
+            mask (torch.Tensor, optional): bool ``(*S, *batch_shape)``; False learners are unchanged.
+            done (torch.Tensor, optional): bool ``(*S, *batch_shape)``: the trajectory ends with this
                 transition (a failure or a time limit); the eligibility trace (``trace_decay > 0``) is cleared
-                after the step. The target itself is bootstrapped as at any other step: the limits end a
-                trial, not the dynamics, so the cost-to-go past them is the model's.
+                after the step. The target itself is still bootstrapped (see ``terminal``).
+            terminal (torch.Tensor, optional): bool ``(*S, *batch_shape)``: x_{t+1} is terminal, it has no
+                cost-to-go: the target is ``grad_cost`` alone. The paper's protocol passes none: its limits
+                end a trial, not the dynamics, so the cost-to-go past them is the model's.
 
         Returns:
-            ``(*batch_shape, out_dim)``: the TD residual grad_cost + gamma D^T lambda(x_{t+1})
-            - lambda(x_t) before the update.
+            ``(*S, *batch_shape, out_dim)``: the TD residual grad_cost + gamma D^T lambda(x_{t+1})
+            - lambda(x_t) before each update.
         """
-        self._check("x", x, self.in_dim)
-        self._check("x_next", x_next, self.in_dim)
-        self._check("grad_cost", grad_cost, self.out_dim)
+        S = self.sample_shape(x)
+        self._check("x_next", x_next, self.in_dim, samples=S)
+        self._check("grad_cost", grad_cost, self.out_dim, samples=S)
         if D is not None:
-            self._check("D", D, self.out_dim, self.out_dim)
-        self._check_mask(mask)
-        if done is not None:
-            self._check("done", done)
-        return self.td_step(x, x_next, grad_cost, D, gamma, mask, self.width(), done)
+            self._check("D", D, self.out_dim, self.out_dim, samples=S)
+        self._check_mask(mask, samples=S)
+        self._check_mask(done, "done", samples=S)
+        self._check_mask(terminal, "terminal", samples=S)
+
+        def step(x, x_next, grad_cost, D, mask, done, terminal):
+            return self.td_step(x, x_next, grad_cost, D, gamma, mask, self.width(), done, terminal)
+
+        return in_order(S, step, x, x_next, grad_cost, D, mask, done, terminal)
 
     def td_step(
         self, x: torch.Tensor, x_next: torch.Tensor, grad_cost: torch.Tensor, D: torch.Tensor | None,
         gamma: float, mask: torch.Tensor | None, width: int, done: torch.Tensor | None = None,
+        terminal: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """:meth:`td_update` over the leading ``width`` slots (at least the fill), without shape checks: the
-        tensor-only form a compiled learning step uses. Slots beyond the fill have zero features, so a
-        wider block gives the same update."""
+        """:meth:`td_update` of one sample over the leading ``width`` slots (at least the fill), without shape
+        checks: the tensor-only form a compiled learning step uses. Slots beyond the fill have zero features,
+        so a wider block gives the same update."""
         w = width
         both = self.kernel(torch.stack((x, x_next), -2), self.points[..., :w, :]) * self._fill[..., :w].unsqueeze(-2)
         phi, phi_next = both.unbind(-2)
+        if terminal is not None:  # no cost-to-go past a terminal state: lambda(x_{t+1}) and its features are 0
+            phi_next = torch.where(terminal.unsqueeze(-1), 0.0, phi_next)
         alpha = self.alpha[..., :w, :]
         lam = (phi.unsqueeze(-2) @ alpha).squeeze(-2)
         lam_next = phi_next.unsqueeze(-2) @ alpha  # (*B, 1, n)
@@ -545,6 +591,21 @@ class KernelCritic(nn.Module):
         E = self.trace[..., : U.shape[-2], :]
         E.add_(U)
         return E
+
+    def __getitem__(self, run: int) -> KernelCritic:
+        """Run ``run``'s critic alone (``batch_shape == ()``), a copy of its dictionary, weights, P and trace:
+        e.g. one run's critic of a batched experiment's checkpoint."""
+        nb = len(self.batch_shape)
+        if nb != 1:
+            raise ValueError(f"critic[run] needs a 1-D batch_shape, got {tuple(self.batch_shape)}")
+        check("run", run, integer(-self.batch_shape[0], self.batch_shape[0] - 1))
+        new = copy.copy(self)
+        new._modules = dict(self._modules)
+        shared = ("_slots", "_eye_n")  # the same for every run; every other buffer has the runs first
+        new._buffers = {k: b if k in shared else b[run].clone() for k, b in self._buffers.items()}
+        new._non_persistent_buffers_set = set(self._non_persistent_buffers_set)
+        new.batch_shape = torch.Size([])
+        return new
 
     # ------------------------------------------------------------- checkpoints
     def _config(self) -> dict:

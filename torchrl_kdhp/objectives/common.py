@@ -7,13 +7,14 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 from torch.func import functional_call, vjp, vmap
 from torchrl.objectives.common import LossModule
 
-from torchrl_kdhp.actors import MLPActor
+from torchrl_kdhp.actors import MLPActor, policy_actor
 from torchrl_kdhp.plants import PlantModel
+from torchrl_kdhp.validation import BOOL, check
 
 
 class _TensorKey:
@@ -59,13 +60,25 @@ class DualHeuristicLoss(LossModule):
     only approximates. Per-run quantities are summed over runs, so each run's parameters receive exactly
     their own gradient; runs where ``mask`` is False contribute nothing and do not learn.
 
+    The input tensordict holds one transition per run (batch size ``B``, the actor's ``batch_shape``) or a
+    batch of them: ``(*S, *B)`` (samples first), or ``(*B, *S)`` with ``runs_first=True``, the layout of
+    TorchRL's ``env.rollout`` and collectors (``[R, T]``). The losses are then means over the samples (sums
+    over the runs); a critic learned in closed form steps through the samples in order (time order for a
+    rollout). The plant is referenced, not owned: the loss's ``.to()`` and ``state_dict`` leave it alone.
+
     Args:
         actor_network (MLPActor or TensorDictModule wrapping one): the policy ``u(x)``.
-        critic_network (nn.Module): ``lambda(x)``, ``(*B, n) -> (*B, n)``.
+        critic_network (nn.Module): ``lambda(x)``, ``(*S, *B, n) -> (*S, *B, n)``.
         plant (PlantModel): the learner's model (never the real plant's hidden parameters).
 
     Keyword Args:
         gamma (float): discount in (0, 1]. Default 0.95 (Sec. IV-A).
+        runs_first (bool): the tensordict's batch is ``(*B, *S)`` (TorchRL's rollouts) instead of ``(*S, *B)``.
+            Default False.
+        bootstrap_terminal (bool): True (the paper's protocol): a transition marked ``("next", "terminated")``
+            is bootstrapped like any other, since the limits end a trial, not the dynamics. False: its target is
+            the cost's derivative alone, no cost-to-go past a terminal state (as TorchRL's value estimators
+            treat ``terminated``). Default True.
     """
 
     @dataclass
@@ -80,12 +93,15 @@ class DualHeuristicLoss(LossModule):
                 means all runs learn.
             done (NestedKey): whether the trajectory ends with the transition, read from ``("next", done)``
                 (a critic's eligibility trace is cleared there). Default ``"done"``; absent means it does not.
+            terminated (NestedKey): whether ``x_{t+1}`` is terminal, read from ``("next", terminated)`` (used
+                with ``bootstrap_terminal=False``). Default ``"terminated"``; absent means it is not.
         """
 
         observation: NestedKey = "observation"
         action: NestedKey = "action"
         mask: NestedKey = "learn_mask"
         done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -97,11 +113,13 @@ class DualHeuristicLoss(LossModule):
         plant: PlantModel,
         *,
         gamma: float = 0.95,
+        runs_first: bool = False,
+        bootstrap_terminal: bool = True,
     ) -> None:
         super().__init__()
-        actor = actor_network.module if isinstance(actor_network, TensorDictModule) else actor_network
-        if not isinstance(actor, MLPActor):
-            raise TypeError(f"actor_network must be an MLPActor (or a TensorDictModule of one), got {type(actor).__name__}")
+        actor = policy_actor(actor_network)
+        if actor is None:
+            raise TypeError(f"actor_network must be an MLPActor (or a TensorDictModule of one), got {type(actor_network).__name__}")
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {gamma}")
         if actor.in_dim != plant.state_dim or actor.out_dim != plant.action_dim:
@@ -111,13 +129,60 @@ class DualHeuristicLoss(LossModule):
             )
         self.actor_network = actor
         self.critic_network = critic_network
-        self.plant = plant
+        self.__dict__["plant"] = plant  # referenced, not a submodule: .to() and state_dict leave the env's model alone
         self.gamma = float(gamma)
+        self.runs_first = check("runs_first", runs_first, BOOL)
+        self.bootstrap_terminal = check("bootstrap_terminal", bootstrap_terminal, BOOL)
         self._derivative_cache: tuple | None = None
         self._actor_cache: tuple | None = None
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        """The keys the loss reads (the mask, ``done`` and ``terminated`` ones are optional), as TorchRL's losses list them."""
+        k = self.tensor_keys
+        keys = {k.observation, k.action, k.mask, ("next", k.observation), ("next", k.done), ("next", k.terminated)}
+        return sorted((unravel_key(key) for key in keys), key=str)
+
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        """Refused: a dual heuristic critic learns the costate ``lambda(x) = dV/dx`` by its own TD rule, eq. (13),
+        whose target needs the model's ``D`` (eq. 14); TorchRL's value estimators (TD0, TD(lambda), GAE) estimate
+        the value ``V`` from rewards, which this loss never uses. Set ``gamma`` on the loss instead."""
+        raise NotImplementedError(
+            f"{type(self).__name__} has no value estimator: its critic learns the costate dV/dx by eq. (13), "
+            "through the model's derivative D (eq. 14), not V from rewards; set its discount with gamma=..."
+        )
+
+    def samples_first(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """``tensordict`` with batch ``(*S, *B)``: sample dims first, the runs (the actor's ``batch_shape``) last
+        (a permuted view when ``runs_first``). A ``ValueError`` names the shapes when its batch has no ``B``."""
+        B = tuple(self.actor_network.batch_shape)
+        shape, nb = tuple(tensordict.batch_size), len(B)
+        ns = len(shape) - nb
+        runs = shape[:nb] if self.runs_first else shape[ns:]
+        if ns < 0 or runs != B:
+            layout = "(*B, *S)" if self.runs_first else "(*S, *B)"
+            other = "runs_first=False" if self.runs_first else "runs_first=True for TorchRL's [R, T] rollouts"
+            raise ValueError(f"{type(self).__name__} needs a tensordict of batch size {layout} with B = the actor's "
+                             f"batch_shape {B}, got {shape} (or build the loss with {other})")  # fmt: skip
+        if self.runs_first and ns and nb:
+            return tensordict.permute(*range(nb, nb + ns), *range(nb))
+        return tensordict
+
+    def no_cost_to_go(self, tensordict: TensorDictBase, lam_next: torch.Tensor) -> torch.Tensor:
+        """``lambda(x_{t+1}) (*S, *B, n)``, 0 where :meth:`terminal` (no cost-to-go past a terminal state)."""
+        terminal = self.terminal(tensordict)
+        return lam_next if terminal is None else torch.where(terminal.unsqueeze(-1), 0.0, lam_next)
+
+    def terminal(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        """Where ``x_{t+1}`` has no cost-to-go, bool ``(*S, *B)``: None with ``bootstrap_terminal`` (or no
+        ``terminated`` key)."""
+        if self.bootstrap_terminal:
+            return None
+        terminated = tensordict.get(("next", self.tensor_keys.terminated), None)
+        return None if terminated is None else terminated.reshape(tensordict.batch_size)
 
     def read(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
         """``tensordict[key]``, or a ``KeyError`` naming the key, the keys present and how to remap them."""
@@ -243,11 +308,18 @@ class DualHeuristicLoss(LossModule):
     def actor_loss(self, terms: TransitionTerms, lam_next: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``loss_actor`` whose gradient is eq. (19): ``(dc/du + gamma lambda(x_{t+1})^T G) du/dtheta``.
 
-        Returns the loss (summed over learning runs) and ``dJ/du (*B, m)``.
+        Returns the loss (summed over learning runs, averaged over samples) and ``dJ/du (*S, *B, m)``.
         """
         dJdu = terms.dcost_du + self.gamma * (lam_next.detach().unsqueeze(-2) @ terms.G).squeeze(-2)
         per_run = (terms.u * dJdu).sum(-1)
-        return torch.where(mask, per_run, torch.zeros_like(per_run)).sum(), dJdu
+        return self.run_sum(torch.where(mask, per_run, torch.zeros_like(per_run))), dJdu
+
+    def run_sum(self, per_run: torch.Tensor) -> torch.Tensor:
+        """A loss from per-transition values ``(*S, *B)``: the sum over the runs of the mean over the samples
+        (so a run's gradient is its own, and does not grow with the batch)."""
+        samples = per_run.numel() // max(self.actor_network.batch_shape.numel(), 1)
+        total = per_run.sum()
+        return total if samples == 1 else total / samples
 
     def learned_tensors(self) -> list[torch.Tensor]:
         """The tensors learning writes, each with the runs' batch dims first: the networks' parameters."""

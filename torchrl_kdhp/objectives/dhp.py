@@ -40,12 +40,13 @@ class DHPLoss(DualHeuristicLoss):
     out_keys = ["loss_actor", "loss_critic", "td_residual", "dJ_du"]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        mask = self.learn_mask(tensordict)
-        terms = self.transition_terms(tensordict)
-        x = self.read(tensordict, self.tensor_keys.observation).detach()
+        td = self.samples_first(tensordict)
+        mask = self.learn_mask(td)
+        terms = self.transition_terms(td)
+        x = self.read(td, self.tensor_keys.observation).detach()
         lam = self.critic_network(x)
         with torch.no_grad():
-            lam_next = self.critic_network(self.read(tensordict, ("next", self.tensor_keys.observation)))
+            lam_next = self.no_cost_to_go(td, self.critic_network(self.read(td, ("next", self.tensor_keys.observation))))
         residual, loss_critic = self._critic_loss(terms, lam, lam_next, mask)
         loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
         return TensorDict(self._metrics(loss_actor, loss_critic, residual, dJdu, mask), batch_size=[])
@@ -64,15 +65,16 @@ class DHPLoss(DualHeuristicLoss):
         self, terms: TransitionTerms, lam: torch.Tensor, lam_next: torch.Tensor, mask: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The residual ``target - lambda(x_t)`` with the fixed target of eq. (13) (``lam_next`` carries no
-        gradient), and ``loss_critic``, its half squared norm summed over the learning runs."""
+        gradient), and ``loss_critic``, its half squared norm summed over the learning runs (averaged over
+        samples)."""
         target = terms.grad_cost.detach() + self.gamma * (lam_next.detach().unsqueeze(-2) @ terms.D.detach()).squeeze(-2)
         residual = target - lam
         per_run = 0.5 * residual.pow(2).sum(-1)
-        return residual, torch.where(mask, per_run, torch.zeros_like(per_run)).sum()
+        return residual, self.run_sum(torch.where(mask, per_run, torch.zeros_like(per_run)))
 
     def fused_step(
         self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int = 0,
-        done: torch.Tensor | None = None,
+        done: torch.Tensor | None = None, terminal: torch.Tensor | None = None,
     ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
         """The gradients of :meth:`forward`'s ``loss_actor + loss_critic`` in one tensor-only function (for
         ``torch.compile``; see :meth:`KDHPLoss.fused_step`): the critic's by a ``torch.func.vjp`` of its
@@ -84,6 +86,8 @@ class DHPLoss(DualHeuristicLoss):
         params = {k: p.detach() for k, p in critic.named_parameters()}
         lam, critic_pullback = vjp(lambda p: functional_call(critic, p, (x,)), params)
         lam_next = critic(x_next)
+        if terminal is not None:  # no cost-to-go past a terminal state
+            lam_next = torch.where(terminal.unsqueeze(-1), 0.0, lam_next)
         residual, loss_critic = self._critic_loss(terms, lam, lam_next, mask)
         grads, loss_actor, dJdu = self.fused_actor_gradient(terms, actor_pullback, lam_next, mask)
         critic_grads = critic_pullback(torch.where(mask.unsqueeze(-1), -residual, 0.0))[0]

@@ -7,6 +7,7 @@ from tensordict.nn import TensorDictModule
 
 from torchrl_kdhp.actors import MLPActor
 from torchrl_kdhp.critics import KernelCritic
+from torchrl_kdhp.critics.kernel import in_order
 from torchrl_kdhp.objectives.common import DualHeuristicLoss
 from torchrl_kdhp.plants import PlantModel
 
@@ -31,6 +32,8 @@ class KDHPLoss(DualHeuristicLoss):
         gamma (float): discount. Default 0.95.
         grow_dictionary (bool): run the ALD test on every ``x_t`` (online growth); ``False`` keeps a
             dictionary prebuilt with :meth:`KernelCritic.build_dictionary` (the paper's Step 1). Default True.
+        runs_first, bootstrap_terminal: the batch layout and the treatment of ``terminated``, as
+            :class:`~torchrl_kdhp.objectives.DualHeuristicLoss` has them.
 
     Examples:
         >>> import torch
@@ -61,10 +64,13 @@ class KDHPLoss(DualHeuristicLoss):
         *,
         gamma: float = 0.95,
         grow_dictionary: bool = True,
+        runs_first: bool = False,
+        bootstrap_terminal: bool = True,
     ) -> None:
         if not isinstance(critic_network, KernelCritic):
             raise TypeError(f"critic_network must be a KernelCritic, got {type(critic_network).__name__}")
-        super().__init__(actor_network, critic_network, plant, gamma=gamma)
+        super().__init__(actor_network, critic_network, plant, gamma=gamma, runs_first=runs_first,
+                         bootstrap_terminal=bootstrap_terminal)  # fmt: skip
         self.grow_dictionary = bool(grow_dictionary)
 
     def learned_tensors(self) -> list[torch.Tensor]:
@@ -74,16 +80,24 @@ class KDHPLoss(DualHeuristicLoss):
 
     @torch.no_grad()
     def update_critic(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """ALD growth and one kernel RLS-TD step for every learning run; returns the TD residual norm."""
-        mask = self.learn_mask(tensordict)
-        terms = self.transition_terms(tensordict, need_u=False)
-        x = self.read(tensordict, self.tensor_keys.observation)
-        x_next = self.read(tensordict, ("next", self.tensor_keys.observation))
-        if self.grow_dictionary:
-            self.critic_network.add_to_dictionary(x, mask=mask)  # eqs. (9)-(12)
-        residual = self.critic_network.td_update(
-            x, x_next, terms.grad_cost, terms.D, gamma=self.gamma, mask=mask, done=self.trajectory_done(tensordict)
-        )  # eqs. (13)-(17)
+        """ALD growth and one kernel RLS-TD step for every learning run and transition; returns the mean TD
+        residual norm. A batch of transitions per run is learned one transition after the other (in time order
+        for a rollout), each an ALD test and then an RLS-TD step, as the protocol learns them online; ``D``
+        (through the actor) is computed once for the batch, the actor not moving during the critic's steps."""
+        td = self.samples_first(tensordict)
+        mask = self.learn_mask(td)
+        terms = self.transition_terms(td, need_u=False)
+        x = self.read(td, self.tensor_keys.observation)
+        x_next = self.read(td, ("next", self.tensor_keys.observation))
+        critic = self.critic_network
+
+        def step(x, x_next, grad_cost, D, mask, done, terminal):
+            if self.grow_dictionary:
+                critic.add_to_dictionary(x, mask=mask)  # eqs. (9)-(12)
+            return critic.td_update(x, x_next, grad_cost, D, gamma=self.gamma, mask=mask, done=done, terminal=terminal)  # eqs. (13)-(17)
+
+        samples = td.batch_size[: td.batch_dims - len(self.actor_network.batch_shape)]
+        residual = in_order(samples, step, x, x_next, terms.grad_cost, terms.D, mask, self.trajectory_done(td), self.terminal(td))
         return TensorDict(self._critic_metrics(residual, mask), batch_size=[])
 
     def _critic_metrics(self, residual: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -104,10 +118,11 @@ class KDHPLoss(DualHeuristicLoss):
         }
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        mask = self.learn_mask(tensordict)
-        terms = self.transition_terms(tensordict, need_D=False)
+        td = self.samples_first(tensordict)
+        mask = self.learn_mask(td)
+        terms = self.transition_terms(td, need_D=False)
         with torch.no_grad():
-            lam_next = self.critic_network(self.read(tensordict, ("next", self.tensor_keys.observation)))
+            lam_next = self.no_cost_to_go(td, self.critic_network(self.read(td, ("next", self.tensor_keys.observation))))
         loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
         return TensorDict(self._actor_metrics(loss_actor, dJdu, mask), batch_size=[])
 
@@ -117,7 +132,7 @@ class KDHPLoss(DualHeuristicLoss):
 
     def fused_step(
         self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int,
-        done: torch.Tensor | None = None,
+        done: torch.Tensor | None = None, terminal: torch.Tensor | None = None,
     ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
         """:meth:`update_critic` and the actor's gradient of :meth:`forward` in one tensor-only function.
 
@@ -133,6 +148,7 @@ class KDHPLoss(DualHeuristicLoss):
             mask: bool ``(*B,)``, the runs that learn.
             width: the critic slots to work on.
             done: bool ``(*B,)``, the trajectories that end with this transition (:meth:`trajectory_done`).
+            terminal: bool ``(*B,)`` or None, the next states with no cost-to-go (:meth:`terminal`).
 
         Returns:
             The gradient of ``loss_actor`` for each named parameter of the loss (``"actor_network.W1"``, ...),
@@ -143,8 +159,11 @@ class KDHPLoss(DualHeuristicLoss):
         terms, pullback = self.fused_transition(x, u_applied)
         if self.grow_dictionary:
             critic.ald_step(x, width, mask)  # eqs. (9)-(12)
-        residual = critic.td_step(x, x_next, terms.grad_cost, terms.D, self.gamma, mask, width, done)  # eqs. (13)-(17)
-        grads, loss_actor, dJdu = self.fused_actor_gradient(terms, pullback, critic.evaluate(x_next, width), mask)
+        residual = critic.td_step(x, x_next, terms.grad_cost, terms.D, self.gamma, mask, width, done, terminal)  # eqs. (13)-(17)
+        lam_next = critic.evaluate(x_next, width)
+        if terminal is not None:
+            lam_next = torch.where(terminal.unsqueeze(-1), 0.0, lam_next)
+        grads, loss_actor, dJdu = self.fused_actor_gradient(terms, pullback, lam_next, mask)
         metrics = self._critic_metrics(residual, mask) | self._actor_metrics(loss_actor, dJdu, mask)
         metrics["actor_grad_norm"] = self.grad_norm(grads, mask)
         return grads, metrics

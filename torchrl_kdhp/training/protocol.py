@@ -53,7 +53,8 @@ class OnlineLearner:
     def learn(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor]:
         """One learning step on a transition; returns the loss's metrics and ``actor_grad_norm``, the
         mean over learning runs of each run's actor-parameter gradient norm (eq. 19's step before the rate)."""
-        if self._fused is not None:
+        one_transition = tensordict.batch_size == self.loss.actor_network.batch_shape
+        if self._fused is not None and one_transition:  # the fused step is written for one transition per run
             metrics = self._learn_fused(tensordict)
             if metrics is not None:
                 return metrics
@@ -67,7 +68,7 @@ class OnlineLearner:
         actor = self.loss.actor_network
         nb = len(actor.batch_shape)
         sq = sum(p.grad.pow(2).flatten(nb).sum(-1) for p in actor.parameters())
-        mask = self.loss.learn_mask(tensordict)
+        mask = self.loss.learn_mask(self.loss.samples_first(tensordict))
         metrics["actor_grad_norm"] = self.loss.masked_mean(sq.sqrt(), mask)
         return metrics
 
@@ -80,6 +81,7 @@ class OnlineLearner:
             loss.learn_mask(tensordict),
             loss.fused_width(),
             loss.trajectory_done(tensordict),
+            loss.terminal(tensordict),
         )
         with torch.no_grad():
             out = call_compiled(self, "_fused", lambda *a: None, *args)
