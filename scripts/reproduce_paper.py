@@ -35,11 +35,11 @@ from torchrl_kdhp.algorithms import get_algorithm
 from torchrl_kdhp.control import LQRPolicy, optimal_cost
 from torchrl_kdhp.experiment import run_experiment, validate
 from torchrl_kdhp.training import ResultsFile, build_env, summarize
+from torchrl_kdhp.training.config import NEUTRAL_KEYS
 from torchrl_kdhp.training.evaluate import test_states
 
 TABLES = ("table1", "table2", "table3", "table4", "table5", "kernels")
 # settings that do not change a run's results: left out of the directory's hash
-NEUTRAL = ("runs", "threads", "progress", "resume", "log_every", "checkpoint", "experiment", "compile")
 TARGETS = {  # our goals for KDHP (README); the table says whether each is met
     "table3": {"success": 0.99, "trials_mean": 10.0, "J_over_J_opt": 1.05},
     "table5": {"success": 0.90},
@@ -58,7 +58,7 @@ def cell_config(table: str, overrides: list[str], runs: int | None) -> DictConfi
 
 def run_dir(out: Path, cfg: DictConfig) -> Path:
     """``out/runs/<algo>_<env>_<hash>``: one directory per distinct setting, shared by the tables that use it."""
-    settings = {k: v for k, v in OmegaConf.to_container(cfg, resolve=True).items() if k not in NEUTRAL}
+    settings = {k: v for k, v in OmegaConf.to_container(cfg, resolve=True).items() if k not in NEUTRAL_KEYS}
     digest = hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     return out / "runs" / f"{cfg.algo.name}_{cfg.env.name}_{digest}"
 

@@ -30,6 +30,7 @@ ALLOWED = {
     "algorithms": CORE | {"objectives", "baselines", "training"},
     "experiment": {"algorithms", "training", "kernels", "actors"},
     "cli": {"experiment"},
+    "__main__": {"cli"},
 }
 
 

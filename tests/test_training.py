@@ -328,3 +328,35 @@ def test_a_frozen_policy_whose_cost_blows_up_counts_as_diverged():
     s = summarize(records)
     assert s["diverged"] == 2 and s["success_rate"] == 1.0
     assert s["J_mean"] == pytest.approx((0.021 + 0.03 + 0.02 * 1e6 * 0.99) / 3)
+
+
+def test_resuming_with_other_settings_is_refused_and_with_more_runs_goes_on(tmp_path):
+    tiny = ["env.max_steps=100", "max_trials=2", "eval.balance_steps=300", "eval.states=2"]
+    run_experiment(config("runs=2", *tiny), tmp_path)
+    with pytest.raises(ValueError, match=r"holds runs of other settings, so resuming there would mix them \(seed: 0 there, 100 now\)"):
+        run_experiment(config("runs=3", "seed=100", *tiny), tmp_path)
+    with pytest.raises(ValueError, match=r"algo.algorithm: 'kdhp' there, 'dhp' now"):
+        run_experiment(config("runs=3", "algo=dhp", *tiny), tmp_path)
+    assert len(ResultsFile(tmp_path / "results.jsonl").read()) == 2  # nothing added, nothing lost
+    run_experiment(config("runs=3", "threads=1", *tiny), tmp_path)  # more runs, another thread count: the same settings
+    assert sorted(r["run"] for r in ResultsFile(tmp_path / "results.jsonl").read()) == [0, 1, 2]
+
+
+def test_a_second_experiment_in_a_directory_in_use_stops_at_once(tmp_path):
+    import fcntl
+
+    with open(tmp_path / ".lock", "a+") as held:  # another process's experiment holds the directory
+        fcntl.flock(held, fcntl.LOCK_EX)
+        held.write("pid 12345\n")
+        held.flush()
+        with pytest.raises(RuntimeError, match=r"is in use by another experiment \(pid 12345\)"):
+            run_experiment(config("runs=1", "env.max_steps=100", "max_trials=1", "eval.balance_steps=300"), tmp_path)
+    assert not (tmp_path / "results.jsonl").exists()
+
+
+def test_a_config_error_on_the_command_line_is_one_line_and_leaves_no_directory(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "torchrl_kdhp", "gamma=1.5", f"hydra.run.dir={run_dir}"],
+                          cwd=tmp_path, capture_output=True, text=True)  # fmt: skip
+    assert proc.returncode == 2 and not run_dir.exists()
+    assert proc.stderr.strip().splitlines() == ["kdhp-train: config key gamma must be a number in (0, 1), got 1.5"]

@@ -1,6 +1,9 @@
 """One experiment: its config checked, its algorithm's runs in a run directory, the summary."""
 from __future__ import annotations
 
+import fcntl
+import os
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -13,7 +16,7 @@ from torchrl_kdhp.actors import MLPActor, make_actor_policy
 from torchrl_kdhp.algorithms import OnlineAlgorithm, get_algorithm
 from torchrl_kdhp.kernels import check_kernel_config
 from torchrl_kdhp.training.agents import build_env
-from torchrl_kdhp.training.config import check_experiment
+from torchrl_kdhp.training.config import NEUTRAL_KEYS, check_experiment
 from torchrl_kdhp.training.offpolicy import training_env
 from torchrl_kdhp.training.results import ResultsFile, summarize, summary_markdown
 from torchrl_kdhp.validation import check, integer
@@ -43,10 +46,17 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> dict:
     algorithm = get_algorithm(cfg)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(_without_hydra(cfg), resolve=True))  # load_policy reads it
+    with _exclusive(out_dir):
+        return _run(cfg, algorithm, out_dir)
+
+
+def _run(cfg: DictConfig, algorithm, out_dir: Path) -> dict:
     results = ResultsFile(out_dir / "results.jsonl")
-    if not cfg.resume and results.path.exists():
+    if cfg.resume and results.path.exists():
+        _check_same_settings(cfg, out_dir)
+    elif results.path.exists():
         results.path.unlink()
+    (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(_without_hydra(cfg), resolve=True))  # load_policy reads it
     done = results.done_runs()
     todo = [i for i in range(cfg.runs) if i not in done]
     if cfg.threads is not None:
@@ -60,6 +70,58 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> dict:
     (out_dir / "summary.md").write_text(text)
     print(text)
     return summary
+
+
+@contextmanager
+def _exclusive(out_dir: Path):
+    """Hold ``out_dir/.lock`` for the experiment: a second experiment in the same directory stops at once
+    (two would record every run twice)."""
+    with open(out_dir / ".lock", "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            raise RuntimeError(f"{out_dir} is in use by another experiment ({holder}); wait for it to end, or "
+                               "give this one another directory") from None  # fmt: skip
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()}\n")
+        f.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _settings(cfg: DictConfig) -> dict:
+    """The config's settings that decide a run's results, flattened (``algo.critic.p0``: value)."""
+    flat = {}
+
+    def walk(node, prefix):
+        for k, v in node.items():
+            if isinstance(v, dict):
+                walk(v, f"{prefix}{k}.")
+            else:
+                flat[prefix + k] = v
+
+    walk({k: v for k, v in OmegaConf.to_container(_without_hydra(cfg), resolve=True).items() if k not in NEUTRAL_KEYS}, "")
+    return flat
+
+
+def _check_same_settings(cfg: DictConfig, out_dir: Path) -> None:
+    """Resuming appends runs to the ones there: a ``ValueError`` naming the settings that differ from theirs
+    (``config.yaml``), before any work. Directories from before ``config.yaml`` are not checked."""
+    saved = out_dir / "config.yaml"
+    if not saved.exists():
+        return
+    theirs, ours = _settings(_named_algorithm(OmegaConf.load(saved))), _settings(cfg)
+    diff = [f"{k}: {theirs.get(k, '<absent>')!r} there, {ours.get(k, '<absent>')!r} now"
+            for k in sorted(set(theirs) | set(ours)) if theirs.get(k, "<absent>") != ours.get(k, "<absent>")]  # fmt: skip
+    if diff:
+        raise ValueError(f"{out_dir} holds runs of other settings, so resuming there would mix them ("
+                         + "; ".join(diff[:5]) + (f"; and {len(diff) - 5} more" if len(diff) > 5 else "")
+                         + "): use another directory, or resume=false to start it afresh")  # fmt: skip
 
 
 def _without_hydra(cfg: DictConfig) -> DictConfig:
@@ -77,9 +139,16 @@ def run_config(run_dir: str | Path) -> DictConfig:
     else:
         raise FileNotFoundError(f"{run_dir} has neither config.yaml nor .hydra/config.yaml: not a run directory of "
                                 "kdhp-train or run_experiment")  # fmt: skip
-    if "algorithm" not in cfg.algo:  # written before configs named their algorithm: kdhp_v0 -> kdhp, ...
-        cfg.algo.algorithm = str(cfg.algo.name).split("_")[0]
+    cfg = _named_algorithm(cfg)
     validate(cfg)
+    return cfg
+
+
+def _named_algorithm(cfg: DictConfig) -> DictConfig:
+    """A config written before configs named their algorithm gets ``algo.algorithm`` from its ``algo.name``
+    (``kdhp_v0`` -> ``kdhp``: every preset then was its algorithm's name with a suffix)."""
+    if "algo" in cfg and "algorithm" not in cfg.algo:
+        cfg.algo.algorithm = str(cfg.algo.name).split("_")[0]
     return cfg
 
 

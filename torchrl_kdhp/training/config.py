@@ -37,6 +37,9 @@ from torchrl_kdhp.validation import (
 )
 
 DTYPES = ("float64", "float32")
+# top-level settings that do not change a run's results (how many runs, how fast, what is logged): a run
+# directory's runs may be resumed with other values of these, and reproduce_paper.py's directories ignore them
+NEUTRAL_KEYS = ("runs", "threads", "progress", "resume", "log_every", "checkpoint", "experiment", "compile")
 
 
 @dataclass
