@@ -6,12 +6,14 @@ overrides that make each row, and the paper's numbers). Every row runs as a ``kd
 rows with the same settings share one directory (Table I's sigma = 1.8 is Table III's KDHP), and a rerun
 resumes where it stopped (every finished run is in its ``results.jsonl``). Then it computes J_opt, the
 optimal discounted cost from the same test states (``torchrl_kdhp.control.optimal_cost``, cached under
-``--out/j_opt``), and writes ``docs/results/<table>.md`` with the paper's numbers beside ours.
+``--out/j_opt``), and writes ``<docs>/<table>.md`` with the paper's numbers beside ours: ``--docs`` is
+``outputs/paper/tables`` unless asked to update the committed tables (``--docs docs/results``).
 
     python scripts/reproduce_paper.py                          # all tables
     python scripts/reproduce_paper.py --tables table3,table5   # some
     python scripts/reproduce_paper.py --tables table1 --runs 10   # a quick look: the first 10 runs per row
     python scripts/reproduce_paper.py --report-only            # rewrite the tables from what has run
+    python scripts/reproduce_paper.py --docs docs/results      # and replace the committed docs/results/*.md
     python scripts/reproduce_paper.py --tables table5 --compile   # torch.compile the learning step (faster)
 
 Delete ``--out`` to start afresh (e.g. after a change to the code that alters results).
@@ -190,7 +192,8 @@ def main() -> None:
     parser.add_argument("--tables", type=str, default=",".join(TABLES), help=f"comma-separated, among {list(TABLES)}")
     parser.add_argument("--runs", type=int, default=None, help="runs per row (default: the config's, 100)")
     parser.add_argument("--out", type=Path, default=Path("outputs/paper"))
-    parser.add_argument("--docs", type=Path, default=Path("docs/results"))
+    parser.add_argument("--docs", type=Path, default=Path("outputs/paper/tables"),
+                        help="where the tables go (docs/results: the committed ones)")
     parser.add_argument("--report-only", action="store_true", help="write the tables from what has run; run nothing")
     parser.add_argument("--compile", action="store_true",
                         help="run the KDHP rows with compile=true (faster; the eager results to rounding)")

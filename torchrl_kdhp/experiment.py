@@ -59,8 +59,7 @@ def _run(cfg: DictConfig, algorithm, out_dir: Path) -> dict:
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(_without_hydra(cfg), resolve=True))  # load_policy reads it
     done = results.done_runs()
     todo = [i for i in range(cfg.runs) if i not in done]
-    if cfg.threads is not None:
-        torch.set_num_threads(cfg.threads)
+    torch.set_num_threads(cfg.threads if cfg.threads is not None else default_threads())
     if todo:
         algorithm.run(cfg, out_dir, results, todo)
     records = sorted((r for r in results.read() if r["run"] < cfg.runs), key=lambda r: r["run"])
@@ -70,6 +69,12 @@ def _run(cfg: DictConfig, algorithm, out_dir: Path) -> dict:
     (out_dir / "summary.md").write_text(text)
     print(text)
     return summary
+
+
+def default_threads() -> int:
+    """``threads=null``: torch's default thread count, at most the CPUs this process may run on (torch counts
+    the machine's cores, which a container or a CPU affinity may not give it)."""
+    return max(1, min(torch.get_num_threads(), len(os.sched_getaffinity(0))))
 
 
 @contextmanager

@@ -13,7 +13,7 @@ max_trials: 200          # trials per run (Sec. IV)
 max_total_steps: null    # optional cap on control periods for the whole batch
 gamma: 0.95              # discount (Sec. IV-A)
 dtype: float64
-threads: null            # torch.set_num_threads; null keeps torch's default
+threads: null            # torch.set_num_threads; null: torch's default, at most the CPUs this process may use
 compile: false           # torch.compile the learning step (critic + actor, KDHP and DHP), acting and env dynamics; ~1 min of compiling, then 2x (100 runs) to 6x (1 run) faster (docs/benchmarks.md)
 resume: true             # skip runs already in this directory's results.jsonl
 log_every: 500           # steps between CSV log rows

@@ -227,13 +227,14 @@ def summary_markdown(summary: dict, *, title: str, settings: dict | None = None)
         ("avg trials (min-max), successful runs", trials),
         ("avg interaction steps, successful runs", _fmt(s["steps_mean"], 6)),
         ("frozen policies that diverge from a test state (J not finite or over 1e6 J_lqr)", _fmt(s["diverged"])),
-        ("J (frozen policy; successful runs with a finite J)", _fmt(s["J_mean"])),
-        ("J_lqr (same test states)", _fmt(s["J_lqr"])),
-        ("J / J_lqr", _fmt(s["J_over_J_lqr"])),
-        ("J_theta (cart at rest)", _fmt(s["J_theta_mean"])),
-        ("test states balanced", _fmt(s["balanced_mean"])),
-        ("cart drift, max abs x (m)", _fmt(s["drift_mean"])),
-        ("dictionary size", _fmt(s["dict_size_mean"], 4)),
+        ("J: the frozen final policy's discounted cost from the test states, mean (successful runs with a finite J)",
+         _fmt(s["J_mean"])),
+        ("J_lqr: LQR's J from the same test states", _fmt(s["J_lqr"])),
+        ("J / J_lqr, mean", _fmt(s["J_over_J_lqr"])),
+        ("J_theta: J with the cart starting at rest, mean", _fmt(s["J_theta_mean"])),
+        ("test states balanced for eval.balance_steps frozen steps (fraction, mean)", _fmt(s["balanced_mean"])),
+        ("cart drift, max abs x (m), mean", _fmt(s["drift_mean"])),
+        ("dictionary size (elements), mean over runs", _fmt(s["dict_size_mean"], 4)),
         ("runs stopped because their learned weights became inf or NaN", _fmt(s.get("nonfinite_runs"))),
         ("costate slope per state component, learned on exact (median, successful runs)",
          _fmt_components(s.get("costate_slope_median"))),
@@ -252,6 +253,7 @@ def summary_markdown(summary: dict, *, title: str, settings: dict | None = None)
         ]
     lines = [f"## {title}", "", "| measure | value |", "| --- | --- |"]
     lines += [f"| {k} | {v} |" for k, v in rows]
+    lines += ["", "J, balanced, drift and the costate measures are defined in the README (\"Training from the command line\")."]
     if settings:
         lines += ["", "Settings: " + ", ".join(f"{k}={v}" for k, v in settings.items())]
     return "\n".join(lines) + "\n"
