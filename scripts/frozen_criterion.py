@@ -21,11 +21,11 @@ import json
 from pathlib import Path
 
 import torch
-from torchrl.checkpoint import Checkpoint
 
 from torchrl_kdhp.algorithms import OnlineAlgorithm, build_agent, get_algorithm
 from torchrl_kdhp.experiment import run_config
 from torchrl_kdhp.training import build_env
+from torchrl_kdhp.training.checkpoints import load_checkpoint
 from torchrl_kdhp.training.evaluate import steps_balanced, test_states
 
 
@@ -51,11 +51,11 @@ def check(run_dir: Path) -> list[dict]:
         raise SystemExit(f"{run_dir}: no checkpoints/ (run kdhp-train with checkpoint=true)")
     out = []
     for ckpt in sorted(ckpts.iterdir()):
-        values = Checkpoint(runs=None, seeds=None).load(ckpt, components=["runs", "seeds"]).values
+        values = load_checkpoint(ckpt, runs=None, seeds=None).values
         runs, seeds = list(values["runs"]), list(values["seeds"])
         env = build_env(cfg, seeds)
         agent = build_agent(cfg, env, seeds)
-        Checkpoint(actor=agent.actor).load(ckpt, components=["actor"])
+        load_checkpoint(ckpt, actor=agent.actor)
         states = test_states(env, cfg.eval.states, seed=cfg.eval.seed)  # (S, n): the baselines' check states
         x0 = states.unsqueeze(1).expand(states.shape[0], len(runs), states.shape[-1])
         with torch.no_grad():

@@ -25,12 +25,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from torchrl.checkpoint import Checkpoint  # noqa: E402
 
 import reproduce_paper as rp  # noqa: E402  (scripts/ is on sys.path when this file runs)
 from torchrl_kdhp.algorithms import build_agent, get_algorithm  # noqa: E402
 from torchrl_kdhp.control import LQRPolicy  # noqa: E402
 from torchrl_kdhp.training import ResultsFile, build_env  # noqa: E402
+from torchrl_kdhp.training.checkpoints import load_checkpoint  # noqa: E402
 from torchrl_kdhp.training.evaluate import rollout_cost, test_states  # noqa: E402
 from torchrl_kdhp.training.protocol import run_protocol  # noqa: E402
 from torchrl_kdhp.training.results import frozen_policy_diverged  # noqa: E402
@@ -121,11 +121,11 @@ def frozen_actor(cfg, record: dict, out: Path):
     """The final actor of ``record``'s run, from its experiment's checkpoint."""
     directory = rp.run_dir(out, cfg) / "checkpoints"
     for ckpt in sorted(directory.iterdir()):
-        values = Checkpoint(runs=None, seeds=None).load(ckpt, components=["runs", "seeds"]).values
+        values = load_checkpoint(ckpt, runs=None, seeds=None).values
         if record["run"] in values["runs"]:
             env = build_env(cfg, values["seeds"])
             agent = build_agent(cfg, env, values["seeds"])
-            Checkpoint(actor=agent.actor).load(ckpt, components=["actor"])
+            load_checkpoint(ckpt, actor=agent.actor)
             return agent.actor.select_runs(torch.tensor([values["runs"].index(record["run"])]))
     raise FileNotFoundError(f"no checkpoint in {directory} holds run {record['run']}")
 

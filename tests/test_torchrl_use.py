@@ -200,3 +200,18 @@ def test_the_default_float64_policy_runs_under_torchrls_double_to_float():
         u = loss.actor_network(batch["observation"].double().transpose(0, 1)).transpose(0, 1)  # [R, T] -> [T, R]
     assert torch.allclose(batch["action"].double(), u, rtol=1e-6, atol=1e-6)
     assert KDHPLoss(policy, loss.critic_network, env.base_env.plant).actor_network is loss.actor_network
+
+
+def test_a_damaged_checkpoint_is_refused_naming_the_file(tmp_path):
+    from hydra import compose, initialize_config_module
+
+    from torchrl_kdhp import load_agent, run_experiment
+
+    overrides = ["progress=false", "runs=2", "max_trials=2", "env.max_steps=100", "eval.balance_steps=300", "eval.states=2"]
+    with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+        run_experiment(compose(config_name="config", overrides=overrides), tmp_path)
+    load_agent(tmp_path, 1)
+    (tensor,) = [p for p in sorted((tmp_path / "checkpoints").rglob("*.memmap")) if "actor" in str(p)][:1]
+    tensor.write_bytes(tensor.read_bytes()[:10])  # a tensor cut short, as a full disk or a killed copy leaves it
+    with pytest.raises(ValueError, match=r"actor/state/tensor_00000000.memmap is not the file that was saved"):
+        load_agent(tmp_path, 1)

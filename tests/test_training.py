@@ -97,10 +97,16 @@ def test_interrupted_experiment_keeps_finished_runs_and_resumes(tmp_path, monkey
     for r in first:
         assert r["trials"] == len(r["trial_lengths"]) and r["steps"] == sum(r["trial_lengths"])
         assert all(r[k] is not None for k in ("J", "J_lqr", "dict_size", "wall_s"))
+    from torchrl_kdhp import load_agent
+
+    for r in first:  # a run whose record is written has its checkpoint: nothing of it is lost to the interrupt
+        assert int(load_agent(tmp_path, r["run"])[1].size) == r["dict_size"]
     monkeypatch.setattr(online, "run_protocol", real)
     run_experiment(cfg, tmp_path)
-    runs = [r["run"] for r in ResultsFile(tmp_path / "results.jsonl").read()]
-    assert sorted(runs) == [0, 1, 2, 3]
+    records = ResultsFile(tmp_path / "results.jsonl").read()
+    assert sorted(r["run"] for r in records) == [0, 1, 2, 3]
+    for r in records:
+        assert int(load_agent(tmp_path, r["run"])[1].size) == r["dict_size"]
     assert (tmp_path / "summary.md").exists()
     assert any((tmp_path / "checkpoints").iterdir())
 
@@ -360,3 +366,16 @@ def test_a_config_error_on_the_command_line_is_one_line_and_leaves_no_directory(
                           cwd=tmp_path, capture_output=True, text=True)  # fmt: skip
     assert proc.returncode == 2 and not run_dir.exists()
     assert proc.stderr.strip().splitlines() == ["kdhp-train: config key gamma must be a number in (0, 1), got 1.5"]
+
+
+def test_a_resume_logs_in_a_folder_of_its_own(tmp_path):
+    cfg = config("runs=2", "env.max_steps=100", "max_trials=2", "eval.balance_steps=300", "log_every=20")
+    run_experiment(cfg, tmp_path)
+    (tmp_path / "results.jsonl").write_text((tmp_path / "results.jsonl").read_text().splitlines()[0] + "\n")
+    run_experiment(cfg, tmp_path)  # run 1 again: its steps count from 0 again
+    attempts = sorted(p.name for p in (tmp_path / "csv").iterdir())
+    assert attempts == ["attempt_0", "attempt_1"]
+    for a in attempts:
+        rows = (tmp_path / "csv" / a / "scalars" / "trials_mean.csv").read_text().splitlines()
+        steps = [int(float(r.split(",")[0])) for r in rows]
+        assert steps == sorted(set(steps)) and steps[0] == 0  # no step twice in one attempt's log

@@ -10,12 +10,12 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
-from torchrl.checkpoint import Checkpoint
 
 from torchrl_kdhp.actors import MLPActor, make_actor_policy
 from torchrl_kdhp.algorithms import OnlineAlgorithm, get_algorithm
 from torchrl_kdhp.kernels import check_kernel_config
 from torchrl_kdhp.training.agents import build_env
+from torchrl_kdhp.training.checkpoints import load_checkpoint
 from torchrl_kdhp.training.config import NEUTRAL_KEYS, check_experiment
 from torchrl_kdhp.training.offpolicy import training_env
 from torchrl_kdhp.training.results import ResultsFile, summarize, summary_markdown
@@ -37,10 +37,11 @@ def validate(cfg: DictConfig) -> None:
 def run_experiment(cfg: DictConfig, out_dir: str | Path) -> dict:
     """Run (or resume) the experiment of ``cfg`` in ``out_dir`` and return its summary.
 
-    Writes ``results.jsonl`` (one record per run, appended when the run ends, so an interrupted experiment
-    keeps every finished run), ``summary.md``, TorchRL CSV logs under ``csv/`` and a TorchRL checkpoint of the
-    final actor and critic of every run under ``checkpoints/``. With ``cfg.resume`` the runs already in
-    ``results.jsonl`` are skipped; without it the file starts afresh.
+    Writes ``config.yaml``, ``results.jsonl`` (one record per run, appended when the run ends, so an
+    interrupted experiment keeps every finished run), ``summary.md``, TorchRL CSV logs under
+    ``csv/attempt_<k>/`` and, as their records are written, TorchRL checkpoints of the finished runs' actors
+    and critics under ``checkpoints/``. With ``cfg.resume`` the runs already in ``results.jsonl`` are
+    skipped (the settings must be the directory's); without it the file starts afresh.
     """
     validate(cfg)
     algorithm = get_algorithm(cfg)
@@ -178,19 +179,19 @@ def load_agent(run_dir: str | Path, run: int = 0) -> tuple[nn.Module, nn.Module 
         path = checkpoints / f"run_{run}"
         if not path.exists():
             raise FileNotFoundError(f"{path} does not exist: run {run} has no checkpoint (checkpoint=true saves one)")
-        Checkpoint(loss=agent.loss, seed=None).load(path, components=["loss"])
+        load_checkpoint(path, loss=agent.loss)
         critic = getattr(agent.loss, "qvalue_network", None) or getattr(agent.loss, "value_network", None)
         return agent.actor, critic
     saved = {}
-    for path in sorted(checkpoints.iterdir()) if checkpoints.is_dir() else []:
-        values = Checkpoint(runs=None, seeds=None).load(path, components=["runs", "seeds"]).values
+    for path in sorted(checkpoints.iterdir(), reverse=True) if checkpoints.is_dir() else []:  # the newest first
+        values = load_checkpoint(path, runs=None, seeds=None).values
         runs, seeds = [int(r) for r in values["runs"]], [int(s) for s in values["seeds"]]
         saved[path] = runs
         if run in runs:
             env = build_env(cfg, seeds)
             agent = algorithm.build(cfg, env, seeds)
             parts = {"actor": agent.actor} | ({} if agent.critic is None else {"critic": agent.critic})
-            Checkpoint(**parts).load(path, components=list(parts))
+            load_checkpoint(path, **parts)
             j = runs.index(run)
             return agent.actor[j], None if agent.critic is None else agent.critic[j]
     raise KeyError(f"run {run} is in no checkpoint of {checkpoints}; they hold the runs "

@@ -595,17 +595,25 @@ class KernelCritic(nn.Module):
     def __getitem__(self, run: int) -> KernelCritic:
         """Run ``run``'s critic alone (``batch_shape == ()``), a copy of its dictionary, weights, P and trace:
         e.g. one run's critic of a batched experiment's checkpoint."""
-        nb = len(self.batch_shape)
-        if nb != 1:
-            raise ValueError(f"critic[run] needs a 1-D batch_shape, got {tuple(self.batch_shape)}")
-        check("run", run, integer(-self.batch_shape[0], self.batch_shape[0] - 1))
+        R = self._runs()
+        return self.select_runs(check("run", run, integer(-R, R - 1)))
+
+    def select_runs(self, index: torch.Tensor | int) -> KernelCritic:
+        """A new critic holding copies of the runs ``index`` (1-D ``batch_shape``): ``batch_shape ==
+        (len(index),)`` for a LongTensor, ``()`` for an int."""
+        self._runs()
         new = copy.copy(self)
         new._modules = dict(self._modules)
         shared = ("_slots", "_eye_n")  # the same for every run; every other buffer has the runs first
-        new._buffers = {k: b if k in shared else b[run].clone() for k, b in self._buffers.items()}
+        new._buffers = {k: b if k in shared else b[index].clone() for k, b in self._buffers.items()}
         new._non_persistent_buffers_set = set(self._non_persistent_buffers_set)
-        new.batch_shape = torch.Size([])
+        new.batch_shape = torch.Size([]) if isinstance(index, int) else torch.Size([len(index)])
         return new
+
+    def _runs(self) -> int:
+        if len(self.batch_shape) != 1:
+            raise ValueError(f"selecting runs needs a 1-D batch_shape, got {tuple(self.batch_shape)}")
+        return self.batch_shape[0]
 
     # ------------------------------------------------------------- checkpoints
     def _config(self) -> dict:

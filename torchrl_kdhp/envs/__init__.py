@@ -53,4 +53,11 @@ def make_env(
     return PendulumEnv(plant, batch_size=batch_size, seed=seed, **env_kwargs)
 
 
-__all__ = ["ENV_NAMES", "ENV_PLANTS", "Imperfections", "PRESETS", "PendulumEnv", "RealPendulumEnv", "make_env"]
+from torchrl_kdhp.envs.gym import GYM_IDS, GymPendulum, register_gym_envs  # noqa: E402
+
+register_gym_envs()  # gymnasium.make("torchrl_kdhp/CartPole-v0"), ... after import torchrl_kdhp
+
+__all__ = [
+    "ENV_NAMES", "ENV_PLANTS", "GYM_IDS", "GymPendulum", "Imperfections", "PRESETS", "PendulumEnv", "RealPendulumEnv",
+    "make_env",
+]

@@ -18,18 +18,25 @@ import torch
 from omegaconf import DictConfig
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
-from torchrl.checkpoint import Checkpoint
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer, TensorSpec
-from torchrl.envs import Compose, DoubleToFloat, ExplorationType, RewardScaling, StepCounter, TransformedEnv
+from torchrl.envs import (
+    Compose,
+    DoubleToFloat,
+    ExplorationType,
+    RewardScaling,
+    StepCounter,
+    TransformedEnv,
+)
 from torchrl.envs.utils import set_exploration_type
 from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.training.agents import build_env
+from torchrl_kdhp.training.checkpoints import save_checkpoint
 from torchrl_kdhp.training.evaluate import steps_balanced
 from torchrl_kdhp.training.frozen import FrozenTest
-from torchrl_kdhp.training.results import ResultsFile, RunRecord
+from torchrl_kdhp.training.results import ResultsFile, RunRecord, attempt_logger
 
 
 class OffPolicyAgent(Protocol):
@@ -141,11 +148,11 @@ def run_offpolicy(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: li
     are saved under ``checkpoints/run_<i>``.
     """
     test = FrozenTest(cfg, build_env(cfg, [cfg.seed]))
-    logger = CSVLogger(exp_name="csv", log_dir=str(out_dir))
+    logger = attempt_logger(out_dir)
     for i in todo:
         seed = cfg.seed + i
         fields, agent, env = train_run(cfg, seed, test.states, build, logger)
         measured = test.measure(deterministic_policy(agent.actor, env.dtype), (), 1, torch.tensor([fields["success"]]))
         results.append([RunRecord(run=i, seed=seed, **fields, **measured[0])])
         if cfg.checkpoint:
-            Checkpoint(loss=agent.loss, seed=seed).save(out_dir / "checkpoints" / f"run_{i}")
+            save_checkpoint(out_dir / "checkpoints" / f"run_{i}", loss=agent.loss, seed=seed)

@@ -6,17 +6,16 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig
-from torchrl.checkpoint import Checkpoint
-from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
 from torchrl_kdhp.control import costate_accuracy
 from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.training.agents import Agent, build_env
+from torchrl_kdhp.training.checkpoints import save_checkpoint
 from torchrl_kdhp.training.frozen import FrozenTest, FrozenTestQueue
 from torchrl_kdhp.training.protocol import ProtocolState, run_protocol
-from torchrl_kdhp.training.results import ResultsFile, RunRecord
+from torchrl_kdhp.training.results import ResultsFile, RunRecord, attempt_logger
 
 AgentBuilder = Callable[[DictConfig, PendulumEnv, Sequence[int]], Agent]
 
@@ -27,8 +26,8 @@ class OnlineExperiment:
     ``build(cfg, env, seeds)`` makes the agent for the batched env. Every finished run waits in a
     :class:`FrozenTestQueue`, is tested by the experiment's :class:`FrozenTest` and appended to ``results``
     as a :class:`RunRecord`; the CSV logger gets the learner's metrics every ``cfg.log_every`` steps (and the
-    costate's accuracy where the agent has a critic), and at the end the actor and critic of every run are
-    saved as a TorchRL checkpoint under ``out_dir/checkpoints``.
+    costate's accuracy where the agent has a critic), and the finished runs' actors and critics are saved as a
+    TorchRL checkpoint under ``out_dir/checkpoints`` when their records are written.
     """
 
     def __init__(self, cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int], build: AgentBuilder) -> None:
@@ -38,7 +37,7 @@ class OnlineExperiment:
         self.agent = build(cfg, self.env, self.seeds)
         self.test = FrozenTest(cfg, self.env)
         self.queue = FrozenTestQueue(self.record_finished, batch_runs=cfg.eval.batch_runs, max_wait_s=cfg.eval.max_wait_s)
-        self.logger = CSVLogger(exp_name="csv", log_dir=str(out_dir))
+        self.logger = attempt_logger(out_dir)
         self.bar = None
 
     def costate(self) -> dict | None:
@@ -81,8 +80,28 @@ class OnlineExperiment:
                 diverged=state.divergence(i),
                 **measured[j],
             ))  # fmt: skip
+        if self.cfg.checkpoint:  # first: a run whose record is written has its checkpoint
+            self.save(idx)
         self.results.append(records)
         self.bar.update(len(idx))
+
+    def save(self, idx: torch.Tensor) -> None:
+        """A TorchRL checkpoint of the finished runs ``idx``' actors and critics, written before their records,
+        so that a run whose record is written has its checkpoint, whatever stops the experiment. (A run whose
+        checkpoint was written but not its record runs again on resume; the newer checkpoint is the one
+        :func:`~torchrl_kdhp.load_agent` reads.)"""
+        agent = self.agent
+        runs = [self.todo[i] for i in idx.tolist()]
+        components = {"runs": runs, "seeds": [self.seeds[i] for i in idx.tolist()]}
+        if agent.learner is None:  # a fixed controller: one policy for every run
+            components["actor"] = agent.actor
+        else:
+            components["actor"] = agent.actor.select_runs(idx)
+            if agent.critic is not None:
+                components["critic"] = agent.critic.select_runs(idx)
+        directory = self.out_dir / "checkpoints"
+        count = sum(1 for _ in directory.iterdir()) if directory.is_dir() else 0
+        save_checkpoint(directory / f"group_{count:03d}_runs_{min(runs)}-{max(runs)}", **components)
 
     def log(self, t: int, metrics: dict, state: ProtocolState) -> None:
         """Test the waiting runs if it is time; every ``cfg.log_every`` steps, one row of the CSV log."""
@@ -109,14 +128,9 @@ class OnlineExperiment:
                 self.env, agent.policy, agent.learner, max_trials=cfg.max_trials, max_total_steps=cfg.max_total_steps,
                 on_finished=self.queue.add, on_step=self.log,
             )  # fmt: skip
-        finally:  # also when the protocol stopped early: the runs that finished keep their records
+        finally:  # also when the protocol stopped early: the runs that finished keep their records and checkpoints
             self.queue.flush()
             self.bar.close()
-            if cfg.checkpoint:
-                components = {"actor": agent.actor, "runs": self.todo, "seeds": self.seeds}
-                if agent.critic is not None:
-                    components["critic"] = agent.critic
-                Checkpoint(**components).save(self.out_dir / "checkpoints" / f"runs_{self.todo[0]}-{self.todo[-1]}")
 
 
 def _finite_or_none(values: torch.Tensor) -> list[float] | None:

@@ -10,6 +10,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from torchrl.record.loggers.csv import CSVLogger
+
 
 @dataclass
 class RunRecord:
@@ -74,6 +76,15 @@ RECORD_FIELDS = ("run", "seed", "success", "trials", "steps", "J", "J_lqr", "wal
 def is_record(value) -> bool:
     """Whether a parsed line of ``results.jsonl`` is a complete run record (has every ``RECORD_FIELDS``)."""
     return isinstance(value, dict) and all(k in value for k in RECORD_FIELDS)
+
+
+def attempt_logger(out_dir: str | Path) -> CSVLogger:
+    """TorchRL's CSV logger for this attempt at the experiment in ``out_dir``: ``csv/attempt_<k>/`` (k = 0, 1, ...
+    for the first run, each resume), so that a resume, whose steps count from 0 again, never mixes its rows
+    with the earlier attempt's."""
+    root = Path(out_dir) / "csv"
+    k = sum(1 for p in root.iterdir() if p.name.startswith("attempt_")) if root.is_dir() else 0
+    return CSVLogger(exp_name=f"attempt_{k}", log_dir=str(root))
 
 
 class ResultsFile:
