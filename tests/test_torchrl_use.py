@@ -215,3 +215,28 @@ def test_a_damaged_checkpoint_is_refused_naming_the_file(tmp_path):
     tensor.write_bytes(tensor.read_bytes()[:10])  # a tensor cut short, as a full disk or a killed copy leaves it
     with pytest.raises(ValueError, match=r"actor/state/tensor_00000000.memmap is not the file that was saved"):
         load_agent(tmp_path, 1)
+
+
+def test_a_trainable_kernel_critic_learns_by_gradient_and_still_in_closed_form():
+    # V(x) with out_dim=1 on a fixed dictionary, fitted by Adam to a known quadratic value; the default
+    # critic has no parameters at all (an optimizer over it fails loudly instead of never learning)
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(200, 2, generator=gen, dtype=torch.float64)
+    target = (x**2).sum(-1, keepdim=True)
+    assert list(KernelCritic(kernel=GaussianKernel(sigma=1.0), in_dim=2, out_dim=1, capacity=30).parameters()) == []
+    critic = KernelCritic(kernel=GaussianKernel(sigma=1.0), in_dim=2, out_dim=1, capacity=30, ald_threshold=0.05,
+                          trainable=True)  # fmt: skip
+    critic.add_to_dictionary(x)
+    assert [n for n, _ in critic.named_parameters()] == ["alpha"] and "alpha" in critic.state_dict()
+    optim = torch.optim.Adam(critic.parameters(), lr=0.05)
+    first = None
+    for _ in range(300):
+        loss = (critic(x) - target).pow(2).mean()
+        first = float(loss) if first is None else first
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+    assert float(loss) < 0.05 * first
+    before = critic.alpha.detach().clone()
+    critic.rls_update(x[:5], target[:5])  # the closed-form step works on the parameter's data
+    assert not torch.equal(critic.alpha.detach(), before)

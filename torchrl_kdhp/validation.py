@@ -166,9 +166,9 @@ def check_config(schema: type, node: Mapping | DictConfig | None, prefix: str, *
             value_plain = OmegaConf.to_container(value, resolve=True)
         else:
             value_plain = value
-        nested = _dataclass_type(f)
-        if nested is not None and isinstance(value_plain, Mapping):
-            check_config(nested, value, key + ".")
+        inner = _dataclass_type(f)
+        if inner is not None and isinstance(value_plain, Mapping):
+            check_config(inner, value, key + ".")
             continue
         check(f"config key {key}", value_plain, f.metadata.get("rule", ANY))
 

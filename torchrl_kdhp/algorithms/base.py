@@ -7,12 +7,12 @@ An :class:`Algorithm` is registered under the name a config's ``algo.algorithm``
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from torchrl_kdhp.actors import BOUND_MODES
 from torchrl_kdhp.envs import PendulumEnv
@@ -110,7 +110,8 @@ def register(algorithm: Algorithm) -> Algorithm:
 
 def get_algorithm(cfg: DictConfig) -> Algorithm:
     """The registered algorithm that ``cfg.algo.algorithm`` names (``ValueError`` naming the choices otherwise)."""
-    name = cfg.algo.get("algorithm") if isinstance(cfg.algo, DictConfig) else None
+    algo = OmegaConf.select(cfg, "algo")
+    name = algo.get("algorithm") if isinstance(algo, (DictConfig, Mapping)) else None
     if name not in ALGORITHMS:
         raise ValueError(f"config key algo.algorithm must be one of {sorted(ALGORITHMS)}, got {name!r}")
     return ALGORITHMS[name]

@@ -98,6 +98,11 @@ class KernelCritic(nn.Module):
             ``|E| <= max |U| / (1 - gamma lambda)``. Without it, a closed loop that has become unstable
             (``|gamma lambda D| > 1``) amplifies the trace step after step (measured: 3.6 to 1,360 in 40
             steps, then alpha and the actor's weights to 1e142). Defaults to False.
+        trainable (bool): hold the weights ``alpha`` as a parameter, so that gradient methods can train them
+            (e.g. the critic as the value network of one of TorchRL's losses, its optimizer over
+            ``critic.parameters()``); the closed-form updates work the same. False keeps ``alpha`` a buffer:
+            the critic has no parameters, and an optimizer over them is an error, not a silent no-op.
+            Defaults to False.
         dtype (torch.dtype): floating dtype of the buffers. Defaults to float64.
         device (torch.device, optional): device of the buffers.
 
@@ -135,6 +140,7 @@ class KernelCritic(nn.Module):
         bounded_forgetting: bool = False,
         growth: str = "zero",
         bounded_trace: bool = False,
+        trainable: bool = False,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -171,7 +177,12 @@ class KernelCritic(nn.Module):
         self.register_buffer("points", torch.zeros(*B, d, m, **fkw))
         self.register_buffer("count", torch.zeros(B, dtype=torch.long, device=device))
         self.register_buffer("Kinv", torch.zeros(*B, d, d, **fkw))
-        self.register_buffer("alpha", torch.zeros(*B, d, n, **fkw))
+        self.trainable = check("critic.trainable", trainable, BOOL)
+        alpha = torch.zeros(*B, d, n, **fkw)
+        if self.trainable:  # the same name in state_dict either way
+            self.alpha = nn.Parameter(alpha)
+        else:
+            self.register_buffer("alpha", alpha)
         self.register_buffer("P", (p0 * torch.eye(N, **fkw)).expand(*B, N, N).clone())
         self.register_buffer("_slots", torch.arange(d, device=device), persistent=False)
         self.register_buffer("_eye_n", torch.eye(n, **fkw), persistent=False)
@@ -606,6 +617,8 @@ class KernelCritic(nn.Module):
         new._modules = dict(self._modules)
         shared = ("_slots", "_eye_n")  # the same for every run; every other buffer has the runs first
         new._buffers = {k: b if k in shared else b[index].clone() for k, b in self._buffers.items()}
+        new._parameters = {k: nn.Parameter(p.detach()[index].clone(), requires_grad=p.requires_grad)
+                           for k, p in self._parameters.items()}  # fmt: skip
         new._non_persistent_buffers_set = set(self._non_persistent_buffers_set)
         new.batch_shape = torch.Size([]) if isinstance(index, int) else torch.Size([len(index)])
         return new
@@ -655,5 +668,5 @@ class KernelCritic(nn.Module):
             f"batch_shape={tuple(self.batch_shape)}, td_mode={self.td_mode!r}, "
             f"ald_threshold={self.ald_threshold}, forgetting={self.forgetting}, p0={self.p0}, "
             f"trace_decay={self.trace_decay}, bounded_forgetting={self.bounded_forgetting}, growth={self.growth!r}, "
-            f"bounded_trace={self.bounded_trace}"
+            f"bounded_trace={self.bounded_trace}, trainable={self.trainable}"
         )

@@ -89,7 +89,7 @@ class OnlineLearner:
             return None
         grads, metrics = out
         for name, p in loss.named_parameters():
-            p.grad = grads[name]
+            p.grad = grads.get(name)  # a trainable kernel critic's alpha: learned in closed form, no gradient
         self.optimizer.step()
         return metrics
 
