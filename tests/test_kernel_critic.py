@@ -188,10 +188,15 @@ def _stream(R, steps, n, seed):
     )
 
 
-def _drive(critic, s, sel=slice(None)):
+def _drive(critic, s, sel=slice(None), margins=None):
+    """Feed the stream ``s`` (the learners ``sel``); ``margins`` gets ``|delta - ald_threshold|`` of every ALD
+    test a learner in the mask makes."""
     for t in range(s["x"].shape[0]):
         mask = s["mask"][t][sel]
         x = s["x"][t][sel]
+        if margins is not None:
+            delta = critic.ald_residual(x)
+            margins.extend((delta - critic.ald_threshold).abs()[mask].tolist())
         critic.add_to_dictionary(x, mask=mask)
         critic.td_update(x, s["xn"][t][sel], s["gc"][t][sel], D=s["D"][t][sel], gamma=0.9, mask=mask)
         critic.rls_update(s["xn"][t][sel], s["gc"][t][sel], mask=mask)
@@ -424,11 +429,19 @@ def test_krls_growth_batched_and_masked():
     make = lambda R: KernelCritic(kernel=kernel, in_dim=2, out_dim=2, capacity=30, ald_threshold=1e-2,  # noqa: E731
                                   growth="krls", batch_shape=(R,) if R else ())
     batched = make(3)
-    _drive(batched, s)
+    margins = []
+    _drive(batched, s, margins=margins)
+    # the premise of comparing the dictionaries: batched and alone, every ALD test decides the same way, since
+    # each delta is farther from the threshold than the two computations' rounding (measured: at least 2.1e-5)
+    assert min(margins) > 1e-6
     for r in range(3):
         alone = make(1)
         _drive(alone, s, sel=slice(r, r + 1))
-        for name in BUFFERS:  # equal up to the rounding of batched kernels, relative to each buffer's scale
+        for name in BUFFERS:
+            # points (copies of the inputs) and count (integers) are then exactly equal; Kinv, alpha and P differ
+            # by the rounding of batched against one-learner kernels: measured at most 3.2e-11 of each buffer's
+            # scale, at 1 and 2 threads and with MKL held to SSE4.2 or AVX2 and ATen to its default or AVX2
+            # kernels, against the bound of 1e-9
             ref = getattr(alone, name)
             torch.testing.assert_close(getattr(batched, name)[r : r + 1], ref, rtol=0,
                                        atol=1e-9 * float(ref.abs().max()))
@@ -547,7 +560,15 @@ def test_bounded_forgetting_keeps_P_bounded_under_poor_excitation(mode, steps):
     N = bounded.P.shape[-1]
     P = bounded.P
     assert torch.isfinite(P).all()
-    torch.testing.assert_close(P, P.mT, rtol=0, atol=1e-12 * float(P.abs().max()))
+    if mode == "bootstrap":
+        # exactly symmetric by construction: each step is P_ij - v_i v_j (addcmul; products commute, with or
+        # without FMA) and elementwise scalings, from the symmetric p0 I
+        assert torch.equal(P, P.mT)
+    else:
+        # lstd's P -= G (V^T P) sums the mirrored entries in other orders: symmetric to rounding. Measured exactly
+        # symmetric (asymmetry 0.0) at 1 and 2 threads and with MKL held to SSE4.2 or AVX2 and ATen to its default
+        # or AVX2 kernels; the bound leaves 1e-12 of P's scale for another CPU's rounding
+        torch.testing.assert_close(P, P.mT, rtol=0, atol=1e-12 * float(P.abs().max()))
     assert torch.linalg.eigvalsh(0.5 * (P + P.mT)).min() > 0
     assert float(P.diagonal().sum()) <= 1.0 * N * (1 + 1e-9)
     assert float(plain.P.diagonal().sum()) > 1e6 * N

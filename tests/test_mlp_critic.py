@@ -123,7 +123,9 @@ def test_zero_loss_run_is_unchanged(opt_cls):
     (mask * net(x).square()).sum().backward()
     opt.step()
     for name, p in net.named_parameters():
-        torch.testing.assert_close(p[1], before[name][1], rtol=0, atol=0)
+        # exact on any CPU: run 1's loss is multiplied by 0, so its gradient is exactly 0 (finite activations),
+        # and both SGD (p - lr * 0) and Adam (moments 0, step lr * 0 / (0 + eps)) leave p's bits as they were
+        assert torch.equal(p[1], before[name][1]), name
         assert not torch.equal(p[0], before[name][0]), name
 
 
