@@ -132,12 +132,10 @@ def batch_shape_of(name: str, value: Any) -> Any:
     return torch.Size(value)
 
 
-def setting(default: Any = MISSING, rule: Rule = ANY, *, factory: Callable | None = None) -> Any:
-    """A config schema's field with its rule beside it (``default`` is what the schema's instance holds)."""
-    meta = {"rule": rule, "required": default is MISSING and factory is None}  # a field with a default may be absent
-    if factory is not None:
-        return dataclasses.field(default_factory=factory, metadata=meta)
-    return dataclasses.field(default=default, metadata=meta)
+def setting(default: Any = MISSING, rule: Rule = ANY) -> Any:
+    """A config schema's field with its rule beside it (``default`` is what the schema's instance holds; a
+    field with a default may be absent from a config)."""
+    return dataclasses.field(default=default, metadata={"rule": rule, "required": default is MISSING})
 
 
 def check_config(schema: type, node: Mapping | DictConfig | None, prefix: str, *, label: str | None = None) -> None:

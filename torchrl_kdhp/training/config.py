@@ -105,7 +105,6 @@ class ExperimentConfig:
 def check_experiment(cfg: DictConfig) -> None:
     """Raise ``TypeError`` / ``ValueError`` naming the first top-level, ``env`` or ``eval`` key out of range."""
     top = {k: cfg[k] for k in cfg if k != "hydra"}
-    top.setdefault("experiment", None)
     check_config(ExperimentConfig, top, "", label="the experiment")
     T = horizon_for(cfg.gamma)  # the frozen test's J sums the discounted cost this far
     check("config key eval.balance_steps", cfg.eval.balance_steps,
