@@ -13,7 +13,8 @@ The pieces (each also in its own module):
 - Kernels and critics: :class:`GaussianKernel`, :class:`SigmoidKernel`, :class:`LinearKernel`,
   :class:`PolynomialKernel`; :class:`KernelCritic` (KDHP's), :class:`MLPCritic` (DHP's).
 - Losses: :class:`KDHPLoss`, :class:`DHPLoss` (TorchRL ``LossModule``\\ s; one transition per run, a
-  rollout ``[R, T]`` with ``runs_first=True``, or a replay sample).
+  rollout ``[R, T]`` with ``runs_first=True``, or a replay sample); :class:`KernelValueLoss` (a scalar
+  kernel critic ``V(x)`` learned in closed form, kernel HDP's critic, for any TorchRL agent).
 - Policies and control: :class:`MLPActor` with :func:`make_actor_policy` (a TensorDict policy for
   ``env.rollout`` and collectors), :class:`LQRPolicy`, :func:`optimal_cost` (J_opt by trajectory
   optimization).
@@ -44,7 +45,7 @@ from torchrl_kdhp.critics import KernelCritic, MLPCritic
 from torchrl_kdhp.envs import PendulumEnv, make_env
 from torchrl_kdhp.experiment import load_agent, load_policy, run_experiment, validate
 from torchrl_kdhp.kernels import GaussianKernel, LinearKernel, PolynomialKernel, SigmoidKernel
-from torchrl_kdhp.objectives import DHPLoss, KDHPLoss
+from torchrl_kdhp.objectives import DHPLoss, KDHPLoss, KernelValueLoss
 from torchrl_kdhp.plants import PlantModel, make_plant
 from torchrl_kdhp.training import OnlineLearner, run_protocol
 
@@ -55,6 +56,7 @@ __all__ = [
     "GaussianKernel",
     "KDHPLoss",
     "KernelCritic",
+    "KernelValueLoss",
     "LQRPolicy",
     "LinearKernel",
     "MLPActor",

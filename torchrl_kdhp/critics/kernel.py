@@ -296,7 +296,21 @@ class KernelCritic(nn.Module):
         """
         S = self.sample_shape(x)
         self._check_mask(mask, samples=S)
-        return in_order(S, self._add_one, x, mask)
+        if S.numel() <= 1:
+            return in_order(S, self._add_one, x, mask)
+        # A sample's residual against a dictionary can only shrink as the dictionary grows (the posterior
+        # variance of a Gaussian process with noise ``ridge``), so the samples that fail the test against the
+        # current one fail it later too: only the others are tested in turn (exactly the sequential result).
+        N, nb, w = S.numel(), len(self.batch_shape), self.width()
+        xs = x.reshape(N, *self.batch_shape, self.in_dim)
+        k = self.kernel(xs.movedim(0, nb), self.points[..., :w, :]) * self._fill[..., :w].unsqueeze(-2)  # (*B, N, w)
+        c = k @ self.Kinv[..., :w, :w]  # K^-1 is symmetric: the rows are eq. (11)'s coefficients
+        delta = (self.kernel.diag(xs.movedim(0, nb)) - (k * c).sum(-1)).movedim(-1, 0)  # (N, *B)
+        candidate = self._ald_accepts(delta, None if mask is None else mask.reshape(N, *self.batch_shape))
+        added = torch.zeros_like(candidate)
+        for i in candidate.reshape(N, -1).any(-1).nonzero().flatten().tolist():
+            added[i] = self._add_one(xs[i], candidate[i])
+        return added.reshape(*S, *self.batch_shape)
 
     def _add_one(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         w = self.width(extra=1)  # the filled block and the one new slot it may take
@@ -465,7 +479,9 @@ class KernelCritic(nn.Module):
         block.copy_(P)
 
     @torch.no_grad()
-    def rls_update(self, x: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    def rls_update(
+        self, x: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None, *, block: bool = False
+    ) -> torch.Tensor:
         """One RLS step of lambda(x) towards ``target`` on the current dictionary.
 
         In "lstd" mode the same step runs on the (d n)^2 P (P kron I_n while only this
@@ -476,15 +492,58 @@ class KernelCritic(nn.Module):
         Args:
             x (torch.Tensor): ``(*S, *batch_shape, in_dim)``.
             target (torch.Tensor): ``(*S, *batch_shape, out_dim)``.
-            mask (torch.Tensor, optional): bool ``(*S, *batch_shape)``; False learners are unchanged.
+            mask (torch.Tensor, optional): bool ``(*S, *batch_shape)``; False samples are not learned (a
+                learner with none is unchanged).
+            block (bool): learn the samples ``S`` as one block, a rank-``N`` Woodbury step of eqs. (15)-(17)
+                (chunked, a few batched matrix products instead of a Python loop over samples), for a minibatch
+                or a replay sample. The forgetting factor then applies once per call: the block weighs as one
+                step's data, ``P_new^-1 = mu P^-1 + Phi^T Phi``. With ``forgetting = 1`` the result is the
+                sequential one (the least-squares fit is the same), up to rounding. ``td_mode="bootstrap"``,
+                ``growth="zero"`` and ``trace_decay = 0`` only. Defaults to False.
 
         Returns:
-            ``(*S, *batch_shape, out_dim)``: the error target - lambda(x) before each update.
+            ``(*S, *batch_shape, out_dim)``: the error target - lambda(x) before each update (before the
+            block, with ``block=True``).
         """
         S = self.sample_shape(x)
         self._check("target", target, self.out_dim, samples=S)
         self._check_mask(mask, samples=S)
+        if check("block", block, BOOL):
+            return self._rls_block(x, target, mask, S)
         return in_order(S, self._rls_one, x, target, mask)
+
+    _BLOCK_CHUNK = 256  # samples per Woodbury step of a block update: an (N, N) Cholesky factor each
+
+    def _rls_block(self, x: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None, S: torch.Size) -> torch.Tensor:
+        """:meth:`rls_update` with ``block=True``: forgetting once (``P / mu`` on the filled block), then the
+        samples in chunks, each ``P -= Z^T Z``, ``Z = L^-1 Phi P``, ``L L^T = I + Phi P Phi^T`` (exactly
+        symmetric), ``alpha += P Phi^T (L L^T)^-1 err``: eq. (17)'s and (16)'s block forms."""
+        for name, value, allowed in (("td_mode", self.td_mode, "bootstrap"), ("growth", self.growth, "zero"),
+                                     ("trace_decay", self.trace_decay, 0.0)):  # fmt: skip
+            if value != allowed:
+                raise ValueError(f"a block update needs critic.{name} = {allowed!r}, got {value!r}")
+        B, nb, N, w = self.batch_shape, len(self.batch_shape), S.numel(), self.width()
+        xs = x.reshape(N, *B, self.in_dim).movedim(0, nb)  # (*B, N, m)
+        phi = self.kernel(xs, self.points[..., :w, :]) * self._fill[..., :w].unsqueeze(-2)  # (*B, N, w)
+        y = target.reshape(N, *B, self.out_dim).movedim(0, nb)  # (*B, N, n)
+        err = y - phi @ self.alpha[..., :w, :]
+        learner = None
+        if mask is not None:
+            keep = mask.reshape(N, *B).movedim(0, nb).unsqueeze(-1)
+            phi, learner = torch.where(keep, phi, 0.0), keep.squeeze(-1).any(-1)  # a zero row teaches nothing
+        self._forget(learner, w)
+        P, alpha = self.P[..., :w, :w], self.alpha[..., :w, :]
+        eye = torch.eye(min(N, self._BLOCK_CHUNK), dtype=phi.dtype, device=phi.device)
+        for lo in range(0, N, self._BLOCK_CHUNK):
+            Phi, yc = phi[..., lo : lo + self._BLOCK_CHUNK, :], y[..., lo : lo + self._BLOCK_CHUNK, :]
+            e = yc - Phi @ alpha  # the error against the weights the chunks before left
+            PhiP = Phi @ P  # (*B, c, w)
+            c = Phi.shape[-2]
+            L = torch.linalg.cholesky(eye[:c, :c] + PhiP @ Phi.mT)
+            alpha.add_(PhiP.mT @ torch.cholesky_solve(e, L))
+            Z = torch.linalg.solve_triangular(L, PhiP, upper=False)
+            P.sub_(Z.mT @ Z)
+        return err.movedim(nb, 0).reshape(*S, *B, self.out_dim)
 
     def _rls_one(self, x: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         w = self.width()
@@ -508,6 +567,8 @@ class KernelCritic(nn.Module):
         mask: torch.Tensor | None = None,
         done: torch.Tensor | None = None,
         terminal: torch.Tensor | None = None,
+        *,
+        block: bool = False,
     ) -> torch.Tensor:
         """One kernel RLS-TD step of lambda(x_t) ~ dc/dx_t + gamma D^T lambda(x_{t+1}), eqs. (13)-(17).
 
@@ -531,6 +592,9 @@ class KernelCritic(nn.Module):
             terminal (torch.Tensor, optional): bool ``(*S, *batch_shape)``: x_{t+1} is terminal, it has no
                 cost-to-go: the target is ``grad_cost`` alone. The paper's protocol passes none: its limits
                 end a trial, not the dynamics, so the cost-to-go past them is the model's.
+            block (bool): the samples ``S`` as one minibatch: every target is computed with the weights before
+                the step (as a target network would), then one block RLS step towards them
+                (:meth:`rls_update` with ``block=True``, whose conditions apply). Defaults to False.
 
         Returns:
             ``(*S, *batch_shape, out_dim)``: the TD residual grad_cost + gamma D^T lambda(x_{t+1})
@@ -544,6 +608,15 @@ class KernelCritic(nn.Module):
         self._check_mask(mask, samples=S)
         self._check_mask(done, "done", samples=S)
         self._check_mask(terminal, "terminal", samples=S)
+        if check("block", block, BOOL):
+            lam_next = self(x_next)
+            if terminal is not None:
+                lam_next = torch.where(terminal.unsqueeze(-1), 0.0, lam_next)
+            back = lam_next if D is None else (lam_next.unsqueeze(-2) @ D).squeeze(-2)
+            target = grad_cost + gamma * back
+            lam = self(x)
+            self.rls_update(x, target, mask, block=True)
+            return target - lam
 
         def step(x, x_next, grad_cost, D, mask, done, terminal):
             return self.td_step(x, x_next, grad_cost, D, gamma, mask, self.width(), done, terminal)

@@ -4,5 +4,6 @@ from __future__ import annotations
 from torchrl_kdhp.objectives.common import DualHeuristicLoss, TransitionTerms
 from torchrl_kdhp.objectives.dhp import DHPLoss
 from torchrl_kdhp.objectives.kdhp import KDHPLoss
+from torchrl_kdhp.objectives.value import KernelValueLoss
 
-__all__ = ["DHPLoss", "DualHeuristicLoss", "KDHPLoss", "TransitionTerms"]
+__all__ = ["DHPLoss", "DualHeuristicLoss", "KDHPLoss", "KernelValueLoss", "TransitionTerms"]

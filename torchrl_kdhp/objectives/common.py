@@ -32,6 +32,35 @@ class _TensorKey:
         )  # fmt: skip
 
 
+def samples_first(loss: LossModule, tensordict: TensorDictBase, batch_shape: torch.Size, runs_first: bool,
+                  owner: str) -> TensorDictBase:  # fmt: skip
+    """``tensordict`` with batch ``(*S, *B)``, ``B = batch_shape`` (the runs of ``loss``'s ``owner`` network) last: a
+    permuted view when ``runs_first`` (its batch is ``(*B, *S)``). A ``ValueError`` names the shapes otherwise."""
+    B, shape = tuple(batch_shape), tuple(tensordict.batch_size)
+    nb = len(B)
+    ns = len(shape) - nb
+    runs = shape[:nb] if runs_first else shape[ns:]
+    if ns < 0 or runs != B:
+        layout = "(*B, *S)" if runs_first else "(*S, *B)"
+        other = "runs_first=False" if runs_first else "runs_first=True for TorchRL's [R, T] rollouts"
+        raise ValueError(f"{type(loss).__name__} needs a tensordict of batch size {layout} with B = the {owner}'s "
+                         f"batch_shape {B}, got {shape} (or build the loss with {other})")  # fmt: skip
+    if runs_first and ns and nb:
+        return tensordict.permute(*range(nb, nb + ns), *range(nb))
+    return tensordict
+
+
+def read_key(loss: LossModule, tensordict: TensorDictBase, key: NestedKey, remap: str) -> torch.Tensor:
+    """``tensordict[key]``, or a ``KeyError`` naming ``loss``, the key, the keys present and how to remap them
+    (``loss.set_keys(<remap>)``)."""
+    value = tensordict.get(key, None)
+    if value is None:
+        present = sorted(str(k) for k in tensordict.keys(include_nested=True, leaves_only=True))
+        raise KeyError(f"{type(loss).__name__} needs the key {key!r} in its input tensordict, which has {present}; "
+                       f"remap the loss's keys with loss.set_keys({remap})")  # fmt: skip
+    return value
+
+
 @dataclass
 class TransitionTerms:
     """The model quantities of one transition, per run: the inputs of eqs. (13), (14) and (19).
@@ -158,18 +187,7 @@ class DualHeuristicLoss(LossModule):
     def samples_first(self, tensordict: TensorDictBase) -> TensorDictBase:
         """``tensordict`` with batch ``(*S, *B)``: sample dims first, the runs (the actor's ``batch_shape``) last
         (a permuted view when ``runs_first``). A ``ValueError`` names the shapes when its batch has no ``B``."""
-        B = tuple(self.actor_network.batch_shape)
-        shape, nb = tuple(tensordict.batch_size), len(B)
-        ns = len(shape) - nb
-        runs = shape[:nb] if self.runs_first else shape[ns:]
-        if ns < 0 or runs != B:
-            layout = "(*B, *S)" if self.runs_first else "(*S, *B)"
-            other = "runs_first=False" if self.runs_first else "runs_first=True for TorchRL's [R, T] rollouts"
-            raise ValueError(f"{type(self).__name__} needs a tensordict of batch size {layout} with B = the actor's "
-                             f"batch_shape {B}, got {shape} (or build the loss with {other})")  # fmt: skip
-        if self.runs_first and ns and nb:
-            return tensordict.permute(*range(nb, nb + ns), *range(nb))
-        return tensordict
+        return samples_first(self, tensordict, self.actor_network.batch_shape, self.runs_first, "actor")
 
     def no_cost_to_go(self, tensordict: TensorDictBase, lam_next: torch.Tensor) -> torch.Tensor:
         """``lambda(x_{t+1}) (*S, *B, n)``, 0 where :meth:`terminal` (no cost-to-go past a terminal state)."""
@@ -186,14 +204,7 @@ class DualHeuristicLoss(LossModule):
 
     def read(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
         """``tensordict[key]``, or a ``KeyError`` naming the key, the keys present and how to remap them."""
-        value = tensordict.get(key, None)
-        if value is None:
-            present = sorted(str(k) for k in tensordict.keys(include_nested=True, leaves_only=True))
-            raise KeyError(
-                f"{type(self).__name__} needs the key {key!r} in its input tensordict, which has {present}; "
-                "remap the loss's keys with loss.set_keys(observation=..., action=...)"
-            )
-        return value
+        return read_key(self, tensordict, key, "observation=..., action=...")
 
     def learn_mask(self, tensordict: TensorDictBase) -> torch.Tensor:
         """The runs that learn on this transition, bool ``(*B,)`` (all of them when the mask key is absent)."""
