@@ -68,7 +68,7 @@ def ipopt_optimum(plant, x0: np.ndarray, gamma: float, bound: float, T: int) -> 
 
 
 def env_config(name: str):
-    """The env config group's entry ``name`` (``torchrl_kdhp/conf/env/<name>.yaml``)."""
+    """The env config group's entry ``name`` (``conf/env/<name>.yaml``)."""
     with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
         return compose(config_name="config", overrides=[f"env={name}"]).env
 

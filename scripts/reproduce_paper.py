@@ -1,6 +1,6 @@
 """Reproduce the paper's Tables I to V (and the kernel-choice table): run, resume, and write the tables.
 
-Each table is a config in ``torchrl_kdhp/conf/experiment/`` whose ``experiment.cells`` list the rows (the
+Each table is a config in ``conf/experiment/`` whose ``experiment.cells`` list the rows (the
 overrides that make each row, and the paper's numbers). Every row runs as a ``kdhp-train`` experiment
 (``run_experiment``, same code path as the CLI) in ``--out/runs/<algo>_<env>_<hash of its settings>``:
 rows with the same settings share one directory (Table I's sigma = 1.8 is Table III's KDHP), and a rerun
@@ -41,7 +41,6 @@ from torchrl_kdhp.training.config import NEUTRAL_KEYS
 from torchrl_kdhp.training.evaluate import test_states
 
 TABLES = ("table1", "table2", "table3", "table4", "table5", "kernels")
-# settings that do not change a run's results: left out of the directory's hash
 TARGETS = {  # our goals for KDHP (README); the table says whether each is met
     "table3": {"success": 0.99, "trials_mean": 10.0, "J_over_J_opt": 1.05},
     "table5": {"success": 0.90},
@@ -59,7 +58,8 @@ def cell_config(table: str, overrides: list[str], runs: int | None) -> DictConfi
 
 
 def run_dir(out: Path, cfg: DictConfig) -> Path:
-    """``out/runs/<algo>_<env>_<hash>``: one directory per distinct setting, shared by the tables that use it."""
+    """``out/runs/<algo>_<env>_<hash>``: one directory per distinct setting, shared by the tables that use it (the
+    settings that do not change a run's results, ``NEUTRAL_KEYS``, are left out of the hash)."""
     settings = {k: v for k, v in OmegaConf.to_container(cfg, resolve=True).items() if k not in NEUTRAL_KEYS}
     digest = hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     return out / "runs" / f"{cfg.algo.name}_{cfg.env.name}_{digest}"
@@ -177,7 +177,7 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
         f"# {spec.title}\n\n"
         f"Command: `python scripts/reproduce_paper.py --tables {table}"
         + ("" if runs is None else f" --runs {runs}")
-        + f"` (config `torchrl_kdhp/conf/experiment/{table}.yaml`); runs made on commit "
+        + f"` (config `conf/experiment/{table}.yaml`); runs made on commit "
         + (", ".join(sorted(commits)) or "unknown") + f", table written on {_commit()}.\n\n"
         + "\n".join(lines) + "\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
     )  # fmt: skip

@@ -1,4 +1,4 @@
-"""``kdhp-train`` (also ``python -m torchrl_kdhp``): the Hydra entry point (configs in ``torchrl_kdhp/conf``)."""
+"""``kdhp-train`` (also ``python -m torchrl_kdhp``): the Hydra entry point (its configs: the top-level ``conf/``, installed as the package ``torchrl_kdhp.conf``)."""
 from __future__ import annotations
 
 import shutil
@@ -12,7 +12,7 @@ from omegaconf import DictConfig
 from torchrl_kdhp.experiment import run_experiment, validate
 
 
-@hydra.main(version_base=None, config_path="conf", config_name="config")
+@hydra.main(version_base=None, config_path="pkg://torchrl_kdhp.conf", config_name="config")
 def main(cfg: DictConfig) -> None:
     """Train ``cfg.algo`` on ``cfg.env`` under the paper's protocol; results go to Hydra's run directory.
 

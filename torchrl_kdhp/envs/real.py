@@ -486,7 +486,7 @@ class RealPendulumEnv(PendulumEnv):
 
 def _load_presets() -> dict[str, Imperfections]:
     """The emulated rigs of ``make_env("<plant>_real")``: each one's ``real`` block of its config
-    ``torchrl_kdhp/conf/env/<plant>_real.yaml``, the one place their values (and the reasons for them) are
+    ``conf/env/<plant>_real.yaml``, the one place their values (and the reasons for them) are
     written; docs/real_plant.md gives the LQR numbers."""
     directory = files("torchrl_kdhp.conf").joinpath("env")
     presets = {}

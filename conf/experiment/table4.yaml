@@ -20,7 +20,7 @@ experiment:
     - "Scheme 2: every run learns online on the emulated rig (`env=cartpole_real`, docs/real_plant.md) and its
       frozen policy is tested on the rig. The rig's runs depend on their batch through the encoders'
       quantization (README), so the first 10 of these runs are not a 10-run experiment's."
-    - "KDHP: our default, `algo=kdhp` (on this rig RLS-TD(0.6), `torchrl_kdhp/conf/algo_env/kdhp_cartpole_real.yaml`);
+    - "KDHP: our default, `algo=kdhp` (on this rig RLS-TD(0.6), `conf/algo_env/kdhp_cartpole_real.yaml`);
       \"KDHP, earlier default\": `algo=kdhp_v0` (RLS-TD(0), the same settings on every plant)."
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 46, trials_max: 82, trials_mean: 61.8, success: 40}}

@@ -16,7 +16,7 @@ experiment:
   paper_columns: [trials_min, trials_max, trials_mean, success]
   notes:
     - "KDHP: our default, `algo=kdhp`: on this plant sigma 3.6, P0 = 100 I, ALD threshold 0.05 and RLS-TD(0.6)
-      (`torchrl_kdhp/conf/algo_env/kdhp_double_cartpole.yaml`, `algo_env_kernel/kdhp_double_cartpole_gaussian.yaml`).
+      (`conf/algo_env/kdhp_double_cartpole.yaml`, `algo_env_kernel/kdhp_double_cartpole_gaussian.yaml`).
       \"KDHP, earlier default + Table V settings\": `algo=kdhp_v0 kernel.sigma=3.6 algo.critic.p0=100
       algo.critic.ald_threshold=0.05` (RLS-TD(0)), this table's KDHP row before the per-plant defaults. Sigma, P0
       and the threshold were chosen in 31 experiments (about 25 distinct settings) on seeds 11000-11019 (9 of 20

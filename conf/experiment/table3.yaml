@@ -16,7 +16,7 @@ experiment:
   paper_columns: [trials_min, trials_max, trials_mean, success]
   notes:
     - "KDHP: our default, `algo=kdhp` (on this plant RLS-TD(0.6) with forgetting 0.999,
-      `torchrl_kdhp/conf/algo_env/kdhp_cartpole.yaml`); \"KDHP, earlier default\": `algo=kdhp_v0`, the same
+      `conf/algo_env/kdhp_cartpole.yaml`); \"KDHP, earlier default\": `algo=kdhp_v0`, the same
       settings on every plant (RLS-TD(0), no forgetting), the default before the per-plant settings."
     - "\"KDHP, LSTD critic\": the earlier default with the exact vector LSTD critic (`algo=kdhp_v0
       algo.critic.td_mode=lstd algo.critic.capacity=100`) instead of the bootstrap RLS-TD one. With RLS-TD(0.6)
