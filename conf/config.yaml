@@ -16,8 +16,9 @@ dtype: float64
 threads: null            # torch.set_num_threads; null: torch's default, at most the CPUs this process may use
 compile: false           # torch.compile the learning step (critic + actor, KDHP and DHP), acting and env dynamics; ~1 min of compiling, then 2x (100 runs) to 6x (1 run) faster (docs/benchmarks.md)
 resume: true             # skip runs already in this directory's results.jsonl
-log_every: 500           # steps between CSV log rows
-progress: true           # tqdm progress bar over finished runs
+log_every: 500           # steps between log rows
+logger: csv              # TorchRL's logger of the learning metrics, in <run dir>/<logger>/attempt_<k>/: csv | tensorboard (pip install 'torchrl-kdhp[tensorboard]') | wandb (offline; [wandb]) | none
+progress: true           # tqdm bar over the runs' trials (a finished run counts its whole max_trials), with an ETA
 checkpoint: true         # save the final actor and critic of every run (TorchRL Checkpoint)
 
 eval:                    # frozen-policy test of each finished run (J, as the README defines it)

@@ -74,7 +74,7 @@ def make_actor(env) -> ProbabilisticActor:
 
 def train(critic_kind: str, seed: int, frames: int, *, frames_per_batch: int = 1000, epochs: int = 10,
           minibatch: int = 64, lr: float = 1e-3, gamma: float = 0.9, lmbda: float = 0.95,
-          eval_episodes: int = 10, kernel: dict | None = None) -> dict:  # fmt: skip
+          eval_episodes: int = 10, kernel: dict | None = None, critic_lr: float | None = None) -> dict:  # fmt: skip
     """One PPO run; returns its row (``final_return``: the deterministic policy's mean episode return after the
     budget; ``last_batches_return``: the mean per-episode return of the last five collected batches;
     ``value_error``: the root mean square of GAE's value target minus the critic's value on each of the last
@@ -93,7 +93,12 @@ def train(critic_kind: str, seed: int, frames: int, *, frames_per_batch: int = 1
     loss = ClipPPOLoss(actor, critic, clip_epsilon=0.2, entropy_coeff=0.0, critic_coeff=0.0 if closed_form else 1.0,
                        loss_critic_type="smooth_l1")  # fmt: skip
     value_loss = KernelValueLoss(critic, gamma=gamma, block=True, grow_dictionary=False) if closed_form else None
-    optim = torch.optim.Adam(loss.parameters(), lr=lr)
+    critic_params = list(critic.parameters())
+    ids = {id(p) for p in critic_params}
+    groups = [{"params": [p for p in loss.parameters() if id(p) not in ids]}]
+    if critic_params:
+        groups.append({"params": critic_params, "lr": lr if critic_lr is None else critic_lr})
+    optim = torch.optim.Adam(groups, lr=lr)
     buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch), sampler=SamplerWithoutReplacement(),
                           batch_size=minibatch)  # fmt: skip
     collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=frames)
@@ -133,6 +138,7 @@ def train(critic_kind: str, seed: int, frames: int, *, frames_per_batch: int = 1
         "value_error": sum(value_errors[-5:]) / len(value_errors[-5:]), "wall_s": round(wall, 1),
         "dict_size": None if kernel_critic is None else int(kernel_critic.size),
         "kernel": None if kernel_critic is None else kernel_settings,
+        "critic_lr": None if closed_form else (lr if critic_lr is None else critic_lr),
     }  # fmt: skip
 
 
@@ -143,6 +149,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--frames", type=int, default=100_000)
     p.add_argument("--out", type=Path, default=Path("outputs/pendulum_ppo.jsonl"))
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--critic-lr", type=float, default=None, help="Adam's rate for a gradient critic (default: the actor's, 1e-3)")
     for name, default in KERNEL_DEFAULTS.items():
         p.add_argument(f"--{name.replace('_', '-')}", type=type(default), default=default, help="kernel critics' setting")
     args = p.parse_args(argv)
@@ -152,7 +159,7 @@ def main(argv: list[str] | None = None) -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     for seed in args.seeds:
         for kind in args.critic:
-            row = train(kind, seed, args.frames, kernel={k: getattr(args, k) for k in KERNEL_DEFAULTS})
+            row = train(kind, seed, args.frames, kernel={k: getattr(args, k) for k in KERNEL_DEFAULTS}, critic_lr=args.critic_lr)
             with args.out.open("a") as f:
                 f.write(json.dumps(row) + "\n")
             print(json.dumps(row), flush=True)

@@ -379,3 +379,31 @@ def test_a_resume_logs_in_a_folder_of_its_own(tmp_path):
         rows = (tmp_path / "csv" / a / "scalars" / "trials_mean.csv").read_text().splitlines()
         steps = [int(float(r.split(",")[0])) for r in rows]
         assert steps == sorted(set(steps)) and steps[0] == 0  # no step twice in one attempt's log
+
+
+@pytest.mark.parametrize("kind", ["csv", "tensorboard", "none"])
+def test_the_logger_is_chosen_by_config(tmp_path, kind):
+    cfg = config("runs=2", "env.max_steps=100", "max_trials=2", "eval.balance_steps=300", "log_every=20", f"logger={kind}")
+    run_experiment(cfg, tmp_path)
+    logged = {p.name for p in tmp_path.iterdir()} & {"csv", "tensorboard", "wandb"}
+    assert logged == (set() if kind == "none" else {kind})
+    if kind == "csv":
+        rows = (tmp_path / "csv" / "attempt_0" / "scalars" / "trials_mean.csv").read_text().splitlines()
+        assert [int(float(r.split(",")[0])) for r in rows[:2]] == [0, 20]
+    if kind == "tensorboard":  # read back by tensorboard's own reader
+        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+        events = EventAccumulator(str(tmp_path / "tensorboard" / "attempt_0"))
+        events.Reload()
+        steps = [e.step for e in events.Scalars("trials_mean")]
+        assert steps[:2] == [0, 20] and "td_residual" in events.Tags()["scalars"]
+
+
+def test_a_logger_that_is_not_installed_is_refused_before_any_work(monkeypatch):
+    from torchrl_kdhp.training import results
+
+    monkeypatch.setitem(results.LOGGERS, "wandb", "a_module_that_is_not_installed")
+    with pytest.raises(ValueError, match=r"logger='wandb' needs the a_module_that_is_not_installed package.*\[wandb\]"):
+        validate(config("logger=wandb"))
+    with pytest.raises(ValueError, match=r"config key logger must be one of"):
+        validate(config("logger=mlflow"))

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import fcntl
+import logging
 import os
 from contextlib import contextmanager
 from pathlib import Path
@@ -20,6 +21,8 @@ from torchrl_kdhp.training.config import NEUTRAL_KEYS, check_experiment
 from torchrl_kdhp.training.offpolicy import training_env
 from torchrl_kdhp.training.results import ResultsFile, summarize, summary_markdown
 from torchrl_kdhp.validation import check, integer
+
+log = logging.getLogger(__name__)
 
 
 def validate(cfg: DictConfig) -> None:
@@ -61,6 +64,8 @@ def _run(cfg: DictConfig, algorithm, out_dir: Path) -> dict:
     done = results.done_runs()
     todo = [i for i in range(cfg.runs) if i not in done]
     torch.set_num_threads(cfg.threads if cfg.threads is not None else default_threads())
+    kept = f", {len(done)} kept from an earlier attempt" if done else ""
+    _say(f"{cfg.algo.name} on {cfg.env.name}: {len(todo)} of {cfg.runs} runs to do{kept}; run directory {out_dir.resolve()}")
     if todo:
         algorithm.run(cfg, out_dir, results, todo)
     records = sorted((r for r in results.read() if r["run"] < cfg.runs), key=lambda r: r["run"])
@@ -68,8 +73,18 @@ def _run(cfg: DictConfig, algorithm, out_dir: Path) -> dict:
     settings = {"algo": cfg.algo.name, "env": cfg.env.name, "runs": cfg.runs, "seed": cfg.seed, **algorithm.settings(cfg)}
     text = summary_markdown(summary, title=f"{cfg.algo.name} on {cfg.env.name}", settings=settings)
     (out_dir / "summary.md").write_text(text)
-    print(text)
+    _say(text)
+    _say(f"records: {results.path.resolve()} (README.md says each field); this summary: {(out_dir / 'summary.md').resolve()}")
     return summary
+
+
+def _say(text: str) -> None:
+    """``text`` to the log where logging is set up (``kdhp-train``: the console and the run directory's
+    ``cli.log``), else to stdout."""
+    if logging.getLogger().hasHandlers():
+        log.info(text)
+    else:
+        print(text)
 
 
 def default_threads() -> int:

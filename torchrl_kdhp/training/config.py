@@ -17,6 +17,7 @@ from torchrl_kdhp.envs import ENV_NAMES, ENV_PLANTS, PRESETS, Imperfections
 from torchrl_kdhp.envs.real import make_true_plant
 from torchrl_kdhp.plants import make_plant
 from torchrl_kdhp.training.evaluate import horizon_for
+from torchrl_kdhp.training.results import LOGGERS, missing_logger_package
 from torchrl_kdhp.validation import (
     ANY,
     BOOL,
@@ -39,7 +40,7 @@ from torchrl_kdhp.validation import (
 DTYPES = ("float64", "float32")
 # top-level settings that do not change a run's results (how many runs, how fast, what is logged): a run
 # directory's runs may be resumed with other values of these, and reproduce_paper.py's directories ignore them
-NEUTRAL_KEYS = ("runs", "threads", "progress", "resume", "log_every", "checkpoint", "experiment", "compile")
+NEUTRAL_KEYS = ("runs", "threads", "progress", "resume", "log_every", "logger", "checkpoint", "experiment", "compile")
 
 
 @dataclass
@@ -93,6 +94,7 @@ class ExperimentConfig:
     compile: bool = setting(rule=BOOL)
     resume: bool = setting(rule=BOOL)
     log_every: int = setting(rule=POSITIVE_INT)
+    logger: str = setting("csv", rule=one_of(tuple(LOGGERS)))
     progress: bool = setting(rule=BOOL)
     checkpoint: bool = setting(rule=BOOL)
     env: EnvConfig = nested(EnvConfig)
@@ -106,6 +108,10 @@ def check_experiment(cfg: DictConfig) -> None:
     """Raise ``TypeError`` / ``ValueError`` naming the first top-level, ``env`` or ``eval`` key out of range."""
     top = {k: cfg[k] for k in cfg if k != "hydra"}
     check_config(ExperimentConfig, top, "", label="the experiment")
+    missing = missing_logger_package(cfg.get("logger", "csv"))
+    if missing is not None:
+        raise ValueError(f"config key logger={cfg.logger!r} needs the {missing} package, which is not installed: "
+                         f"pip install 'torchrl-kdhp[{cfg.logger}]' (or logger=csv, the default)")  # fmt: skip
     T = horizon_for(cfg.gamma)  # the frozen test's J sums the discounted cost this far
     check("config key eval.balance_steps", cfg.eval.balance_steps,
           replace(integer(T), allowed=f"an integer >= {T} (gamma^T < 1e-6 for gamma={cfg.gamma})"))

@@ -29,7 +29,7 @@ from torchrl.envs import (
     TransformedEnv,
 )
 from torchrl.envs.utils import set_exploration_type
-from torchrl.record.loggers.csv import CSVLogger
+from torchrl.record.loggers import Logger
 
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.training.agents import build_env
@@ -86,7 +86,7 @@ def deterministic_policy(actor: torch.nn.Module, dtype: torch.dtype):
 
 
 def train_run(
-    cfg: DictConfig, seed: int, check_states: torch.Tensor, build: AgentBuilder, logger: CSVLogger | None = None
+    cfg: DictConfig, seed: int, check_states: torch.Tensor, build: AgentBuilder, logger: Logger | None = None
 ) -> tuple[dict, OffPolicyAgent, PendulumEnv]:
     """One independent run of ``cfg.algo`` (its agent made by ``build``) seeded ``seed``.
 
@@ -148,7 +148,7 @@ def run_offpolicy(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: li
     are saved under ``checkpoints/run_<i>``.
     """
     test = FrozenTest(cfg, build_env(cfg, [cfg.seed]))
-    logger = attempt_logger(out_dir)
+    logger = attempt_logger(out_dir, cfg.get("logger", "csv"))
     for i in todo:
         seed = cfg.seed + i
         fields, agent, env = train_run(cfg, seed, test.states, build, logger)

@@ -25,7 +25,7 @@ class OnlineExperiment:
 
     ``build(cfg, env, seeds)`` makes the agent for the batched env. Every finished run waits in a
     :class:`FrozenTestQueue`, is tested by the experiment's :class:`FrozenTest` and appended to ``results``
-    as a :class:`RunRecord`; the CSV logger gets the learner's metrics every ``cfg.log_every`` steps (and the
+    as a :class:`RunRecord`; the logger (``cfg.logger``) gets the learner's metrics every ``cfg.log_every`` steps (and the
     costate's accuracy where the agent has a critic), and the finished runs' actors and critics are saved as a
     TorchRL checkpoint under ``out_dir/checkpoints`` when their records are written.
     """
@@ -37,7 +37,7 @@ class OnlineExperiment:
         self.agent = build(cfg, self.env, self.seeds)
         self.test = FrozenTest(cfg, self.env)
         self.queue = FrozenTestQueue(self.record_finished, batch_runs=cfg.eval.batch_runs, max_wait_s=cfg.eval.max_wait_s)
-        self.logger = attempt_logger(out_dir)
+        self.logger = attempt_logger(out_dir, cfg.get("logger", "csv"))
         self.bar = None
 
     def costate(self) -> dict | None:
@@ -83,7 +83,14 @@ class OnlineExperiment:
         if self.cfg.checkpoint:  # first: a run whose record is written has its checkpoint
             self.save(idx)
         self.results.append(records)
-        self.bar.update(len(idx))
+        self.progress(state)
+
+    def progress(self, state: ProtocolState) -> None:
+        """The bar counts trials over all runs: a running run's ended trials, a finished run's whole budget
+        (``max_trials``), so it reaches its total when every run has finished and its rate gives an ETA."""
+        done = int(torch.where(state.finished, self.cfg.max_trials, state.trials).sum())
+        self.bar.update(done - self.bar.n)
+        self.bar.set_postfix(runs_finished=f"{int(state.finished.sum())}/{len(self.todo)}", step=int(state.steps.max()))
 
     def save(self, idx: torch.Tensor) -> None:
         """A TorchRL checkpoint of the finished runs ``idx``' actors and critics, written before their records,
@@ -108,6 +115,9 @@ class OnlineExperiment:
         self.queue.poll()
         if t % self.cfg.log_every:
             return
+        self.progress(state)
+        if self.logger is None:
+            return
         row = {k: float(v) for k, v in metrics.items()}
         row.update(runs_finished=float(state.finished.sum()), trials_mean=float(state.trials.double().mean()))
         acc = self.costate()
@@ -118,11 +128,11 @@ class OnlineExperiment:
                 values = acc[key][learning & acc["available"]].mean(0)  # (n,); NaN where no run has one
                 row.update({f"costate_{key}_{j}": float(v) for j, v in enumerate(values)})
         self.logger.log_metrics(row, step=t)
-        self.bar.set_postfix(step=t, trials=f"{row['trials_mean']:.1f}")
 
     def run(self) -> None:
         cfg, agent = self.cfg, self.agent
-        self.bar = tqdm(total=len(self.todo), desc=f"{cfg.algo.name} {cfg.env.name}", unit="run", disable=not cfg.progress)
+        self.bar = tqdm(total=len(self.todo) * cfg.max_trials, desc=f"{cfg.algo.name} {cfg.env.name}", unit="trial",
+                        disable=not cfg.progress)  # fmt: skip
         try:
             run_protocol(
                 self.env, agent.policy, agent.learner, max_trials=cfg.max_trials, max_total_steps=cfg.max_total_steps,

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import math
 import os
@@ -10,7 +11,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchrl.record.loggers.csv import CSVLogger
+from torchrl.record.loggers import Logger, get_logger
 
 
 @dataclass
@@ -78,13 +79,29 @@ def is_record(value) -> bool:
     return isinstance(value, dict) and all(k in value for k in RECORD_FIELDS)
 
 
-def attempt_logger(out_dir: str | Path) -> CSVLogger:
-    """TorchRL's CSV logger for this attempt at the experiment in ``out_dir``: ``csv/attempt_<k>/`` (k = 0, 1, ...
-    for the first run, each resume), so that a resume, whose steps count from 0 again, never mixes its rows
-    with the earlier attempt's."""
-    root = Path(out_dir) / "csv"
-    k = sum(1 for p in root.iterdir() if p.name.startswith("attempt_")) if root.is_dir() else 0
-    return CSVLogger(exp_name=f"attempt_{k}", log_dir=str(root))
+LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb", "none": None}  # kind: the module it needs
+
+
+def attempt_logger(out_dir: str | Path, kind: str = "csv") -> Logger | None:
+    """TorchRL's logger of ``kind`` (``logger=`` in the config) for this attempt at the experiment in ``out_dir``:
+    ``<kind>/attempt_<k>/`` (k = 0, 1, ... for the first run, each resume), so that a resume, whose steps count
+    from 0 again, never mixes its rows with the earlier attempt's. ``"wandb"`` logs offline (``wandb sync``
+    uploads it later); ``"none"`` gives None (no log)."""
+    if kind == "none":
+        return None
+    root = Path(out_dir) / kind
+    root.mkdir(parents=True, exist_ok=True)
+    k = sum(1 for p in root.iterdir() if p.name.startswith("attempt_"))
+    if kind == "wandb":  # its files go to the log_dir itself
+        return get_logger(kind, str(root / f"attempt_{k}"), f"attempt_{k}",
+                          wandb_kwargs={"offline": True, "project": "torchrl-kdhp"})  # fmt: skip
+    return get_logger(kind, str(root), f"attempt_{k}")
+
+
+def missing_logger_package(kind: str) -> str | None:
+    """The package that logger ``kind`` needs and this environment lacks (None when it has it)."""
+    module = LOGGERS[kind]
+    return module if module is not None and importlib.util.find_spec(module) is None else None
 
 
 class ResultsFile:
