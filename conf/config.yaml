@@ -8,11 +8,11 @@ defaults:
   - _self_
 
 runs: 10                 # independent runs; run i is seeded seed + i
-seed: 0
+seed: 0                     # run i is seeded seed + i (the tables use 5000, tuning used others)
 max_trials: 200          # trials per run (Sec. IV)
 max_total_steps: null    # optional cap on control periods for the whole batch
 gamma: 0.95              # discount (Sec. IV-A)
-dtype: float64
+dtype: float64              # float64 | float32 (float32 measured: docs/results/float32.md)
 threads: null            # torch.set_num_threads; null: torch's default, at most the CPUs this process may use
 compile: false           # torch.compile the learning step (critic + actor, KDHP and DHP), acting and env dynamics; ~1 min of compiling, then 2x (100 runs) to 6x (1 run) faster (docs/benchmarks.md)
 resume: true             # skip runs already in this directory's results.jsonl
@@ -34,9 +34,14 @@ eval:                    # frozen-policy test of each finished run (J, as the RE
 
 hydra:
   run:
-    dir: outputs/${algo.name}_${env.name}/${now:%Y-%m-%d_%H-%M-%S}
+    # one directory per command line (the settings that change results): the same command again resumes there,
+    # more runs (runs=20 after runs=10) add to it, and other settings get a directory of their own
+    dir: outputs/${algo.name}_${env.name}/${or_else:${hydra.job.override_dirname},defaults}   # or_else: cli.py's
   sweep:
-    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}   # a sweep resumes with the same hydra.sweep.dir=...
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}
   job:
     chdir: false
+    config:
+      override_dirname:  # the keys that do not change a run's results (training.config.NEUTRAL_KEYS) name no directory
+        exclude_keys: [runs, threads, progress, resume, log_every, logger, checkpoint, compile, algo, env]

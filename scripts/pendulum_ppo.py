@@ -178,12 +178,14 @@ def summary(rows: list[dict], frames: int) -> str:
 
     lines = ["| critic | runs (seeds) | final return | last 5 batches' return | value error | wall s |",
              "|---|---|---|---|---|---|"]  # fmt: skip
-    for kind in CRITICS:
-        mine = [r for r in rows if r["critic"] == kind and r["frames"] == frames]
-        if mine:
-            seeds = ", ".join(str(r["seed"]) for r in mine)
-            cols = [stat([r[k] for r in mine]) for k in ("final_return", "last_batches_return", "value_error", "wall_s")]
-            lines.append(f"| {kind} | {len(mine)} ({seeds}) | " + " | ".join(cols) + " |")
+    variants = sorted({(r["critic"], r.get("critic_lr")) for r in rows if r["frames"] == frames},
+                      key=lambda v: (CRITICS.index(v[0]), v[1] or 0.0))  # fmt: skip
+    for kind, critic_lr in variants:
+        mine = [r for r in rows if (r["critic"], r.get("critic_lr")) == (kind, critic_lr) and r["frames"] == frames]
+        seeds = ", ".join(str(r["seed"]) for r in mine)
+        cols = [stat([r[k] for r in mine]) for k in ("final_return", "last_batches_return", "value_error", "wall_s")]
+        label = kind if critic_lr is None else f"{kind}, critic lr {critic_lr:g}"
+        lines.append(f"| {label} | {len(mine)} ({seeds}) | " + " | ".join(cols) + " |")
     return "\n".join(lines)
 
 

@@ -407,3 +407,45 @@ def test_a_logger_that_is_not_installed_is_refused_before_any_work(monkeypatch):
         validate(config("logger=wandb"))
     with pytest.raises(ValueError, match=r"config key logger must be one of"):
         validate(config("logger=mlflow"))
+
+
+@pytest.mark.parametrize("algo", ["kdhp", "kdhp_v0", "kdhp_paper", "dhp", "dhp_paper", "lqr", "ddpg", "td3", "sac"])
+def test_help_keys_gives_every_key_a_meaning(algo):
+    from torchrl_kdhp.cli import key_help
+
+    for env in ("cartpole", "double_cartpole_real"):
+        lines = [line for line in key_help([f"algo={algo}", f"env={env}"]).splitlines() if " = " in line]
+        assert len(lines) > 30 and [line for line in lines if "#" not in line] == []
+        assert any(line.startswith(f"algo.name = '{algo}'") for line in lines)
+
+
+def test_the_same_command_again_resumes_in_its_own_directory(tmp_path):
+    common = ["algo=lqr", "env.max_steps=100", "max_trials=1", "eval.balance_steps=300", "eval.states=2", "progress=false"]
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "torchrl_kdhp", *common, *args], cwd=tmp_path, capture_output=True,
+                              text=True, check=True).stdout  # fmt: skip
+
+    first = cli("runs=1")
+    again = cli("runs=2", "threads=1")  # more runs, a neutral key changed: the same directory
+    run_dir = tmp_path / "outputs" / "lqr_cartpole" / "env.max_steps=100,eval.balance_steps=300,eval.states=2,max_trials=1"
+    assert f"1 of 1 runs to do; run directory {run_dir}" in first
+    assert f"1 of 2 runs to do, 1 kept from an earlier attempt; run directory {run_dir}" in again
+    assert f"records: {run_dir / 'results.jsonl'}" in again and (run_dir / "cli.log").read_text().count("runs to do") == 2
+    assert len((run_dir / "results.jsonl").read_text().splitlines()) == 2
+    help_text = subprocess.run([sys.executable, "-m", "torchrl_kdhp", "--help-keys", "algo=dhp"], cwd=tmp_path,
+                               capture_output=True, text=True, check=True).stdout  # fmt: skip
+    assert "algo.critic_lr = 0.1" in help_text and "SGD on the MLP critic" in help_text
+
+
+def test_a_sweep_runs_on_hydras_submitit_launcher_and_resumes_there(tmp_path):
+    sweep = ["-m", "hydra/launcher=submitit_local", "algo=lqr", "runs=1", "env.max_steps=100", "max_trials=1",
+             "eval.balance_steps=300", "eval.states=2", "progress=false", "seed=0,1", f"hydra.sweep.dir={tmp_path / 'sweep'}"]  # fmt: skip
+    for attempt in range(2):
+        subprocess.run([sys.executable, "-m", "torchrl_kdhp", *sweep], cwd=tmp_path, check=True, capture_output=True)
+        jobs = sorted(p for p in (tmp_path / "sweep").iterdir() if (p / "results.jsonl").exists())
+        assert len(jobs) == 2
+        records = [json.loads((job / "results.jsonl").read_text()) for job in jobs]
+        assert [r["seed"] for r in records] == [0, 1]  # once each: the second sweep resumed, adding nothing
+        logs = [(job / "cli.log").read_text() for job in jobs]
+        assert all(log.count("1 of 1 runs to do") == 1 and log.count("runs to do") == attempt + 1 for log in logs)

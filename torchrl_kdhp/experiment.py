@@ -218,7 +218,7 @@ def load_policy(run_dir: str | Path, run: int = 0) -> TensorDictModuleBase:
     and TorchRL's collectors: :func:`load_agent`'s actor, wrapped.
 
     Examples:
-        >>> policy = load_policy("outputs/kdhp_cartpole/2026-12-17_08-00-00", run=3)  # doctest: +SKIP
+        >>> policy = load_policy("outputs/kdhp_cartpole/defaults", run=3)  # doctest: +SKIP
         >>> make_env("cartpole", seed=0).rollout(10_000, policy)  # doctest: +SKIP
     """
     actor, _ = load_agent(run_dir, run)

@@ -3,6 +3,6 @@ defaults:
   - /algo_parts/offpolicy@_here_
   - _self_
 
-name: ddpg
-algorithm: ddpg
+name: ddpg                  # this config's name (the run directory's prefix)
+algorithm: ddpg             # the registered algorithm that runs it (torchrl_kdhp.algorithms)
 exploration_noise: 1.0      # std of the Gaussian action noise, m/s^2 (AdditiveGaussianModule)

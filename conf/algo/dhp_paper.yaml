@@ -3,7 +3,7 @@ defaults:
   - dhp
   - _self_
 
-name: dhp_paper
+name: dhp_paper             # this config's name (the run directory's prefix)
 actor_lr: 0.3
 critic_lr: 0.3
 actor:

@@ -3,7 +3,7 @@ defaults:
   - kdhp
   - _self_
 
-name: kdhp_paper
+name: kdhp_paper            # this config's name (the run directory's prefix)
 actor_lr: 0.3
 actor:
   odd: false

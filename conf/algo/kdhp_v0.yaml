@@ -5,4 +5,4 @@ defaults:
   - kdhp
   - _self_
 
-name: kdhp_v0
+name: kdhp_v0               # this config's name (the run directory's prefix)

@@ -1,5 +1,5 @@
 # The MLP actor of the adaptive critic designs (KDHP, DHP), torchrl_kdhp.actors.MLPActor: algo.actor.
-hidden: 5
+hidden: 5                   # hidden units of the one-hidden-layer MLP
 activation: sigmoid         # sigmoid | tanh
 init_range: 0.5             # weights drawn uniformly in +-init_range
 odd: true                   # u(s) = net(s) - net(-s): u(0) = 0

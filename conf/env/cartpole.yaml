@@ -1,5 +1,5 @@
 # Single-link pendulum on a cart, eq. (28), Googol GLIP parameters (Sec. IV-A).
-name: cartpole
+name: cartpole              # the plant: cartpole | double_cartpole | cartpole_real | double_cartpole_real (the emulated rigs)
 action_bound: 10.0          # |u| <= action_bound, m/s^2 (the paper gives none; README)
 theta_limit_deg: 12.0       # failure angle (the paper gives none; README)
 x_limit: 0.5                # failure cart position, m (the paper gives none; README)

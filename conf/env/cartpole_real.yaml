@@ -8,7 +8,7 @@ defaults:
   - cartpole
   - _self_
 
-name: cartpole_real
+name: cartpole_real         # the plant: cartpole | double_cartpole | cartpole_real | double_cartpole_real (the emulated rigs)
 real:
   mismatch:                 # the true pole: 10% heavier, 6% shorter, inertia kept at the nominal 0.00227 kg m^2
     pole_mass: 0.12         # kg (nominal 0.109)

@@ -1,5 +1,5 @@
 # Double-link pendulum on a cart, linear model eq. (34) (Sec. IV-C).
-name: double_cartpole
+name: double_cartpole       # the plant: cartpole | double_cartpole | cartpole_real | double_cartpole_real (the emulated rigs)
 action_bound: 10.0
 theta_limit_deg: 12.0
 x_limit: 0.5

@@ -7,7 +7,7 @@ defaults:
   - double_cartpole
   - _self_
 
-name: double_cartpole_real
+name: double_cartpole_real  # the plant: cartpole | double_cartpole | cartpole_real | double_cartpole_real (the emulated rigs)
 real:
   mismatch:
     A_scale: 1.05           # the pendulum rows of eq. (34)'s continuous A, 5% stiffer (more unstable)

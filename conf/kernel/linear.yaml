@@ -1,2 +1,2 @@
 # eq. (30)
-name: linear
+name: linear                # the kernel: gaussian | sigmoid | linear | polynomial | linear_gaussian
