@@ -262,8 +262,11 @@ class Imperfections:
         if std is not None:
             check("sensor_noise_std", std, NULL | sequence(NON_NEGATIVE))
             object.__setattr__(self, "sensor_noise_std", tuple(float(s) for s in std))
-        if not all(isinstance(k, str) and _finite(v) for k, v in dict(self.mismatch).items()):
-            raise ValueError(f"mismatch must map parameter names to numbers, got {self.mismatch!r}")
+        for k, v in dict(self.mismatch).items():
+            if not isinstance(k, str):
+                raise ValueError(f"mismatch must map parameter names (str) to numbers, got the key {k!r}")
+            if not _finite(v):
+                raise ValueError(f"mismatch.{k} must be a finite number (the true plant's value), got {v!r}")
         object.__setattr__(self, "mismatch", dict(self.mismatch))
 
     @classmethod

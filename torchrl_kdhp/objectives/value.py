@@ -73,7 +73,6 @@ class KernelValueLoss(LossModule):
         >>> import torch
         >>> from torchrl.envs import GymEnv
         >>> from torchrl_kdhp.critics import KernelCritic
-from torchrl_kdhp.objectives.common import read_key, samples_first
         >>> from torchrl_kdhp.kernels import GaussianKernel
         >>> from torchrl_kdhp.objectives import KernelValueLoss
         >>> env = GymEnv("Pendulum-v1")

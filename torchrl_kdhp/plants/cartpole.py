@@ -68,8 +68,13 @@ class CartPole(PlantModel):
         self.half_length = positive("half_length", half_length)
         self.gravity = positive("gravity", gravity)
         m, l = self.pole_mass, self.half_length
-        self.inertia = m * l**2 / 3 if inertia is None else positive("inertia", inertia)
-        self._ml_over_J = m * l / (self.inertia + m * l**2)  # m l / (I + m l^2), 1/s^2 per m/s^2
+        ml2 = m * (l * l)  # l * l is l**2 rounded alike, but gives inf instead of raising when it overflows
+        self.inertia = ml2 / 3 if inertia is None else positive("inertia", inertia)
+        total = self.inertia + ml2
+        if not math.isfinite(total) or not math.isfinite(m * l):
+            culprit = "inertia" if not math.isfinite(self.inertia) else "half_length" if not math.isfinite(l * l) else "pole_mass"
+            raise ValueError(f"{culprit} is too large: I + m l^2 overflows (l = {l!r} m, m = {m!r} kg, I = {self.inertia!r} kg m^2)")
+        self._ml_over_J = m * l / total  # m l / (I + m l^2), 1/s^2 per m/s^2
 
     def derivative(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Continuous-time ``dx/dt`` of eq. (28) under acceleration input: ``(*batch, n)``."""

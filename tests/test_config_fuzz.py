@@ -1,0 +1,36 @@
+"""scripts/config_fuzz.py on two configs: every numeric key, bad and extreme values, through the config check:
+each accepted, or rejected with a message naming the key; nothing else."""
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "config_fuzz.py"
+
+
+@pytest.fixture(scope="module")
+def fuzz():
+    spec = importlib.util.spec_from_file_location("config_fuzz", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up there
+    spec.loader.exec_module(module)
+    yield module
+    del sys.modules[spec.name]
+
+
+@pytest.mark.parametrize(("algo", "env"), [("kdhp", "cartpole_real"), ("td3", "double_cartpole")])
+def test_every_numeric_key_is_accepted_or_rejected_by_name(fuzz, algo, env):
+    out = fuzz.fuzz(algo, env)
+    assert out.failures == []
+    keys = fuzz.numeric_keys(fuzz.compose_config(f"algo={algo}", f"env={env}"))
+    assert out.tried == len(keys) * len(fuzz.VALUES) and out.rejected > out.accepted > 0
+    assert ("env.real.mismatch.half_length" in keys) == (env == "cartpole_real") and "eval.balance_steps" in keys
+
+
+def test_an_accepted_value_runs(fuzz):
+    # a few accepted values run a short experiment each (the script's --run-accepted does all of them)
+    out = fuzz.fuzz("lqr", "cartpole", run_accepted=True, values=(3,))
+    assert out.failures == [] and out.ran == out.accepted > 5
