@@ -152,7 +152,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--critic-lr", type=float, default=None, help="Adam's rate for a gradient critic (default: the actor's, 1e-3)")
     for name, default in KERNEL_DEFAULTS.items():
         p.add_argument(f"--{name.replace('_', '-')}", type=type(default), default=default, help="kernel critics' setting")
+    p.add_argument("--summary-only", action="store_true", help="print the table of --out's rows with --frames, run nothing")
     args = p.parse_args(argv)
+    if args.summary_only:
+        print(summary([json.loads(line) for line in args.out.read_text().splitlines() if line.strip()], args.frames))
+        return
     if args.frames < 1000:
         p.error(f"--frames must be at least one batch, 1000, got {args.frames}")
     torch.set_num_threads(args.threads)

@@ -1,0 +1,37 @@
+"""scripts/soak.py: one KDHP run learning without end, its critic's P symmetric positive definite and every
+learned value finite at each check. The default suite runs a short soak; ``python -m pytest -m slow`` runs the
+10^6-step one (about 20 min compiled on a 2-core machine)."""
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "soak.py"
+
+
+@pytest.fixture(scope="module")
+def soak():
+    spec = importlib.util.spec_from_file_location("soak", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    yield module
+    del sys.modules[spec.name]
+
+
+def test_a_short_soak_checks_as_it_goes(soak, tmp_path):
+    out = tmp_path / "soak.jsonl"
+    summary = soak.soak(1500, check_every=500, out=out)
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [r["step"] for r in rows[:-1]] == [500, 1000, 1500] and rows[-1] == summary
+    assert summary["ok"] and summary["max_asymmetry"] <= 1e-12 and summary["min_eig"] > 0 and summary["dict_size"] > 1
+
+
+@pytest.mark.slow
+def test_a_million_learning_steps_keep_p_positive_definite_and_everything_finite(soak, tmp_path):
+    summary = soak.soak(1_000_000, check_every=10_000, compile=True, out=tmp_path / "soak.jsonl")
+    assert summary["steps"] == 1_000_000 and summary["ok"], summary
