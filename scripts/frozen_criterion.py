@@ -25,7 +25,7 @@ import torch
 from torchrl_kdhp.algorithms import OnlineAlgorithm, build_agent, get_algorithm
 from torchrl_kdhp.experiment import run_config
 from torchrl_kdhp.training import build_env
-from torchrl_kdhp.training.checkpoints import load_checkpoint
+from torchrl_kdhp.training.checkpoints import checkpoint_groups, load_checkpoint
 from torchrl_kdhp.training.evaluate import steps_balanced, test_states
 
 
@@ -50,9 +50,9 @@ def check(run_dir: Path) -> list[dict]:
     if not ckpts.is_dir():
         raise SystemExit(f"{run_dir}: no checkpoints/ (run kdhp-train with checkpoint=true)")
     out = []
-    for ckpt in sorted(ckpts.iterdir()):
-        values = load_checkpoint(ckpt, runs=None, seeds=None).values
-        runs, seeds = list(values["runs"]), list(values["seeds"])
+    for ckpt, runs, seeds, newest in checkpoint_groups(ckpts):  # each run from its newest checkpoint, once
+        if not newest:
+            continue
         env = build_env(cfg, seeds)
         agent = build_agent(cfg, env, seeds)
         load_checkpoint(ckpt, actor=agent.actor)
@@ -60,8 +60,8 @@ def check(run_dir: Path) -> list[dict]:
         x0 = states.unsqueeze(1).expand(states.shape[0], len(runs), states.shape[-1])
         with torch.no_grad():
             held = steps_balanced(env, agent.actor, x0, T, seed=cfg.eval.seed)  # (S, R)
-        for k, (run, seed) in enumerate(zip(runs, seeds)):
-            column = held[:, k].tolist()
+        for k in newest:
+            run, seed, column = runs[k], seeds[k], held[:, k].tolist()
             out.append({"run": int(run), "seed": int(seed), "steps_balanced": column,
                         "meets": all(s >= T for s in column)})  # fmt: skip
     return sorted(out, key=lambda r: r["run"])

@@ -141,6 +141,13 @@ def test_frozen_criterion_of_kdhp_runs_agrees_with_their_frozen_test(tmp_path):
         assert len(c["steps_balanced"]) == 3 and all(0 <= s <= 300 for s in c["steps_balanced"])
     assert {c["meets"] for c in checked} == {True, False}  # these seeds give both (one run that met the
     # protocol's shortened criterion does not meet the frozen one)
+    # a run whose record was lost (a kill after its checkpoint) runs again on resume, into a checkpoint of its
+    # own: the check still lists it once, from that newest checkpoint
+    lines = (tmp_path / "kdhp" / "results.jsonl").read_text().splitlines()
+    (tmp_path / "kdhp" / "results.jsonl").write_text("".join(l + "\n" for l in lines if json.loads(l)["run"] != 2))
+    run_experiment(cfg, tmp_path / "kdhp")
+    assert len(list((tmp_path / "kdhp" / "checkpoints").iterdir())) == 2
+    assert criterion.check(tmp_path / "kdhp") == checked  # the rerun is the same run: the same seed, the same policy
     (tmp_path / "lqr" / ".hydra").mkdir(parents=True)
     OmegaConf.save(lqr, tmp_path / "lqr" / ".hydra" / "config.yaml")
     assert criterion.check(tmp_path / "lqr") == [{"run": 0, "seed": 21, "steps_balanced": [300] * 3, "meets": True}]

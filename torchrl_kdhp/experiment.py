@@ -16,7 +16,7 @@ from torchrl_kdhp.actors import MLPActor, make_actor_policy
 from torchrl_kdhp.algorithms import OnlineAlgorithm, get_algorithm
 from torchrl_kdhp.kernels import check_kernel_config
 from torchrl_kdhp.training.agents import build_env
-from torchrl_kdhp.training.checkpoints import load_checkpoint
+from torchrl_kdhp.training.checkpoints import checkpoint_groups, load_checkpoint
 from torchrl_kdhp.training.config import NEUTRAL_KEYS, check_experiment
 from torchrl_kdhp.training.offpolicy import training_env
 from torchrl_kdhp.training.results import ResultsFile, summarize, summary_markdown
@@ -197,11 +197,8 @@ def load_agent(run_dir: str | Path, run: int = 0) -> tuple[nn.Module, nn.Module 
         load_checkpoint(path, loss=agent.loss)
         critic = getattr(agent.loss, "qvalue_network", None) or getattr(agent.loss, "value_network", None)
         return agent.actor, critic
-    saved = {}
-    for path in sorted(checkpoints.iterdir(), reverse=True) if checkpoints.is_dir() else []:  # the newest first
-        values = load_checkpoint(path, runs=None, seeds=None).values
-        runs, seeds = [int(r) for r in values["runs"]], [int(s) for s in values["seeds"]]
-        saved[path] = runs
+    groups = checkpoint_groups(checkpoints)
+    for path, runs, seeds, _ in groups:  # the newest first
         if run in runs:
             env = build_env(cfg, seeds)
             agent = algorithm.build(cfg, env, seeds)
@@ -210,7 +207,7 @@ def load_agent(run_dir: str | Path, run: int = 0) -> tuple[nn.Module, nn.Module 
             j = runs.index(run)
             return agent.actor[j], None if agent.critic is None else agent.critic[j]
     raise KeyError(f"run {run} is in no checkpoint of {checkpoints}; they hold the runs "
-                   f"{sorted(r for runs in saved.values() for r in runs)}")  # fmt: skip
+                   f"{sorted(r for _, runs, _, _ in groups for r in runs)}")  # fmt: skip
 
 
 def load_policy(run_dir: str | Path, run: int = 0) -> TensorDictModuleBase:

@@ -51,3 +51,17 @@ def load_checkpoint(path: str | Path, **components) -> Checkpoint:
     the components are loaded in place; plain values (``runs=None``) come back in ``.values``."""
     verify_checkpoint(path)
     return Checkpoint(**components).load(path, components=list(components))
+
+
+def checkpoint_groups(directory: str | Path) -> list[tuple[Path, list[int], list[int], list[int]]]:
+    """The batched checkpoints of an experiment's ``checkpoints/`` directory (``group_<k>_runs_<a>-<b>``), the newest
+    first, each ``(path, runs, seeds, newest)``: ``newest`` the positions of the runs whose newest checkpoint it is (a
+    run killed after its checkpoint and before its record ran again on resume, and is in a later group too)."""
+    directory = Path(directory)
+    groups, seen = [], set()
+    for path in sorted(directory.iterdir(), reverse=True) if directory.is_dir() else []:
+        values = load_checkpoint(path, runs=None, seeds=None).values
+        runs, seeds = [int(r) for r in values["runs"]], [int(s) for s in values["seeds"]]
+        groups.append((path, runs, seeds, [k for k, r in enumerate(runs) if r not in seen]))
+        seen |= set(runs)
+    return groups
