@@ -34,3 +34,16 @@ def test_an_accepted_value_runs(fuzz):
     # a few accepted values run a short experiment each (the script's --run-accepted does all of them)
     out = fuzz.fuzz("lqr", "cartpole", run_accepted=True, values=(3,))
     assert out.failures == [] and out.ran == out.accepted > 5
+
+
+@pytest.mark.parametrize(("key", "message"), [
+    ("env.lqr_R", r"config key env.lqr_R=1e\+308: LQR's Riccati equation has no finite solution"),
+    ("algo.actor.init_range", r"config key algo.actor.init_range must be a number in \(0, 1e\+150\], got 1e\+308"),
+    ("kernel.sigma", r"config key kernel.sigma must be a number in \(0, 1e\+150\], got 1e\+308"),
+])  # fmt: skip
+def test_values_the_fuzz_found_running_into_errors_are_refused_by_the_check(fuzz, key, message):
+    # each was accepted, then failed inside the run (a Riccati solve, a uniform draw, 2 sigma^2 overflowing)
+    from torchrl_kdhp import validate
+
+    with pytest.raises(ValueError, match=message):
+        validate(fuzz._set(fuzz.compose_config(), key, 1e308))

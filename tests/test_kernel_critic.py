@@ -330,7 +330,7 @@ def test_invalid_config(kw, match):
 
 
 def test_kernel_sigma_validation():
-    with pytest.raises(ValueError, match=r"kernel\.sigma must be a number > 0, got -1\.0"):
+    with pytest.raises(ValueError, match=r"kernel\.sigma must be a number in \(0, 1e\+150\], got -1\.0"):
         _critic(kernel=GaussianKernel(sigma=-1.0))
 
 

@@ -101,9 +101,9 @@ def test_gradcheck_in_inputs(kernel):
 @pytest.mark.parametrize(
     "make,error,match",
     [
-        (lambda: GaussianKernel(sigma=-1.0), ValueError, r"kernel\.sigma must be a number > 0, got -1\.0"),
-        (lambda: GaussianKernel(sigma=0.0), ValueError, r"kernel\.sigma must be a number > 0"),
-        (lambda: GaussianKernel(sigma="wide"), TypeError, r"kernel\.sigma must be a number > 0, got 'wide' \(str\)"),
+        (lambda: GaussianKernel(sigma=-1.0), ValueError, r"kernel\.sigma must be a number in \(0, 1e\+150\], got -1\.0"),
+        (lambda: GaussianKernel(sigma=0.0), ValueError, r"kernel\.sigma must be a number in \(0, 1e\+150\]"),
+        (lambda: GaussianKernel(sigma="wide"), TypeError, r"kernel\.sigma must be a number in \(0, 1e\+150\], got 'wide' \(str\)"),
         (lambda: PolynomialKernel(degree=0), ValueError, r"kernel\.degree must be an integer >= 1"),
         (lambda: PolynomialKernel(degree=2.5), TypeError, r"kernel\.degree must be an integer >= 1"),
         (lambda: SigmoidKernel(k=0.0), ValueError, r"kernel\.k must be a number > 0"),

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from torchrl_kdhp.validation import POSITIVE, POSITIVE_INT, REAL, check, check_config, one_of, positive, setting
+from torchrl_kdhp.validation import POSITIVE, POSITIVE_INT, REAL, SCALE, check, check_config, one_of, positive, setting
 
 __all__ = [
     "KERNELS", "make_kernel", "check_kernel_config", "Kernel", "LinearKernel", "PolynomialKernel", "GaussianKernel", "LinearGaussianKernel", "SigmoidKernel",
@@ -152,7 +152,7 @@ class GaussianKernel(Kernel):
     """
 
     def __init__(self, *, sigma: float = 1.8, scale: Sequence[float] | torch.Tensor | None = None) -> None:
-        sigma = positive("kernel.sigma", sigma)
+        sigma = check("kernel.sigma", sigma, SCALE)  # 2 sigma^2 must stay finite
         super().__init__(scale=scale)
         self.sigma = sigma
 
@@ -290,7 +290,7 @@ class SigmoidKernel(Kernel):
 # each kernel's parameters in a ``kernel`` config block (beside its ``name``), with their rules
 @dataclass
 class GaussianKernelConfig:
-    sigma: float = setting(rule=POSITIVE)  # eq. (32)
+    sigma: float = setting(rule=SCALE)  # eq. (32)
 
 
 @dataclass

@@ -103,6 +103,9 @@ POSITIVE = number(0, low_open=True)
 NON_NEGATIVE = number(0)
 REAL = number()
 BOOL = Rule("true or false", lambda v: isinstance(v, bool))
+# a width or range that the computation squares or doubles (a Gaussian's 2 sigma^2, a uniform draw's 2 r): both
+# must stay finite in float64, which 1e150 leaves far from overflow
+SCALE = number(0, 1e150, low_open=True)
 NULL = Rule("null", lambda v: v is None)
 ANY = Rule("anything", lambda v: True)
 

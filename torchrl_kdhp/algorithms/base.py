@@ -20,7 +20,7 @@ from torchrl_kdhp.nets import ACTIVATIONS
 from torchrl_kdhp.training.agents import Agent
 from torchrl_kdhp.training.online import OnlineExperiment
 from torchrl_kdhp.training.results import ResultsFile
-from torchrl_kdhp.validation import BOOL, POSITIVE, POSITIVE_INT, Rule, check_config, nested, one_of, setting
+from torchrl_kdhp.validation import BOOL, POSITIVE, POSITIVE_INT, SCALE, Rule, check_config, nested, one_of, setting
 
 ALGORITHMS: dict[str, Algorithm] = {}
 
@@ -78,7 +78,7 @@ class MLPConfig:
 
     hidden: int = setting(rule=POSITIVE_INT)
     activation: str = setting(rule=one_of(ACTIVATIONS))
-    init_range: float = setting(rule=POSITIVE)
+    init_range: float = setting(rule=SCALE)
     scale_inputs: bool = setting(rule=BOOL)
 
 

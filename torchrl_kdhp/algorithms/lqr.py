@@ -8,8 +8,10 @@ from omegaconf import DictConfig
 
 from torchrl_kdhp.algorithms.base import NAME, OnlineAlgorithm, register
 from torchrl_kdhp.control import LQRPolicy
-from torchrl_kdhp.envs import PendulumEnv
+from torchrl_kdhp.envs import ENV_PLANTS, PendulumEnv
+from torchrl_kdhp.plants import make_plant
 from torchrl_kdhp.training.agents import Agent
+from torchrl_kdhp.training.config import check_lqr_weight
 from torchrl_kdhp.validation import POSITIVE, one_of, setting
 
 
@@ -28,6 +30,10 @@ class LQR(OnlineAlgorithm):
     name = "lqr"
     config = LQRConfig
     learns = False
+
+    def check(self, cfg: DictConfig) -> None:
+        super().check(cfg)
+        check_lqr_weight("algo.R", cfg.algo.R, make_plant(ENV_PLANTS[cfg.env.name]))
 
     def build(self, cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> Agent:
         policy = LQRPolicy(env.plant, R=cfg.algo.R, action_bound=env.action_bound)

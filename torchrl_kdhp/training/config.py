@@ -11,8 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_kdhp.control import LQRPolicy
 from torchrl_kdhp.envs import ENV_NAMES, ENV_PLANTS, PRESETS, Imperfections
 from torchrl_kdhp.envs.real import make_true_plant
 from torchrl_kdhp.plants import make_plant
@@ -116,6 +118,7 @@ def check_experiment(cfg: DictConfig) -> None:
     check("config key eval.balance_steps", cfg.eval.balance_steps,
           replace(integer(T), allowed=f"an integer >= {T} (gamma^T < 1e-6 for gamma={cfg.gamma})"))
     plant = make_plant(ENV_PLANTS[cfg.env.name])
+    check_lqr_weight("env.lqr_R", cfg.env.lqr_R, plant)
     per_second = 1.0 / plant.dt
     check("config key eval.validate_impulses.rate", cfg.eval.validate_impulses.rate,
           replace(number(0, per_second), allowed=f"a number in [0, {per_second:g}] (per s, at most 1/dt)"))
@@ -125,6 +128,15 @@ def check_experiment(cfg: DictConfig) -> None:
     same_plant = [k for k, v in ENV_PLANTS.items() if v == ENV_PLANTS[cfg.env.name]]
     check("config key eval.deploy", OmegaConf.select(cfg, "eval.deploy"), NULL | one_of(same_plant))
     _check_real(cfg, plant)
+
+
+def check_lqr_weight(key: str, R: float, plant) -> None:
+    """A ``ValueError`` naming config key ``key`` when LQR on ``plant``'s linearization has no finite solution for
+    the control weight ``R`` (already checked > 0): the gain is solved once here, before any work."""
+    try:
+        LQRPolicy(plant, R=R, action_bound=None)
+    except (np.linalg.LinAlgError, ValueError) as err:
+        raise ValueError(f"config key {key}={R!r}: LQR's Riccati equation has no finite solution for it ({err})") from None
 
 
 def _check_real(cfg: DictConfig, plant) -> None:
