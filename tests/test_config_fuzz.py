@@ -36,14 +36,18 @@ def test_an_accepted_value_runs(fuzz):
     assert out.failures == [] and out.ran == out.accepted > 5
 
 
-@pytest.mark.parametrize(("key", "message"), [
-    ("env.lqr_R", r"config key env.lqr_R=1e\+308: LQR's Riccati equation has no finite solution"),
-    ("algo.actor.init_range", r"config key algo.actor.init_range must be a number in \(0, 1e\+150\], got 1e\+308"),
-    ("kernel.sigma", r"config key kernel.sigma must be a number in \(0, 1e\+150\], got 1e\+308"),
+@pytest.mark.parametrize(("algo", "key", "message"), [
+    ("kdhp", "env.lqr_R", r"config key env.lqr_R=1e\+308: LQR's Riccati equation has no finite solution"),
+    ("lqr", "algo.R", r"config key algo.R=1e\+308: LQR's Riccati equation has no finite solution"),
+    ("kdhp", "algo.actor.init_range", r"config key algo.actor.init_range must be a number in \(0, 1e\+150\], got 1e\+308"),
+    ("kdhp", "kernel.sigma", r"config key kernel.sigma must be a number in \(0, 1e\+150\], got 1e\+308"),
+    ("td3", "algo.lr_actor", r"config key algo.lr_actor must be a number in \(0, 3e\+38\], got 1e\+308"),
+    ("td3", "algo.noise_clip", r"config key algo.noise_clip must be a number in \[0, 3e\+38\], got 1e\+308"),
 ])  # fmt: skip
-def test_values_the_fuzz_found_running_into_errors_are_refused_by_the_check(fuzz, key, message):
-    # each was accepted, then failed inside the run (a Riccati solve, a uniform draw, 2 sigma^2 overflowing)
+def test_values_the_fuzz_found_running_into_errors_are_refused_by_the_check(fuzz, algo, key, message):
+    # each was accepted, then failed inside the run (a Riccati solve, a uniform draw, 2 sigma^2 overflowing, a
+    # float32 tensor that cannot hold it)
     from torchrl_kdhp import validate
 
     with pytest.raises(ValueError, match=message):
-        validate(fuzz._set(fuzz.compose_config(), key, 1e308))
+        validate(fuzz._set(fuzz.compose_config(f"algo={algo}"), key, 1e308))

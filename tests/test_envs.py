@@ -9,7 +9,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_kdhp import make_env, make_plant
+from torchrl_kdhp import make_env
 
 F64 = torch.float64
 

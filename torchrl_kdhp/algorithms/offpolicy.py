@@ -13,11 +13,8 @@ from torchrl_kdhp.training.offpolicy import AgentBuilder, run_offpolicy
 from torchrl_kdhp.training.results import ResultsFile
 from torchrl_kdhp.validation import (
     BOOL,
-    NON_NEGATIVE,
     NON_NEGATIVE_INT,
-    POSITIVE,
     POSITIVE_INT,
-    REAL,
     Rule,
     check,
     number,
@@ -26,6 +23,11 @@ from torchrl_kdhp.validation import (
 )
 
 UNIT = number(0, 1, low_open=True)
+# values that enter TorchRL's float32 networks, optimizers and noise: within float32's range (about 3.4e38)
+F32_MAX = 3e38
+REAL_F32 = number(-F32_MAX, F32_MAX)
+POSITIVE_F32 = number(0, F32_MAX, low_open=True)
+NON_NEGATIVE_F32 = number(0, F32_MAX)
 
 
 @dataclass
@@ -38,8 +40,8 @@ class OffPolicyConfig:
     eval_every: int = setting(rule=POSITIVE_INT)  # a multiple of frames_per_batch: OffPolicy.check
     stop_on_success: bool = setting(rule=BOOL)
     gamma: float = setting(rule=UNIT)
-    alive_bonus: float = setting(rule=REAL)
-    reward_scale: float = setting(rule=POSITIVE)
+    alive_bonus: float = setting(rule=REAL_F32)
+    reward_scale: float = setting(rule=POSITIVE_F32)
     episode_steps: int = setting(rule=POSITIVE_INT)
     init_random_frames: int = setting(rule=NON_NEGATIVE_INT)  # a multiple of frames_per_batch
     frames_per_batch: int = setting(rule=POSITIVE_INT)
@@ -49,27 +51,27 @@ class OffPolicyConfig:
     hidden: int = setting(rule=POSITIVE_INT)
     layers: int = setting(rule=POSITIVE_INT)
     scale_inputs: bool = setting(rule=BOOL)
-    lr_actor: float = setting(rule=POSITIVE)
-    lr_critic: float = setting(rule=POSITIVE)
+    lr_actor: float = setting(rule=POSITIVE_F32)
+    lr_critic: float = setting(rule=POSITIVE_F32)
     tau: float = setting(rule=UNIT)
 
 
 @dataclass
 class DDPGConfig(OffPolicyConfig):
-    exploration_noise: float = setting(rule=NON_NEGATIVE)
+    exploration_noise: float = setting(rule=NON_NEGATIVE_F32)
 
 
 @dataclass
 class TD3Config(DDPGConfig):
-    policy_noise: float = setting(rule=NON_NEGATIVE)
-    noise_clip: float = setting(rule=NON_NEGATIVE)
+    policy_noise: float = setting(rule=NON_NEGATIVE_F32)
+    noise_clip: float = setting(rule=NON_NEGATIVE_F32)
     policy_delay: int = setting(rule=POSITIVE_INT)
 
 
 @dataclass
 class SACConfig(OffPolicyConfig):
-    lr_alpha: float = setting(rule=POSITIVE)
-    alpha_init: float = setting(rule=POSITIVE)
+    lr_alpha: float = setting(rule=POSITIVE_F32)
+    alpha_init: float = setting(rule=POSITIVE_F32)
 
 
 class OffPolicy(Algorithm):
