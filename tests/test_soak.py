@@ -33,5 +33,9 @@ def test_a_short_soak_checks_as_it_goes(soak, tmp_path):
 
 @pytest.mark.slow
 def test_a_million_learning_steps_keep_p_positive_definite_and_everything_finite(soak, tmp_path):
-    summary = soak.soak(1_000_000, check_every=10_000, compile=True, out=tmp_path / "soak.jsonl")
+    # with bounded forgetting, the setting for learning that goes on past success: the single link's default
+    # (forgetting 0.999 unbounded) winds P up once the pole is balanced, and its soak broke down after 60,000
+    # steps (docs/results/soak.md); the protocol ends a run at its first success, long before that
+    summary = soak.soak(1_000_000, check_every=10_000, compile=True, out=tmp_path / "soak.jsonl",
+                        overrides=("algo.critic.bounded_forgetting=true",))  # fmt: skip
     assert summary["steps"] == 1_000_000 and summary["ok"], summary
