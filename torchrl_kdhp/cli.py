@@ -28,7 +28,7 @@ def yaml_comments(text: str, prefix: str = "") -> dict[str, str]:
 
     Examples:
         >>> yaml_comments("a: 1  # one\\nb:\\n  c: 2   # two\\n", prefix="x.")
-        {'x.a': 'one', 'x.c': 'two'}
+        {'x.a': 'one', 'x.b.c': 'two'}
     """
     comments, stack = {}, []  # stack: (indent, key) of the mappings above the current line
     for line in text.splitlines():
