@@ -79,9 +79,9 @@ def _run(cfg: DictConfig, algorithm, out_dir: Path) -> dict:
 
 
 def _say(text: str) -> None:
-    """``text`` to the log where logging is set up (``kdhp-train``: the console and the run directory's
-    ``cli.log``), else to stdout."""
-    if logging.getLogger().hasHandlers():
+    """``text`` to the log where logging is set up to show it (``kdhp-train``: the console and the run
+    directory's ``cli.log``), else to stdout."""
+    if logging.getLogger().hasHandlers() and log.isEnabledFor(logging.INFO):
         log.info(text)
     else:
         print(text)
