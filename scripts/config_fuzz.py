@@ -77,11 +77,14 @@ def _names(err: Exception, key: str) -> bool:
     return key.split("[")[0] in text
 
 
-def fuzz(algo: str, env: str, *, run_accepted: bool = False, values=VALUES) -> Outcome:
+def fuzz(algo: str, env: str, *, run_accepted: bool = False, values=VALUES, keys: tuple[str, ...] | None = None) -> Outcome:
+    """Fuzz one algorithm on one plant: every numeric key (or those starting with one of ``keys``) x ``values``."""
     base = compose_config(f"algo={algo}", f"env={env}")
     short = compose_config(f"algo={algo}", f"env={env}", *[o for o in SHORT if o.split("=")[0] in _keys_of(algo, env)])
     out = Outcome()
     for key in numeric_keys(base):
+        if keys is not None and not key.startswith(keys):
+            continue
         for value in values:
             out.tried += 1
             cfg = _set(base, key, value)

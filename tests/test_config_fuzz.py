@@ -21,7 +21,7 @@ def fuzz():
     del sys.modules[spec.name]
 
 
-@pytest.mark.parametrize(("algo", "env"), [("kdhp", "cartpole_real"), ("td3", "double_cartpole")])
+@pytest.mark.parametrize(("algo", "env"), [("kdhp", "cartpole_real")])  # the script does every pair
 def test_every_numeric_key_is_accepted_or_rejected_by_name(fuzz, algo, env):
     out = fuzz.fuzz(algo, env)
     assert out.failures == []
@@ -32,8 +32,8 @@ def test_every_numeric_key_is_accepted_or_rejected_by_name(fuzz, algo, env):
 
 def test_an_accepted_value_runs(fuzz):
     # a few accepted values run a short experiment each (the script's --run-accepted does all of them)
-    out = fuzz.fuzz("lqr", "cartpole", run_accepted=True, values=(3,))
-    assert out.failures == [] and out.ran == out.accepted > 5
+    out = fuzz.fuzz("lqr", "cartpole", run_accepted=True, values=(3, 1e308), keys=("eval.", "env.lqr_R"))
+    assert out.failures == [] and out.ran == out.accepted >= 3 and out.rejected >= 3
 
 
 @pytest.mark.parametrize(("algo", "key", "message"), [

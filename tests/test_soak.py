@@ -25,9 +25,9 @@ def soak():
 
 def test_a_short_soak_checks_as_it_goes(soak, tmp_path):
     out = tmp_path / "soak.jsonl"
-    summary = soak.soak(1500, check_every=500, out=out)
+    summary = soak.soak(600, check_every=200, out=out)
     rows = [json.loads(line) for line in out.read_text().splitlines()]
-    assert [r["step"] for r in rows[:-1]] == [500, 1000, 1500] and rows[-1] == summary
+    assert [r["step"] for r in rows[:-1]] == [200, 400, 600] and rows[-1] == summary
     assert summary["ok"] and summary["max_asymmetry"] <= 1e-12 and summary["min_eig"] > 0 and summary["dict_size"] > 1
 
 

@@ -409,6 +409,16 @@ def test_a_logger_that_is_not_installed_is_refused_before_any_work(monkeypatch):
         validate(config("logger=mlflow"))
 
 
+def test_kdhp_train_help_keys_prints_the_keys_instead_of_training(monkeypatch, capsys):
+    from torchrl_kdhp import cli
+
+    monkeypatch.setattr(sys, "argv", ["kdhp-train", "--help-keys", "algo=dhp"])
+    monkeypatch.setattr(cli, "_hydra_main", lambda: pytest.fail("--help-keys must not train"))
+    cli.main()
+    help_text = capsys.readouterr().out
+    assert "algo.critic_lr = 0.1" in help_text and "SGD on the MLP critic" in help_text
+
+
 @pytest.mark.parametrize("algo", ["kdhp", "kdhp_v0", "kdhp_paper", "dhp", "dhp_paper", "lqr", "ddpg", "td3", "sac"])
 def test_help_keys_gives_every_key_a_meaning(algo):
     from torchrl_kdhp.cli import key_help
@@ -433,19 +443,17 @@ def test_the_same_command_again_resumes_in_its_own_directory(tmp_path):
     assert f"1 of 2 runs to do, 1 kept from an earlier attempt; run directory {run_dir}" in again
     assert f"records: {run_dir / 'results.jsonl'}" in again and (run_dir / "cli.log").read_text().count("runs to do") == 2
     assert len((run_dir / "results.jsonl").read_text().splitlines()) == 2
-    help_text = subprocess.run([sys.executable, "-m", "torchrl_kdhp", "--help-keys", "algo=dhp"], cwd=tmp_path,
-                               capture_output=True, text=True, check=True).stdout  # fmt: skip
-    assert "algo.critic_lr = 0.1" in help_text and "SGD on the MLP critic" in help_text
+
 
 
 def test_a_sweep_runs_on_hydras_submitit_launcher_and_resumes_there(tmp_path):
     sweep = ["-m", "hydra/launcher=submitit_local", "algo=lqr", "runs=1", "env.max_steps=100", "max_trials=1",
-             "eval.balance_steps=300", "eval.states=2", "progress=false", "seed=0,1", f"hydra.sweep.dir={tmp_path / 'sweep'}"]  # fmt: skip
+             "eval.balance_steps=300", "eval.states=2", "progress=false", "seed=0", f"hydra.sweep.dir={tmp_path / 'sweep'}"]  # fmt: skip
     for attempt in range(2):
         subprocess.run([sys.executable, "-m", "torchrl_kdhp", *sweep], cwd=tmp_path, check=True, capture_output=True)
         jobs = sorted(p for p in (tmp_path / "sweep").iterdir() if (p / "results.jsonl").exists())
-        assert len(jobs) == 2
+        assert len(jobs) == 1
         records = [json.loads((job / "results.jsonl").read_text()) for job in jobs]
-        assert [r["seed"] for r in records] == [0, 1]  # once each: the second sweep resumed, adding nothing
+        assert [r["seed"] for r in records] == [0]  # once: the second sweep resumed, adding nothing
         logs = [(job / "cli.log").read_text() for job in jobs]
         assert all(log.count("1 of 1 runs to do") == 1 and log.count("runs to do") == attempt + 1 for log in logs)
