@@ -300,7 +300,8 @@ class KernelCritic(nn.Module):
             return in_order(S, self._add_one, x, mask)
         # A sample's residual against a dictionary can only shrink as the dictionary grows (the posterior
         # variance of a Gaussian process with noise ``ridge``), so the samples that fail the test against the
-        # current one fail it later too: only the others are tested in turn (exactly the sequential result).
+        # current one fail it later too: only the others are tested in turn, giving the sequential result (but
+        # for a residual within rounding of the threshold, whose batched and one-sample sums may round apart).
         N, nb, w = S.numel(), len(self.batch_shape), self.width()
         xs = x.reshape(N, *self.batch_shape, self.in_dim)
         k = self.kernel(xs.movedim(0, nb), self.points[..., :w, :]) * self._fill[..., :w].unsqueeze(-2)  # (*B, N, w)
