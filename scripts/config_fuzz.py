@@ -80,7 +80,8 @@ def _names(err: Exception, key: str) -> bool:
 def fuzz(algo: str, env: str, *, run_accepted: bool = False, values=VALUES, keys: tuple[str, ...] | None = None) -> Outcome:
     """Fuzz one algorithm on one plant: every numeric key (or those starting with one of ``keys``) x ``values``."""
     base = compose_config(f"algo={algo}", f"env={env}")
-    short = compose_config(f"algo={algo}", f"env={env}", *[o for o in SHORT if o.split("=")[0] in _keys_of(algo, env)])
+    present = _keys_of(base)
+    short = compose_config(f"algo={algo}", f"env={env}", *[o for o in SHORT if o.split("=")[0] in present])
     out = Outcome()
     for key in numeric_keys(base):
         if keys is not None and not key.startswith(keys):
@@ -114,8 +115,8 @@ def fuzz(algo: str, env: str, *, run_accepted: bool = False, values=VALUES, keys
     return out
 
 
-def _keys_of(algo: str, env: str) -> set[str]:
-    cfg = compose_config(f"algo={algo}", f"env={env}")
+def _keys_of(cfg: DictConfig) -> set[str]:
+    """Every dotted key of ``cfg``, mappings included."""
     flat = set()
 
     def walk(node, prefix):

@@ -614,10 +614,7 @@ class KernelCritic(nn.Module):
             if terminal is not None:
                 lam_next = torch.where(terminal.unsqueeze(-1), 0.0, lam_next)
             back = lam_next if D is None else (lam_next.unsqueeze(-2) @ D).squeeze(-2)
-            target = grad_cost + gamma * back
-            lam = self(x)
-            self.rls_update(x, target, mask, block=True)
-            return target - lam
+            return self.rls_update(x, grad_cost + gamma * back, mask, block=True)  # its error: target - lambda(x)
 
         def step(x, x_next, grad_cost, D, mask, done, terminal):
             return self.td_step(x, x_next, grad_cost, D, gamma, mask, self.width(), done, terminal)
