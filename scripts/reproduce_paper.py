@@ -15,6 +15,14 @@ optimal discounted cost from the same test states (``torchrl_kdhp.control.optima
     python scripts/reproduce_paper.py --report-only            # rewrite the tables from what has run
     python scripts/reproduce_paper.py --docs docs/results      # and replace the committed docs/results/*.md
     python scripts/reproduce_paper.py --tables table5 --compile   # torch.compile the learning step (faster)
+    python scripts/reproduce_paper.py --tables table1 --report-only --from multirun/table1
+                                  # the table from a Hydra multirun's jobs (``kdhp-train -m +experiment=table1``, any launcher)
+    python scripts/reproduce_paper.py --tables table3 --runs 2 max_trials=5   # overrides for every row, as kdhp-train takes them
+
+A row's records are read from its directory under ``--out/runs`` and from every run directory under the
+``--from`` directories (a multirun's jobs) whose ``config.yaml`` gives the same settings
+(:func:`torchrl_kdhp.experiment.run_settings`: every key that changes results), so a table can be run on
+any of Hydra's launchers and written here; where two directories hold the same run, ``--out``'s is used.
 
 Delete ``--out`` to start afresh (e.g. after a change to the code that alters results).
 """
@@ -24,7 +32,6 @@ import argparse
 import hashlib
 import json
 import math
-import subprocess
 import time
 from importlib.resources import files
 from pathlib import Path
@@ -35,7 +42,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_kdhp.algorithms import get_algorithm
 from torchrl_kdhp.control import LQRPolicy, optimal_cost
-from torchrl_kdhp.experiment import run_experiment, validate
+from torchrl_kdhp.experiment import code_commit, run_config, run_experiment, run_settings, validate
 from torchrl_kdhp.training import ResultsFile, build_env, summarize
 from torchrl_kdhp.training.config import NEUTRAL_KEYS
 from torchrl_kdhp.training.evaluate import test_states
@@ -51,10 +58,37 @@ def experiment_spec(table: str) -> DictConfig:
     return OmegaConf.load(files("torchrl_kdhp.conf").joinpath(f"experiment/{table}.yaml")).experiment
 
 
-def cell_config(table: str, overrides: list[str], runs: int | None) -> DictConfig:
-    extra = ["threads=1", "progress=false"] + ([] if runs is None else [f"runs={runs}"])
+def cell_config(table: str, overrides: list[str], runs: int | None, extra: list[str] = ()) -> DictConfig:
+    """A row's config: the table's experiment, the row's ``overrides``, then ``extra`` (the command line's)."""
+    neutral = ["threads=1", "progress=false"] + ([] if runs is None else [f"runs={runs}"])
     with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
-        return compose(config_name="config", overrides=[f"+experiment={table}", *overrides, *extra])
+        return compose(config_name="config", overrides=[f"+experiment={table}", *overrides, *extra, *neutral])
+
+
+def find_run_dirs(roots: list[Path]) -> list[tuple[Path, dict]]:
+    """Every run directory under ``roots`` (a ``results.jsonl`` beside a ``config.yaml``: what ``kdhp-train``
+    writes in each job of a multirun, on any launcher) with its :func:`run_settings`."""
+    found = []
+    for root in roots:
+        if not root.is_dir():
+            raise FileNotFoundError(f"--from {root}: no such directory")
+        for results in sorted(root.rglob("results.jsonl")):
+            if (results.parent / "config.yaml").exists():
+                found.append((results.parent, run_settings(run_config(results.parent))))
+    return found
+
+
+def row_records(directory: Path, settings: dict, found: list[tuple[Path, dict]]) -> tuple[list[dict], set[str]]:
+    """A row's records, one per run (``directory``'s first, then those of the ``found`` run directories with the
+    row's ``settings``), sorted by run, and the commits their directories started on."""
+    by_run, commits = {}, set()
+    for d in [directory, *(d for d, s in found if s == settings and d.resolve() != directory.resolve())]:
+        records = ResultsFile(d / "results.jsonl").read()
+        for r in records:
+            by_run.setdefault(r["run"], r)
+        if records and (d / "commit").exists():
+            commits.add((d / "commit").read_text().strip())
+    return [by_run[k] for k in sorted(by_run)], commits
 
 
 def run_dir(out: Path, cfg: DictConfig) -> Path:
@@ -92,13 +126,6 @@ def j_opt(cfg: DictConfig, out: Path) -> dict:
     return result
 
 
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def _f(v, fmt: str) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
 
@@ -113,9 +140,12 @@ def _ours(s: dict, ref: dict) -> list[str]:
     ]  # fmt: skip
 
 
-def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
+def write_table(
+    table: str, out: Path, docs: Path, runs: int | None, extra: list[str] = (), found: list[tuple[Path, dict]] = ()
+) -> str:
+    """Write ``docs/<table>.md`` from the rows' records (``--out``'s and those in ``found``, :func:`row_records`)."""
     spec = experiment_spec(table)
-    base = cell_config(table, list(spec.cells[0].overrides), runs)
+    base = cell_config(table, list(spec.cells[0].overrides), runs, extra)
     ref = j_opt(base, out)
     subsets = list(spec.get("subsets", [base.runs]))
     cols = list(spec.paper_columns)
@@ -126,11 +156,9 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     measured, lqr_ratio, seeds, commits = {}, None, (base.seed, base.seed + base.runs - 1), set()
     for cell in spec.cells:
-        cfg = cell_config(table, list(cell.overrides), runs)
-        directory = run_dir(out, cfg)
-        records = sorted(ResultsFile(directory / "results.jsonl").read(), key=lambda r: r["run"])
-        if (directory / "commit").exists():
-            commits.add((directory / "commit").read_text().strip())
+        cfg = cell_config(table, list(cell.overrides), runs, extra)
+        records, row_commits = row_records(run_dir(out, cfg), run_settings(cfg), found)
+        commits |= row_commits
         for n in subsets:
             subset = [r for r in records if r["run"] < n]
             paper = [_f(cell.paper.get(c), "g") + ("%" if c == "success" and c in cell.paper else "") for c in cols]
@@ -176,9 +204,9 @@ def write_table(table: str, out: Path, docs: Path, runs: int | None) -> str:
     text = (
         f"# {spec.title}\n\n"
         f"Command: `python scripts/reproduce_paper.py --tables {table}"
-        + ("" if runs is None else f" --runs {runs}")
+        + ("" if runs is None else f" --runs {runs}") + "".join(f" {o}" for o in extra)
         + f"` (config `conf/experiment/{table}.yaml`); runs made on commit "
-        + (", ".join(sorted(commits)) or "unknown") + f", table written on {_commit()}.\n\n"
+        + (", ".join(sorted(commits)) or "unknown") + f", table written on {code_commit()}.\n\n"
         + "\n".join(lines) + "\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
     )  # fmt: skip
     path = docs / f"{table}.md"
@@ -197,6 +225,9 @@ def main() -> None:
     parser.add_argument("--report-only", action="store_true", help="write the tables from what has run; run nothing")
     parser.add_argument("--compile", action="store_true",
                         help="run the KDHP rows with compile=true (faster; the eager results to rounding)")
+    parser.add_argument("--from", dest="sources", type=Path, action="append", default=[],
+                        help="also read the rows' records from the run directories under this directory (a multirun's)")
+    parser.add_argument("overrides", nargs="*", help="key=value overrides for every row, as kdhp-train takes them")
     args = parser.parse_args()
     tables = args.tables.split(",")
     unknown = sorted(set(tables) - set(TABLES))
@@ -204,22 +235,20 @@ def main() -> None:
         raise ValueError(f"--tables must be among {list(TABLES)}, got {unknown}")
     if args.runs is not None and args.runs < 1:
         raise ValueError(f"--runs must be >= 1, got {args.runs}")
-    cells = [(t, cell_config(t, list(c.overrides), args.runs)) for t in tables for c in experiment_spec(t).cells]
+    cells = [(t, cell_config(t, list(c.overrides), args.runs, args.overrides)) for t in tables for c in experiment_spec(t).cells]
     for _, cfg in cells:  # every row's config composes and validates before the first run starts
         validate(cfg)
     if not args.report_only:
         for table, cfg in cells:
             directory = run_dir(args.out, cfg)
             directory.mkdir(parents=True, exist_ok=True)
-            (directory / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-            if not (directory / "commit").exists():  # the code the runs start on (a resume keeps the first)
-                (directory / "commit").write_text(_commit() + "\n")
             print(f"== {table}: {cfg.algo.name} on {cfg.env.name} -> {directory}", flush=True)
             if args.compile and get_algorithm(cfg).compile_exact:  # neutral: the same directory either way
                 cfg = OmegaConf.merge(cfg, {"compile": True})
             run_experiment(cfg, directory)
+    found = find_run_dirs(args.sources)
     for table in tables:
-        print(write_table(table, args.out, args.docs, args.runs))
+        print(write_table(table, args.out, args.docs, args.runs, args.overrides, found))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """The online protocol and the experiment: learning, batching, frozen finished runs, records, config checks."""
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import subprocess
@@ -446,9 +447,10 @@ def test_the_same_command_again_resumes_in_its_own_directory(tmp_path):
 
 
 
-def test_a_sweep_runs_on_hydras_submitit_launcher_and_resumes_there(tmp_path):
-    sweep = ["-m", "hydra/launcher=submitit_local", "algo=lqr", "runs=1", "env.max_steps=100", "max_trials=1",
-             "eval.balance_steps=300", "eval.states=2", "progress=false", "seed=0", f"hydra.sweep.dir={tmp_path / 'sweep'}"]  # fmt: skip
+def test_a_sweep_runs_on_hydras_submitit_launcher_resumes_there_and_makes_its_table(tmp_path, monkeypatch):
+    small = ["env.max_steps=100", "max_trials=1", "eval.balance_steps=300", "eval.states=2", "seed=0"]
+    sweep = ["-m", "hydra/launcher=submitit_local", "+experiment=table3", "algo=lqr", "runs=1", *small, "progress=false",
+             f"hydra.sweep.dir={tmp_path / 'sweep'}"]  # fmt: skip
     for attempt in range(2):
         subprocess.run([sys.executable, "-m", "torchrl_kdhp", *sweep], cwd=tmp_path, check=True, capture_output=True)
         jobs = sorted(p for p in (tmp_path / "sweep").iterdir() if (p / "results.jsonl").exists())
@@ -457,3 +459,19 @@ def test_a_sweep_runs_on_hydras_submitit_launcher_and_resumes_there(tmp_path):
         assert [r["seed"] for r in records] == [0]  # once: the second sweep resumed, adding nothing
         logs = [(job / "cli.log").read_text() for job in jobs]
         assert all(log.count("1 of 1 runs to do") == 1 and log.count("runs to do") == attempt + 1 for log in logs)
+    # reproduce_paper.py writes Table III from the sweep's job (its LQR row; the others have not run) ...
+    spec = importlib.util.spec_from_file_location("reproduce_paper", Path(__file__).parents[1] / "scripts" / "reproduce_paper.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    # J_opt (iLQR, a minute) is not what this checks: a stand-in value, printed in the table's J / J_opt column
+    monkeypatch.setattr(script, "j_opt", lambda cfg, out: {"J_opt": 0.5, "plant": "CartPole", "iterations": 0, "J_warm_start": 1.0})
+    found = script.find_run_dirs([tmp_path / "sweep"])
+    text = script.write_table("table3", tmp_path / "paper", tmp_path / "tables", 1, small, found)
+    rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in text.splitlines() if line.startswith("| ")}
+    J = records[0]["J"]
+    assert rows["LQR"][1] == "1" and rows["LQR"][6] == "100%" and rows["LQR"][8] == f"{J:.4g}" and rows["LQR"][9] == f"{J / 0.5:.3f}"
+    assert all(rows[name][6] == "not run" for name in ("DHP", "KDHP", "KDHP, earlier default"))
+    commit = (jobs[0] / "commit").read_text().strip()
+    assert commit and f"runs made on commit {commit}," in text
+    # ... and a sweep with other settings is not taken for the row: nothing matches without seed=0
+    assert "not run" in script.write_table("table3", tmp_path / "paper", tmp_path / "tables", 1, small[:-1], found).split("| LQR")[1]

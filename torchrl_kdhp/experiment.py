@@ -4,6 +4,7 @@ from __future__ import annotations
 import fcntl
 import logging
 import os
+import subprocess
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -40,7 +41,8 @@ def validate(cfg: DictConfig) -> None:
 def run_experiment(cfg: DictConfig, out_dir: str | Path) -> dict:
     """Run (or resume) the experiment of ``cfg`` in ``out_dir`` and return its summary.
 
-    Writes ``config.yaml``, ``results.jsonl`` (one record per run, appended when the run ends, so an
+    Writes ``config.yaml``, ``commit`` (the code's commit when the first run started: :func:`code_commit`),
+    ``results.jsonl`` (one record per run, appended when the run ends, so an
     interrupted experiment keeps every finished run), ``summary.md``, TorchRL CSV logs under
     ``csv/attempt_<k>/`` and, as their records are written, TorchRL checkpoints of the finished runs' actors
     and critics under ``checkpoints/``. With ``cfg.resume`` the runs already in ``results.jsonl`` are
@@ -61,6 +63,8 @@ def _run(cfg: DictConfig, algorithm, out_dir: Path) -> dict:
     elif results.path.exists():
         results.path.unlink()
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(_without_hydra(cfg), resolve=True))  # load_policy reads it
+    if not (out_dir / "commit").exists():  # the code the runs start on (a resume keeps the first)
+        (out_dir / "commit").write_text(code_commit() + "\n")
     done = results.done_runs()
     todo = [i for i in range(cfg.runs) if i not in done]
     torch.set_num_threads(cfg.threads if cfg.threads is not None else default_threads())
@@ -115,8 +119,26 @@ def _exclusive(out_dir: Path):
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def _settings(cfg: DictConfig) -> dict:
-    """The config's settings that decide a run's results, flattened (``algo.critic.p0``: value)."""
+def code_commit() -> str:
+    """The git commit of this package's source (``git describe --always --dirty``: a short hash, ``-dirty``
+    with uncommitted changes), or ``unknown`` where the package is not a tracked part of a git checkout (a
+    wheel install)."""
+    here = Path(__file__).parent
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(here), *args], capture_output=True, text=True, check=True).stdout.strip()
+
+    try:
+        git("ls-files", "--error-unmatch", Path(__file__).name)  # a copy inside some other checkout is not its code
+        return git("describe", "--always", "--dirty")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def run_settings(cfg: DictConfig) -> dict:
+    """The config's settings that decide a run's results, flattened (``algo.critic.p0``: value): every key but
+    Hydra's and ``NEUTRAL_KEYS``. Two run directories whose configs give the same settings hold runs of one
+    experiment (a resume checks this; ``scripts/reproduce_paper.py`` finds a table's rows by it)."""
     flat = {}
 
     def walk(node, prefix):
@@ -136,7 +158,7 @@ def _check_same_settings(cfg: DictConfig, out_dir: Path) -> None:
     saved = out_dir / "config.yaml"
     if not saved.exists():
         return
-    theirs, ours = _settings(_named_algorithm(OmegaConf.load(saved))), _settings(cfg)
+    theirs, ours = run_settings(_named_algorithm(OmegaConf.load(saved))), run_settings(cfg)
     diff = [f"{k}: {theirs.get(k, '<absent>')!r} there, {ours.get(k, '<absent>')!r} now"
             for k in sorted(set(theirs) | set(ours)) if theirs.get(k, "<absent>") != ours.get(k, "<absent>")]  # fmt: skip
     if diff:
