@@ -28,6 +28,7 @@ eval:                    # frozen-policy test of each finished run (J, as the RE
   batch_runs: 10         # finished runs wait to be tested together (a test costs the same for 1 or 100 runs) ...
   max_wait_s: 60.0       # ... until this many wait, or this long after the first; all at the end
   deploy: null           # scheme 1: also test each frozen policy on this env (e.g. cartpole_real, its preset)
+  check_every: null      # while learning, every N interaction steps (and at a run's end): the baselines' success check (every test state balanced for env.max_steps frozen steps); records steps_to_frozen_success. null: off. Off-policy baselines check every algo.eval_every (this must be null or equal)
   validate_impulses:     # scheme 1's acceptance also needs every test state balanced under these impulses
     rate: 0.5            # impulses per s on the nominal model
     std: 0.05            # rad/s jump of each pole's angular velocity per impulse (std)
@@ -44,4 +45,4 @@ hydra:
     chdir: false
     config:
       override_dirname:  # the keys that do not change a run's results (training.config.NEUTRAL_KEYS) name no directory
-        exclude_keys: [runs, threads, progress, resume, log_every, logger, checkpoint, compile, algo, env]
+        exclude_keys: [runs, threads, progress, resume, log_every, logger, checkpoint, compile, eval.check_every, algo, env]

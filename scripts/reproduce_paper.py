@@ -44,7 +44,7 @@ from torchrl_kdhp.algorithms import get_algorithm
 from torchrl_kdhp.control import LQRPolicy, optimal_cost
 from torchrl_kdhp.experiment import code_commit, run_config, run_experiment, run_settings, validate
 from torchrl_kdhp.training import ResultsFile, build_env, summarize
-from torchrl_kdhp.training.config import NEUTRAL_KEYS
+from torchrl_kdhp.training.config import result_settings
 from torchrl_kdhp.training.evaluate import test_states
 
 TABLES = ("table1", "table2", "table3", "table4", "table5", "kernels")
@@ -94,8 +94,7 @@ def row_records(directory: Path, settings: dict, found: list[tuple[Path, dict]])
 def run_dir(out: Path, cfg: DictConfig) -> Path:
     """``out/runs/<algo>_<env>_<hash>``: one directory per distinct setting, shared by the tables that use it (the
     settings that do not change a run's results, ``NEUTRAL_KEYS``, are left out of the hash)."""
-    settings = {k: v for k, v in OmegaConf.to_container(cfg, resolve=True).items() if k not in NEUTRAL_KEYS}
-    digest = hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
+    digest = hashlib.sha1(json.dumps(result_settings(cfg), sort_keys=True).encode()).hexdigest()[:10]
     return out / "runs" / f"{cfg.algo.name}_{cfg.env.name}_{digest}"
 
 

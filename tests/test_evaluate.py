@@ -87,3 +87,20 @@ def test_steps_balanced_reads_the_rigs_true_state():
         first = torch.where(failed.any(-1), failed.int().argmax(-1), torch.full((5,), 300))
         assert torch.equal(ev.steps_balanced(env, push, x0, 300, seed=7), first)
     assert not torch.equal(ev.steps_balanced(nominal, push, x0, 300), ev.steps_balanced(rig, push, x0, 300, seed=7))
+
+
+def test_a_runs_test_on_the_rig_is_the_same_alone_or_batched_with_others():
+    """Start state s meets the noise stream seeded seed + s whatever the batch: a batched frozen test of R
+    runs gives each run the J and steps of its own test alone (and of an off-policy check, B = ())."""
+    rig = make_env("cartpole_real", batch_size=[1], seed=0)
+    x0 = ev.test_states(rig, 4, seed=3)
+    gains = torch.tensor([[1.0, 2.0, 40.0, 6.0], [0.5, 1.5, 35.0, 5.0], [-1.0, -1.0, -30.0, -3.0]], dtype=torch.float64)
+    batched = lambda x: (gains * x).sum(-1, keepdim=True)  # x (S, 3, n): run b has gains[b]
+    xs = x0[:, None].expand(4, 3, 4)
+    together = rollout_cost(rig, batched, xs, gamma=0.9, steps=120, seed=11)
+    held = ev.steps_balanced(rig, batched, xs, 120, seed=11)
+    for b in range(3):
+        alone = lambda x, b=b: (gains[b] * x).sum(-1, keepdim=True)
+        # the same arithmetic element by element: bitwise
+        assert torch.equal(rollout_cost(rig, alone, x0, gamma=0.9, steps=120, seed=11)["J"], together["J"][:, b])
+        assert torch.equal(ev.steps_balanced(rig, alone, x0, 120, seed=11), held[:, b])

@@ -227,7 +227,6 @@ def test_batched_equals_one_by_one(mode):
 def test_padding_stays_p0_identity_and_zero_alpha(mode):
     critic = _critic(batch_shape=(2,), capacity=30, forgetting=0.95, p0=2.0, td_mode=mode)
     _drive(critic, _stream(2, 15, 2, seed=8))
-    n = critic.out_dim
     for r in range(2):
         s = int(critic.size[r])
         assert s < 30

@@ -17,6 +17,8 @@ from torchrl_kdhp import make_env
 from torchrl_kdhp.algorithms import ALGORITHMS, build_agent
 from torchrl_kdhp.experiment import run_experiment, validate
 from torchrl_kdhp.training import ResultsFile, build_env, run_protocol, summarize
+from torchrl_kdhp.training.evaluate import steps_balanced
+from torchrl_kdhp.training.frozen import FrozenTest
 
 
 def config(*overrides: str):
@@ -475,3 +477,46 @@ def test_a_sweep_runs_on_hydras_submitit_launcher_resumes_there_and_makes_its_ta
     assert commit and f"runs made on commit {commit}," in text
     # ... and a sweep with other settings is not taken for the row: nothing matches without seed=0
     assert "not run" in script.write_table("table3", tmp_path / "paper", tmp_path / "tables", 1, small[:-1], found).split("| LQR")[1]
+
+
+def test_the_baselines_frozen_check_while_learning_records_the_first_step_it_is_met(tmp_path):
+    """eval.check_every: every N steps (and before learning, and at a run's last step) each learning run's
+    policy is checked on the baselines' criterion; the record's step is the first check met, as found here
+    by hand from the same runs learned again (each policy checked at those steps with steps_balanced), and
+    checking changes nothing in the learning (the same trials as the runs learned here)."""
+    every = 50
+    cfg = config("runs=2", "seed=1000", "env.max_steps=200", "max_trials=40", "eval.states=4", "eval.balance_steps=300",
+                 "checkpoint=false", f"eval.check_every={every}")  # fmt: skip
+    summary = run_experiment(cfg, tmp_path)
+    assert summary["frozen_checked"] == 2 and summary["frozen_check_every"] == [every]
+    ours = sorted(ResultsFile(tmp_path / "results.jsonl").read(), key=lambda r: r["run"])
+    assert all(r["frozen_check_every"] == every for r in ours)
+    # by hand: the same runs learned again, each policy checked at steps 0, N, 2N, ... and at its last step
+    seeds = [1000, 1001]
+    env = build_env(cfg, seeds)
+    agent = build_agent(cfg, env, seeds)
+    states = FrozenTest(cfg, env).states
+    first, ended = {}, {}
+
+    def at(i, steps):
+        held = steps_balanced(env, agent.actor[i], states, cfg.env.max_steps, seed=cfg.eval.seed)
+        if i not in first and bool((held >= cfg.env.max_steps).all()):
+            first[i] = steps
+
+    def on_step(t, metrics, state):
+        if (t + 1) % every == 0:
+            for i in (~state.finished).nonzero().flatten().tolist():
+                at(i, t + 1)
+
+    def on_finished(idx, state):
+        for i in idx.tolist():
+            ended[i] = int(state.steps[i])
+            at(i, ended[i])
+
+    for i in range(2):
+        at(i, 0)
+    state = run_protocol(env, agent.policy, agent.learner, max_trials=cfg.max_trials, on_finished=on_finished, on_step=on_step)
+    assert [r["trial_lengths"] for r in ours] == state.trial_lengths  # the same learning
+    assert [r["steps_to_frozen_success"] for r in ours] == [first.get(i) for i in range(2)]
+    # these seeds: run 0 meets it while learning (at a multiple of N, before its last step)
+    assert first[0] % every == 0 and first[0] < ended[0]

@@ -18,7 +18,7 @@ from torchrl_kdhp.algorithms import OnlineAlgorithm, get_algorithm
 from torchrl_kdhp.kernels import check_kernel_config
 from torchrl_kdhp.training.agents import build_env
 from torchrl_kdhp.training.checkpoints import checkpoint_groups, load_checkpoint
-from torchrl_kdhp.training.config import NEUTRAL_KEYS, check_experiment
+from torchrl_kdhp.training.config import check_experiment, result_settings
 from torchrl_kdhp.training.offpolicy import training_env
 from torchrl_kdhp.training.results import ResultsFile, summarize, summary_markdown
 from torchrl_kdhp.validation import check, integer
@@ -137,7 +137,7 @@ def code_commit() -> str:
 
 def run_settings(cfg: DictConfig) -> dict:
     """The config's settings that decide a run's results, flattened (``algo.critic.p0``: value): every key but
-    Hydra's and ``NEUTRAL_KEYS``. Two run directories whose configs give the same settings hold runs of one
+    Hydra's and ``NEUTRAL_KEYS`` (:func:`~torchrl_kdhp.training.config.result_settings`). Two run directories whose configs give the same settings hold runs of one
     experiment (a resume checks this; ``scripts/reproduce_paper.py`` finds a table's rows by it)."""
     flat = {}
 
@@ -148,7 +148,7 @@ def run_settings(cfg: DictConfig) -> dict:
             else:
                 flat[prefix + k] = v
 
-    walk({k: v for k, v in OmegaConf.to_container(_without_hydra(cfg), resolve=True).items() if k not in NEUTRAL_KEYS}, "")
+    walk(result_settings(cfg), "")
     return flat
 
 

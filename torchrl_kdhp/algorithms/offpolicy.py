@@ -90,6 +90,10 @@ class OffPolicy(Algorithm):
                         lambda v: v % a.frames_per_batch == 0)  # fmt: skip
         for key in ("eval_every", "init_random_frames"):
             check(f"config key algo.{key}", a[key], multiple)
+        every = cfg.eval.get("check_every")
+        if every is not None and every != a.eval_every:  # a baseline's check is its success: one interval
+            raise ValueError(f"config key eval.check_every must be null or algo.eval_every ({a.eval_every}) for "
+                             f"algo={a.name}, whose success is that check; got {every}")  # fmt: skip
 
     def settings(self, cfg: DictConfig) -> dict:
         return {"step_budget": cfg.algo.step_budget}

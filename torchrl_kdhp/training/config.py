@@ -40,9 +40,27 @@ from torchrl_kdhp.validation import (
 )
 
 DTYPES = ("float64", "float32")
-# top-level settings that do not change a run's results (how many runs, how fast, what is logged): a run
-# directory's runs may be resumed with other values of these, and reproduce_paper.py's directories ignore them
-NEUTRAL_KEYS = ("runs", "threads", "progress", "resume", "log_every", "logger", "checkpoint", "experiment", "compile")
+# settings that do not change a run's results (how many runs, how fast, what is logged or measured besides):
+# a run directory's runs may be resumed with other values of these, and reproduce_paper.py's directories
+# ignore them; a dotted key is a nested one (eval.check_every: the frozen check while learning, whose
+# records say their own interval)
+NEUTRAL_KEYS = ("runs", "threads", "progress", "resume", "log_every", "logger", "checkpoint", "experiment", "compile",
+                "eval.check_every")  # fmt: skip
+
+
+def result_settings(cfg: DictConfig) -> dict:
+    """The resolved config as a dict, without Hydra's block and without ``NEUTRAL_KEYS``: the settings that
+    decide a run's results."""
+    tree = OmegaConf.to_container(cfg, resolve=True)
+    tree.pop("hydra", None)
+    for key in NEUTRAL_KEYS:
+        *parents, leaf = key.split(".")
+        node = tree
+        for k in parents:
+            node = node.get(k) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.pop(leaf, None)
+    return tree
 
 
 @dataclass
@@ -78,6 +96,7 @@ class EvalConfig:
     batch_runs: int = setting(rule=POSITIVE_INT)
     max_wait_s: float = setting(rule=NON_NEGATIVE)
     deploy: Any = setting(None, rule=NULL | one_of(ENV_NAMES))  # and of the same plant: check_experiment
+    check_every: Any = setting(None, rule=NULL | POSITIVE_INT)  # an off-policy baseline: its algo.eval_every
     validate_impulses: ImpulsesConfig = nested(ImpulsesConfig)
 
 

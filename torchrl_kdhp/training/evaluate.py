@@ -36,8 +36,12 @@ def frozen_steps(env: PendulumEnv, policy: Policy, x0: torch.Tensor, *, steps: i
     ``x`` and ``x_next`` are the (true) states before and after the step, ``u`` the clipped action, each
     ``(S, *B, ·)``. On a nominal env the loop integrates ``env.plant`` directly. On an emulated real plant
     (an env with a ``true_plant``, :class:`~torchrl_kdhp.envs.real.RealPendulumEnv`) it runs a fresh copy of
-    that rig, one element per start state seeded ``seed + i``: the policy sees the measured state, the
+    that rig, one element per start state and run: the policy sees the measured state, the
     yielded states are the hidden true ones. A caller may stop early (``break``).
+
+    On a rig, start state ``s`` (``x0[s]``) runs with the noise stream seeded ``seed + s`` for every run
+    ``b`` of ``B``: each run's test is the one it would get alone, or batched with any other runs (and an
+    off-policy baseline's check of one policy, ``B = ()``, meets the same noise).
     """
     shape, n = x0.shape[:-1], x0.shape[-1]
     if not hasattr(env, "true_plant"):
@@ -53,7 +57,8 @@ def frozen_steps(env: PendulumEnv, policy: Policy, x0: torch.Tensor, *, steps: i
         env.plant, imperfections=env.imperfections, batch_size=[N], action_bound=env.action_bound,
         theta_limit=env.theta_limit, x_limit=env.x_limit, max_steps=steps + 1, dtype=env.dtype, device=env.device,
     )  # fmt: skip
-    rig.seed_elements([seed + i for i in range(N)])
+    per_state = N // shape[0] if len(shape) else 1  # elements (runs) per start state: x0's flat order is (S, *B)
+    rig.seed_elements([seed + i // per_state for i in range(N)])
     td = rig.reset(TensorDict(observation=x0.reshape(N, n), batch_size=[N]), set_state=True)
     for _ in range(steps):
         x = td["true_state"]
@@ -76,7 +81,7 @@ def rollout_cost(
     """Run ``policy`` frozen from ``x0 (S, *B, n)`` for ``steps`` steps, no resets (:func:`frozen_steps`).
 
     On an emulated real plant the policy sees the measured state; the cost and the limits are read on
-    the hidden true state, the rig's element ``i`` seeded ``seed + i``.
+    the hidden true state, start state ``s`` with the noise stream seeded ``seed + s`` for every run.
 
     Returns, each ``(S, *B)``: ``J`` the discounted cost ``sum_t gamma^t c_t`` over the horizon,
     ``failed`` whether the state ever left the env's limits, ``drift`` the largest ``|x|`` of the cart.
@@ -119,6 +124,12 @@ def steps_balanced(env: PendulumEnv, policy: Policy, x0: torch.Tensor, steps: in
     return survived
 
 
+def per_run(states: torch.Tensor, batch_shape: tuple[int, ...]) -> torch.Tensor:
+    """Test states ``(S, n)`` for a policy batched over ``batch_shape`` runs: ``(S, *batch_shape, n)``, a view."""
+    S, n = states.shape
+    return states.reshape(S, *(1,) * len(batch_shape), n).expand(S, *batch_shape, n)
+
+
 def evaluate_policy(
     env: PendulumEnv,
     policy: Policy,
@@ -142,11 +153,8 @@ def evaluate_policy(
     T = horizon_for(gamma)
     if balance_steps < T:
         raise ValueError(f"balance_steps must be >= {T} (gamma^T < 1e-6 for gamma={gamma}), got {balance_steps}")
-    expand = lambda s: s.reshape(s.shape[0], *(1,) * len(batch_shape), s.shape[-1]).expand(
-        s.shape[0], *batch_shape, s.shape[-1]
-    )
-    long = rollout_cost(env, policy, expand(states), gamma=gamma, steps=balance_steps, seed=seed)
-    J_theta = rollout_cost(env, policy, expand(states_theta), gamma=gamma, steps=T, seed=seed)["J"].mean(0)
+    long = rollout_cost(env, policy, per_run(states, batch_shape), gamma=gamma, steps=balance_steps, seed=seed)
+    J_theta = rollout_cost(env, policy, per_run(states_theta, batch_shape), gamma=gamma, steps=T, seed=seed)["J"].mean(0)
     return {
         "J": long["J"].mean(0),
         "J_theta": J_theta,

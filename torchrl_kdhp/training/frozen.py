@@ -11,7 +11,7 @@ from omegaconf import DictConfig
 from torchrl_kdhp.control import LQRPolicy
 from torchrl_kdhp.envs import ENV_PLANTS, PendulumEnv
 from torchrl_kdhp.training.agents import build_env
-from torchrl_kdhp.training.evaluate import Policy, evaluate_policy, test_states
+from torchrl_kdhp.training.evaluate import Policy, evaluate_policy, per_run, steps_balanced, test_states
 
 
 class FrozenTest:
@@ -45,6 +45,15 @@ class FrozenTest:
             self.env if on is None else on, policy, batch_shape=batch_shape, gamma=cfg.gamma, states=self.states,
             states_theta=self.states_theta, balance_steps=cfg.eval.balance_steps, seed=cfg.eval.seed,
         )  # fmt: skip
+
+    def steps_balanced(self, policy: Policy, batch_shape: tuple[int, ...] = ()) -> torch.Tensor:
+        """The off-policy baselines' success check (:mod:`~torchrl_kdhp.training.offpolicy`): the steps each
+        test state stays within the limits under ``policy`` frozen, at most ``env.max_steps``,
+        ``(S, *batch_shape)``; a run meets the criterion where every state reaches ``env.max_steps``. On a rig,
+        test state ``s`` meets the noise stream seeded ``eval.seed + s`` (the same for every run and every
+        check)."""
+        return steps_balanced(self.env, policy, per_run(self.states, batch_shape), self.cfg.env.max_steps,
+                              seed=self.cfg.eval.seed)  # fmt: skip
 
     def measure(self, policy: Policy, batch_shape: tuple[int, ...], runs: int, learned: torch.Tensor) -> list[dict]:
         """The test's fields of :class:`~torchrl_kdhp.training.results.RunRecord` for each of ``runs`` runs.
@@ -119,3 +128,42 @@ class FrozenTestQueue:
             idx = torch.cat(self.pending)
             self.pending.clear()
             self.test(idx, self.state)
+
+
+class FrozenCheck:
+    """The baselines' success criterion (:meth:`FrozenTest.steps_balanced`: every test state balanced for
+    ``env.max_steps`` frozen steps) checked on learning runs, so that every algorithm is measured on it.
+
+    :meth:`check` tests the given runs' current policies, batched, and records for each run the interaction
+    steps at which its policy first met the criterion (``met_at``, ``-1``: not yet). The online experiment
+    checks every run before it learns (step 0), then every ``every`` steps while it learns, and once more at
+    its last step (its final policy, frozen from then on). Checking changes nothing in learning: the
+    policies are copies, run on a rig copy of their own (:func:`~torchrl_kdhp.training.evaluate.frozen_steps`).
+    ``seconds`` and ``checks`` say what the checks cost.
+    """
+
+    def __init__(self, test: FrozenTest, *, every: int, runs: int) -> None:
+        self.test, self.every = test, every
+        self.met_at = torch.full((runs,), -1, dtype=torch.int64)
+        self.checks, self.seconds = 0, 0.0
+
+    def pending(self, idx: torch.Tensor) -> torch.Tensor:
+        """Those of the runs ``idx`` whose policy has not met the criterion yet."""
+        return idx[self.met_at[idx] < 0]
+
+    def check(self, policy: Policy, batch_shape: tuple[int, ...], idx: torch.Tensor, steps: torch.Tensor) -> None:
+        """Check ``policy`` (acting for ``batch_shape``: ``(len(idx),)``, or ``()`` for one policy of all the
+        runs) on the runs ``idx``, which have learned for ``steps`` (``(len(idx),)``) interaction steps."""
+        if len(idx) == 0:
+            return
+        start = time.perf_counter()
+        held = self.test.steps_balanced(policy, batch_shape)  # (S, *batch_shape)
+        met = (held >= self.test.cfg.env.max_steps).all(0).expand(len(idx))
+        self.met_at[idx[met]] = steps[met]
+        self.checks += 1
+        self.seconds += time.perf_counter() - start
+
+    def steps_to_success(self, run: int) -> int | None:
+        """Run ``run``'s interaction steps to its first check that met the criterion, or None."""
+        steps = int(self.met_at[run])
+        return None if steps < 0 else steps

@@ -34,7 +34,6 @@ from torchrl.record.loggers import Logger
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.training.agents import build_env
 from torchrl_kdhp.training.checkpoints import save_checkpoint
-from torchrl_kdhp.training.evaluate import steps_balanced
 from torchrl_kdhp.training.frozen import FrozenTest
 from torchrl_kdhp.training.results import ResultsFile, RunRecord, attempt_logger
 
@@ -86,14 +85,16 @@ def deterministic_policy(actor: torch.nn.Module, dtype: torch.dtype):
 
 
 def train_run(
-    cfg: DictConfig, seed: int, check_states: torch.Tensor, build: AgentBuilder, logger: Logger | None = None
+    cfg: DictConfig, seed: int, test: FrozenTest, build: AgentBuilder, logger: Logger | None = None
 ) -> tuple[dict, OffPolicyAgent, PendulumEnv]:
-    """One independent run of ``cfg.algo`` (its agent made by ``build``) seeded ``seed``.
+    """One independent run of ``cfg.algo`` (its agent made by ``build``) seeded ``seed``, checked by ``test``'s
+    :meth:`~torchrl_kdhp.training.frozen.FrozenTest.steps_balanced`.
 
     Returns its learning fields of :class:`RunRecord` (no frozen test yet): ``success``,
-    ``steps_to_success``, ``steps`` (interaction steps used), ``trials`` (training episodes ended),
-    ``wall_s``, the learning curve ``curve`` (``[steps, mean steps balanced from the check states]`` per
-    check); and the trained agent and its bare env.
+    ``steps_to_success`` (also ``steps_to_frozen_success``, every algorithm's measure), ``steps``
+    (interaction steps used), ``trials`` (training episodes ended), ``wall_s``, the learning curve
+    ``curve`` (``[steps, mean steps balanced from the check states]`` per check); and the trained agent and
+    its bare env.
     """
     a = cfg.algo
     torch.manual_seed(seed)
@@ -122,7 +123,7 @@ def train_run(
                 logger.log_metrics({f"seed{seed}/{k}": v for k, v in metrics.items()}, step=frames)
         if frames >= next_check:
             next_check += a.eval_every
-            survived = steps_balanced(env, policy, check_states, cfg.env.max_steps, seed=cfg.eval.seed)
+            survived = test.steps_balanced(policy)
             curve.append([frames, float(survived.double().mean())])
             if bool((survived >= cfg.env.max_steps).all()):
                 success = True
@@ -133,6 +134,8 @@ def train_run(
     fields = {
         "success": success,
         "steps_to_success": curve[-1][0] if success else None,
+        "frozen_check_every": a.eval_every,
+        "steps_to_frozen_success": curve[-1][0] if success else None,
         "steps": frames,
         "trials": episodes,
         "wall_s": wall_s,
@@ -151,7 +154,7 @@ def run_offpolicy(cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: li
     logger = attempt_logger(out_dir, cfg.get("logger", "csv"))
     for i in todo:
         seed = cfg.seed + i
-        fields, agent, env = train_run(cfg, seed, test.states, build, logger)
+        fields, agent, env = train_run(cfg, seed, test, build, logger)
         measured = test.measure(deterministic_policy(agent.actor, env.dtype), (), 1, torch.tensor([fields["success"]]))
         results.append([RunRecord(run=i, seed=seed, **fields, **measured[0])])
         if cfg.checkpoint:

@@ -13,7 +13,7 @@ from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.training.agents import Agent, build_env
 from torchrl_kdhp.training.checkpoints import save_checkpoint
-from torchrl_kdhp.training.frozen import FrozenTest, FrozenTestQueue
+from torchrl_kdhp.training.frozen import FrozenCheck, FrozenTest, FrozenTestQueue
 from torchrl_kdhp.training.protocol import ProtocolState, run_protocol
 from torchrl_kdhp.training.results import ResultsFile, RunRecord, attempt_logger
 
@@ -27,7 +27,9 @@ class OnlineExperiment:
     :class:`FrozenTestQueue`, is tested by the experiment's :class:`FrozenTest` and appended to ``results``
     as a :class:`RunRecord`; the logger (``cfg.logger``) gets the learner's metrics every ``cfg.log_every`` steps (and the
     costate's accuracy where the agent has a critic), and the finished runs' actors and critics are saved as a
-    TorchRL checkpoint under ``out_dir/checkpoints`` when their records are written.
+    TorchRL checkpoint under ``out_dir/checkpoints`` when their records are written. With ``eval.check_every``
+    the runs are also checked on the baselines' success criterion while they learn (:class:`FrozenCheck`),
+    and each record says its ``steps_to_frozen_success``.
     """
 
     def __init__(self, cfg: DictConfig, out_dir: Path, results: ResultsFile, todo: list[int], build: AgentBuilder) -> None:
@@ -38,7 +40,23 @@ class OnlineExperiment:
         self.test = FrozenTest(cfg, self.env)
         self.queue = FrozenTestQueue(self.record_finished, batch_runs=cfg.eval.batch_runs, max_wait_s=cfg.eval.max_wait_s)
         self.logger = attempt_logger(out_dir, cfg.get("logger", "csv"))
+        every = cfg.eval.get("check_every")
+        self.check = None if every is None else FrozenCheck(self.test, every=every, runs=len(self.seeds))
         self.bar = None
+
+    def policy_of(self, idx: torch.Tensor) -> tuple[torch.nn.Module, tuple[int, ...]]:
+        """The current policy of the runs ``idx`` (a copy) and its batch shape (``()``: a fixed controller's,
+        one policy for every run)."""
+        if self.agent.learner is None:
+            return self.agent.actor, ()
+        return self.agent.actor.select_runs(idx), (len(idx),)
+
+    def check_frozen(self, idx: torch.Tensor, steps: torch.Tensor) -> None:
+        """The baselines' check of those of the runs ``idx`` (after ``steps`` interaction steps each) that
+        have not met it yet."""
+        todo = self.check.pending(idx)
+        if len(todo):
+            self.check.check(*self.policy_of(todo), todo, steps[todo])
 
     def costate(self) -> dict | None:
         """The learned costate against the exact one of each run's linearized closed loop, on the test states
@@ -51,11 +69,10 @@ class OnlineExperiment:
     def record_finished(self, idx: torch.Tensor, state: ProtocolState) -> None:
         """Test the finished runs ``idx`` frozen and append their records."""
         agent = self.agent
-        if agent.learner is None:  # a fixed controller: every run's frozen policy is the same
-            frozen, shape = agent.actor, ()
-        else:
-            frozen, shape = agent.actor.select_runs(idx), (len(idx),)
+        frozen, shape = self.policy_of(idx)  # a fixed controller: every run's frozen policy is the same
         measured = self.test.measure(frozen, shape, len(idx), state.success[idx])
+        if self.check is not None:  # the final policy, at the run's last step (unless it met the check before)
+            self.check_frozen(idx, state.steps)
         sizes = agent.critic.size[idx] if isinstance(agent.critic, KernelCritic) else None
         acc = self.costate()
         nonfinite = {} if agent.learner is None else {
@@ -78,6 +95,8 @@ class OnlineExperiment:
                 # a learner whose weights became inf or NaN: which, and when (the run stopped there)
                 nonfinite=[name for name, bad in nonfinite.items() if bool(bad[i])],
                 diverged=state.divergence(i),
+                frozen_check_every=None if self.check is None else self.check.every,
+                steps_to_frozen_success=None if self.check is None else self.check.steps_to_success(i),
                 **measured[j],
             ))  # fmt: skip
         if self.cfg.checkpoint:  # first: a run whose record is written has its checkpoint
@@ -111,8 +130,11 @@ class OnlineExperiment:
         save_checkpoint(directory / f"group_{count:03d}_runs_{min(runs)}-{max(runs)}", **components)
 
     def log(self, t: int, metrics: dict, state: ProtocolState) -> None:
-        """Test the waiting runs if it is time; every ``cfg.log_every`` steps, one row of the CSV log."""
+        """Test the waiting runs if it is time; check the learning runs every ``eval.check_every`` steps; every
+        ``cfg.log_every`` steps, one row of the CSV log."""
         self.queue.poll()
+        if self.check is not None and (t + 1) % self.check.every == 0:  # the learning runs have t + 1 steps each
+            self.check_frozen((~state.finished).nonzero().flatten(), state.steps)
         if t % self.cfg.log_every:
             return
         self.progress(state)
@@ -120,6 +142,8 @@ class OnlineExperiment:
             return
         row = {k: float(v) for k, v in metrics.items()}
         row.update(runs_finished=float(state.finished.sum()), trials_mean=float(state.trials.double().mean()))
+        if self.check is not None:
+            row.update(frozen_success=float((self.check.met_at >= 0).double().mean()), frozen_check_s=self.check.seconds)
         acc = self.costate()
         if acc is not None:  # means over the learning runs whose closed loop has a costate
             learning = ~state.finished
@@ -133,6 +157,9 @@ class OnlineExperiment:
         cfg, agent = self.cfg, self.agent
         self.bar = tqdm(total=len(self.todo) * cfg.max_trials, desc=f"{cfg.algo.name} {cfg.env.name}", unit="trial",
                         disable=not cfg.progress)  # fmt: skip
+        if self.check is not None:  # the policies before any learning (step 0)
+            runs = torch.arange(len(self.seeds))
+            self.check_frozen(runs, torch.zeros_like(runs))
         try:
             run_protocol(
                 self.env, agent.policy, agent.learner, max_trials=cfg.max_trials, max_total_steps=cfg.max_total_steps,

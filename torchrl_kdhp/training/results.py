@@ -35,6 +35,11 @@ class RunRecord:
         nonfinite: the learner's modules whose weights became inf or NaN; ``diverged``: where, and when.
         steps_to_success, curve: an off-policy baseline's steps to its first successful check, and its
             learning curve (``[steps, mean steps balanced from the test states]`` per check).
+        frozen_check_every, steps_to_frozen_success: every algorithm's measure on the baselines' criterion
+            (every test state balanced for ``env.max_steps`` frozen steps): the check's interval in
+            interaction steps (``eval.check_every``; a baseline's ``algo.eval_every``; None: not checked) and
+            the steps to the first check the policy met (None: never met, or not checked). An online run is
+            also checked before learning and at its last step.
         deploy_env ... balanced_lqr_deploy: scheme 1 (learn in simulation, deploy frozen), with ``eval.deploy``.
     """
 
@@ -58,6 +63,8 @@ class RunRecord:
     diverged: str | None = None
     steps_to_success: int | None = None
     curve: list[list[float]] | None = None
+    frozen_check_every: int | None = None
+    steps_to_frozen_success: int | None = None
     deploy_env: str | None = None
     balanced_disturbed: float | None = None
     accepted: bool | None = None
@@ -220,6 +227,16 @@ def summarize(records: Sequence[dict]) -> dict:
         "costate_corr_median": _median_components([r.get("costate_corr") for r in ok]),
         "wall_s_max": max((r["wall_s"] for r in records), default=float("nan")),
     }
+    checked = [r for r in records if r.get("frozen_check_every") is not None]
+    if checked:  # the baselines' criterion, checked while learning (eval.check_every)
+        met = [r["steps_to_frozen_success"] for r in checked if r.get("steps_to_frozen_success") is not None]
+        summary.update(
+            frozen_checked=len(checked),
+            frozen_check_every=sorted({r["frozen_check_every"] for r in checked}),
+            frozen_met=len(met),
+            steps_to_frozen_success_median=statistics.median(met) if met else None,
+            steps_to_frozen_success_mean=_mean(met),
+        )
     if any(r.get("J_deploy") is not None for r in records):  # scheme 1: frozen policies deployed on eval.deploy
         accepted = [r for r in records if r.get("accepted") and not frozen_policy_diverged(r)]
         summary.update(
@@ -270,6 +287,14 @@ def summary_markdown(summary: dict, *, title: str, settings: dict | None = None)
          _fmt_components(s.get("costate_corr_median"))),
         ("wall time (s)", _fmt(s["wall_s_max"], 4)),
     ]
+    if "frozen_checked" in s:
+        every = ", ".join(f"{e:,}" for e in s["frozen_check_every"])
+        rows += [
+            (f"runs whose policy met the baselines' frozen criterion, checked every {every} steps",
+             f"{s['frozen_met']} of {s['frozen_checked']}"),
+            ("interaction steps to it, median (mean)",
+             "-" if not s["frozen_met"] else f"{_fmt(s['steps_to_frozen_success_median'], 6)} ({_fmt(s['steps_to_frozen_success_mean'], 6)})"),
+        ]  # fmt: skip
     if "deploy_env" in s:
         rows += [
             ("test states balanced under simulated impulses (successful runs)", _fmt(s["balanced_disturbed_mean"])),
