@@ -110,8 +110,12 @@ def load(root: Path) -> list[Group]:
         g = groups.setdefault(key, Group(*key))
         recs = [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
         commit = (run_dir / "commit").read_text().strip() if (run_dir / "commit").exists() else "?"
+        baseline = "eval_every" in cfg.algo  # an off-policy baseline: its success is the frozen check
         for r in recs:
             r["_dir"], r["_commit"] = str(run_dir.relative_to(root)), commit
+            # the one measure of every algorithm: steps to the baselines' frozen criterion, and the check's interval
+            r["_every"] = r.get("frozen_check_every") or (int(cfg.algo.eval_every) if baseline else None)
+            r["_frozen"] = r.get("steps_to_frozen_success") if not baseline else r.get("steps_to_success")
         criterion = run_dir / "frozen_criterion.jsonl"  # scripts/frozen_criterion.py, for KDHP, DHP and LQR
         if criterion.exists():
             met = {c["run"]: c["meets"] for c in (json.loads(x) for x in criterion.read_text().splitlines() if x.strip())}
@@ -167,6 +171,16 @@ def meets(ok: list[dict]) -> str:
     return f"{sum(checked)} of {len(ok)}" + ("" if len(checked) == len(ok) else f" ({len(ok) - len(checked)} not checked)")
 
 
+def frozen_column(g: Group) -> str:
+    """Steps to the baselines' frozen criterion of the runs that met it, how many met it, and the interval."""
+    checked = [r for r in g.records if r["_every"] is not None]
+    if not checked:
+        return "not checked"
+    met = [r["_frozen"] for r in checked if r["_frozen"] is not None]
+    every = ", ".join(f"{e:,}" for e in sorted({r["_every"] for r in checked}))
+    return f"{fmt_steps(met)}; {len(met)} of {len(checked)} runs; checked every {every}"
+
+
 def fmt_steps(values: list[float]) -> str:
     if not values:
         return "-"
@@ -177,8 +191,8 @@ def fmt_steps(values: list[float]) -> str:
 
 def summary_table(groups: list[Group], plant: str) -> list[str]:
     rows = [
-        "| algorithm | budget per run | runs | success | steps to success (successful runs) | steps before the successful trial | all runs' steps per success | wall time to success (s) | J / J_lqr (successful runs): median (largest) | successful runs whose final policy meets the baselines' criterion (frozen, every test state, env.max_steps) | commits |",
-        "| --- | --- | ---: | --- | --- | --- | ---: | --- | ---: | --- | --- |",
+        "| algorithm | budget per run | runs | success | steps to success (successful runs) | steps to the baselines' criterion (frozen, every test state, env.max_steps), checked while learning | steps before the successful trial | all runs' steps per success | wall time to success (s) | J / J_lqr (successful runs): median (largest) | successful runs whose final policy meets the baselines' criterion (frozen, every test state, env.max_steps) | commits |",
+        "| --- | --- | ---: | --- | --- | --- | --- | ---: | --- | ---: | --- | --- |",
     ]  # fmt: skip
     for g in (g for g in groups if g.plant == plant):
         ok = [r for r in g.records if r["success"]]
@@ -200,7 +214,7 @@ def summary_table(groups: list[Group], plant: str) -> list[str]:
         seeds = "" if batched(g) else f" (seeds {', '.join(str(r['seed']) for r in sorted(g.records, key=lambda r: r['seed']))})"
         rows.append(
             f"| {g.title}{seeds} | {g.budget} | {len(g.records)} | {len(ok)} of {len(g.records)} | {fmt_steps(steps)} "
-            f"| {before} | {spent} | {wall} | {J} | {meets(ok)} | {', '.join(sorted(g.commits))} |"
+            f"| {frozen_column(g)} | {before} | {spent} | {wall} | {J} | {meets(ok)} | {', '.join(sorted(g.commits))} |"
         )  # fmt: skip
     return rows
 
@@ -253,6 +267,19 @@ def goal(groups: list[Group], plant: str) -> list[str]:
         if g.title in medians else f"{g.title} - (0 of {len(g.records)})"
         for g in algos
     )
+    same = []
+    met = [r["_frozen"] for r in kdhp.records if r["_every"] is not None and r["_frozen"] is not None]
+    if met:  # the one measure: KDHP checked on the baselines' criterion while it learns
+        every = max(r["_every"] for r in base)
+        k_med, s_best = statistics.median(met), best["steps_to_success"]
+        checked = sum(r["_every"] is not None for r in kdhp.records)
+        same = [
+            f"  On the one measure, the baselines' criterion checked while learning: KDHP {fmt_steps(met)} steps "
+            f"({len(met)} of {checked} runs met it, checked every {max(r['_every'] for r in kdhp.records if r['_every']):,}); "
+            f"the best baseline run {s_best:,}, which met it after more than {max(s_best - every, 0):,} steps (its "
+            f"check every {every:,}). Best baseline / KDHP median: {max(s_best - every, 0) / k_med:.1f}x to "
+            f"{s_best / k_med:.1f}x; median baseline / KDHP median: {max(med - every, 0) / k_med:.1f}x to {med / k_med:.1f}x.",
+        ]  # fmt: skip
     return [
         f"- {PLANTS.get(plant, plant)}: fewest steps of any successful baseline run {best['steps_to_success']:,} "
         f"({best['_dir']}, J / J_lqr {ratio(best):.3f}); median of the {len(base)} successful "
@@ -265,6 +292,7 @@ def goal(groups: list[Group], plant: str) -> list[str]:
         f"{medians[best_algo] / max(mean_before, 1):.1f}x. All runs' steps per success (failed runs restarted): "
         f"KDHP {kdhp_per_success:,.0f}, the least of the baselines {cheapest}'s {spent[cheapest]:,.0f}: "
         f"{spent[cheapest] / kdhp_per_success:.1f}x.",
+        *same,
     ]  # fmt: skip
 
 

@@ -44,17 +44,18 @@ def baseline(seed: int, success: bool, steps: int, J: float) -> dict:
             "drift": 0.1, "wall_s": 10.0 * seed, "curve": curve}  # fmt: skip
 
 
-def kdhp(run: int, lengths: list[int], J: float) -> dict:
+def kdhp(run: int, lengths: list[int], J: float, frozen: int | None = None) -> dict:
     return {"run": run, "seed": 100 + run, "success": lengths[-1] == 10_000, "trials": len(lengths),
             "steps": sum(lengths), "J": J, "J_lqr": 0.02, "balanced": 1.0, "drift": 0.05, "wall_s": 5.0,
-            "trial_lengths": lengths}  # fmt: skip
+            "trial_lengths": lengths, "frozen_check_every": 100, "steps_to_frozen_success": frozen}  # fmt: skip
 
 
 @pytest.fixture
 def runs(tmp_path):
     root = tmp_path / "outputs"
     run_dir(root, "single/kdhp", ["algo=kdhp", "runs=3"],
-            [kdhp(0, [30, 10_000], 0.021), kdhp(1, [40, 60, 10_000], 0.022), kdhp(2, [5] * 200, float("nan"))], "aaa")
+            [kdhp(0, [30, 10_000], 0.021, 400), kdhp(1, [40, 60, 10_000], 0.022, 1_000), kdhp(2, [5] * 200, float("nan"))],
+            "aaa")  # fmt: skip
     (root / "single/kdhp/frozen_criterion.jsonl").write_text(  # scripts/frozen_criterion.py's output
         "".join(json.dumps({"run": i, "meets": m}) + "\n" for i, m in enumerate([True, False, False]))
     )
@@ -87,10 +88,16 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     assert text.startswith("before\n") and text.endswith("after\n") and "stale" not in text and fig.stat().st_size > 0
     # KDHP: 2 of 3 successful; steps 10,030 and 10,100, before the successful trial 30 and 100; all three
     # runs' steps (10,030 + 10,100 + 1,000) per success: 10,565
-    assert "| KDHP | 200 trials | 3 | 2 of 3 | 10,065 median, 10,065 mean (10,030-10,100) | 65 median, 65 mean (30-100) | 10,565 | 1,292 for all 3 runs in one process |" in text
+    assert ("| KDHP | 200 trials | 3 | 2 of 3 | 10,065 median, 10,065 mean (10,030-10,100) | 700 median, 700 mean (400-1,000); "
+            "2 of 3 runs; checked every 100 | 65 median, 65 mean (30-100) | 10,565 | 1,292 for all 3 runs in one process |") in text
+    # a baseline's steps to the criterion are its steps to success, checked every algo.eval_every
+    assert "| 24,000 | 24,000; 1 of 2 runs; checked every 2,000 | (no trials: checked frozen every 2,000 steps) |" in text
     # J / J_lqr 1.05 and 1.1; one of the two meets the baselines' frozen criterion; a baseline's success is it
     assert "| 1.075 (1.100) | 1 of 2 | aaa |" in text and "| 1.500 (1.500) | 1 of 1 | bbb, ccc |" in text
-    assert "| DDPG (seeds 0, 1) | 60,000 steps | 2 | 1 of 2 | 24,000 | (no trials: checked frozen every 2,000 steps) | 84,000 |" in text
+    assert "| DDPG (seeds 0, 1) | 60,000 steps | 2 | 1 of 2 | 24,000 | 24,000; 1 of 2 runs; checked every 2,000 | (no trials: checked frozen every 2,000 steps) | 84,000 |" in text
+    # the one measure: KDHP median 700 against the best baseline's 6,000, met after more than 4,000
+    assert (f"Best baseline / KDHP median: {4_000 / 700:.1f}x to {6_000 / 700:.1f}x; median baseline / KDHP median: "
+            f"{22_000 / 700:.1f}x to {24_000 / 700:.1f}x.") in text
     # the goal: the best baseline run is TD3 (scaled inputs) seed 4 at 6,000 steps
     mean_all, mean_before = statistics.mean([10_030, 10_100]), statistics.mean([30, 100])
     assert f"Best baseline / KDHP: {6_000 / mean_all:.2f}x (counting KDHP's successful trial) to {6_000 / mean_before:.1f}x" in text
