@@ -74,18 +74,43 @@ class OnlineLearner:
 
     def _learn_fused(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor] | None:
         loss, keys = self.loss, self.loss.tensor_keys
-        args = (
-            loss.read(tensordict, keys.observation).detach(),
-            loss.read(tensordict, keys.action).detach(),
-            loss.read(tensordict, ("next", keys.observation)).detach(),
-            loss.learn_mask(tensordict),
-            loss.fused_width(),
-            loss.trajectory_done(tensordict),
-            loss.terminal(tensordict),
-        )
+        return self._step_fused(
+            loss.read(tensordict, keys.observation), loss.read(tensordict, keys.action),
+            loss.read(tensordict, ("next", keys.observation)), loss.learn_mask(tensordict),
+            loss.trajectory_done(tensordict), loss.terminal(tensordict),
+            eager=lambda *a: None,  # compiling failed: this and later steps run the two calls
+        )  # fmt: skip
+
+    def learn_tensors(
+        self, x: torch.Tensor, u: torch.Tensor, x_next: torch.Tensor, *, mask: torch.Tensor | None = None,
+        done: torch.Tensor | None = None, terminal: torch.Tensor | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """One learning step on a transition given as plain tensors: the real-time path (no TensorDict).
+
+        ``x (*B, n)``, ``u (*B, m)`` (the applied action), ``x_next (*B, n)``, with ``B`` the actor's batch
+        shape; ``mask`` (bool ``B``, default all) the runs that learn, ``done`` (default none) where a
+        trajectory ends with this transition (the kernel critic's traces are cleared), ``terminal`` where
+        ``x_next`` has no cost-to-go (default: bootstrap, the paper's protocol). The same fused step as
+        :meth:`learn` with ``compile`` or ``fused`` (bitwise the same numbers: tests/test_realtime.py),
+        compiled where the learner compiled it, else eager. Needs a loss with a ``fused_step``.
+        """
+        if getattr(self.loss, "fused_step", None) is None:
+            raise TypeError(f"learn_tensors needs a loss with a fused_step (KDHPLoss, DHPLoss), got {type(self.loss).__name__}")
+        shape = tuple(self.loss.actor_network.batch_shape)
+        if tuple(x.shape[:-1]) != shape or x.shape != x_next.shape or tuple(u.shape[:-1]) != shape:
+            raise ValueError(f"learn_tensors needs x and x_next (*B, n) and u (*B, m) with B = the actor's batch shape "
+                             f"{shape}, got {tuple(x.shape)}, {tuple(x_next.shape)} and {tuple(u.shape)}")  # fmt: skip
+        mask = torch.ones(shape, dtype=torch.bool, device=x.device) if mask is None else mask
+        done = torch.zeros(shape, dtype=torch.bool, device=x.device) if done is None else done
+        return self._step_fused(x, u, x_next, mask, done, terminal, eager=self.loss.fused_step)
+
+    def _step_fused(self, x, u, x_next, mask, done, terminal, *, eager: Callable) -> dict[str, torch.Tensor] | None:
+        """The fused step (compiled if asked; ``eager(*args)`` if compiling failed), then the optimizer's step."""
+        loss = self.loss
+        args = (x.detach(), u.detach(), x_next.detach(), mask, loss.fused_width(), done, terminal)
         with torch.no_grad():
-            out = call_compiled(self, "_fused", lambda *a: None, *args)
-        if out is None:  # compiling failed: this and later steps run the two calls
+            out = call_compiled(self, "_fused", eager, *args)
+        if out is None:
             return None
         grads, metrics = out
         for name, p in loss.named_parameters():

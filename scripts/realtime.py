@@ -1,0 +1,153 @@
+"""KDHP learning online against the wall clock: the emulated rig driven at its control period (50 Hz).
+
+Each control period ``k`` starts at ``t0 + k dt`` (``dt`` = the plant's 0.02 s). The controller reads the
+rig's measured state, computes its action (the actor's forward pass: the *action latency*), the emulated
+rig moves over the period (``env.step_and_maybe_reset``; a real rig would move on its own), and the
+learner takes its step on the transition with plain tensors (``OnlineLearner.learn_tensors``, the
+library's fused KDHP step: the same numbers as ``kdhp-train``'s). Then the loop sleeps until the next
+period. A trial that fails resets the rig (as the operator would) and learning goes on; it never stops at
+a success (``algo.critic.bounded_forgetting=true`` by default: forgetting without windup, which a run that
+learns for hours needs, docs/results/soak.md).
+
+Reported, in milliseconds: the action latency and the learning step (p50 / p99 / max), the controller's
+compute per period (both), the wake-up jitter (actual start minus scheduled start), and the deadline
+misses: periods whose work (action, the rig's emulation and the learning step) ended after the next
+period's scheduled start. Written to ``--out`` as JSON (the summary, with the machine's load average at the
+start and the end) beside ``<out>.npz`` (every period's timings).
+
+    python scripts/realtime.py --periods 100000                       # about 33 minutes
+    python scripts/realtime.py --periods 3000 --no-compile            # eager, a minute
+    python scripts/realtime.py --periods 5000 env=cartpole algo.lr_actor=10   # overrides as kdhp-train takes them
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from hydra import compose, initialize_config_module
+
+from torchrl_kdhp.algorithms import build_agent
+from torchrl_kdhp.experiment import code_commit, validate
+from torchrl_kdhp.training import build_env
+
+DEFAULTS = ["env=cartpole_real", "algo=kdhp", "algo.critic.bounded_forgetting=true"]
+SPIN_S = 5e-4  # the last half millisecond before a period's start is waited by spinning, not sleeping
+
+
+def make(overrides: list[str], compile: bool, seed: int):
+    """The rig, the learner and the actor of ``kdhp-train`` with ``overrides`` (one run, seeded ``seed``)."""
+    with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+        cfg = compose(config_name="config", overrides=[*DEFAULTS, *overrides, "runs=1", f"seed={seed}", f"compile={compile}"])
+    validate(cfg)
+    env = build_env(cfg, [seed])
+    agent = build_agent(cfg, env, [seed])
+    if agent.learner is None or agent.critic is None:
+        raise ValueError(f"algo={cfg.algo.name} does not learn online with a critic; realtime.py runs KDHP or DHP")
+    if agent.learner.fused_step is None and compile:
+        raise RuntimeError("compiling the learning step failed (see the warning); rerun with --no-compile")
+    return cfg, env, agent
+
+
+def wait_until(t: float) -> None:
+    """Sleep until ``SPIN_S`` before ``t`` (perf_counter seconds), then spin to it."""
+    rest = t - time.perf_counter() - SPIN_S
+    if rest > 0:
+        time.sleep(rest)
+    while time.perf_counter() < t:
+        pass
+
+
+def run(env, agent, periods: int, dt: float, warmup: int) -> dict[str, np.ndarray]:
+    """Drive the rig for ``warmup`` periods as fast as it goes (compiling, untimed), then ``periods`` at ``dt``."""
+    actor, learner = agent.actor, agent.learner
+    shape = actor.batch_shape
+    td = env.reset()
+    t = np.zeros((periods, 5))  # scheduled start, actual start, action ready, rig moved, learned (perf_counter s)
+    failures = 0
+    t0 = None
+    for k in range(-warmup, periods):
+        if k == 0:
+            t0 = time.perf_counter() + dt
+        if k >= 0:
+            wait_until(t0 + k * dt)
+        start = time.perf_counter()
+        x = td["observation"]
+        with torch.no_grad():
+            u = actor(x)
+        acted = time.perf_counter()
+        td.set("action", u)
+        td, td_next = env.step_and_maybe_reset(td)
+        moved = time.perf_counter()
+        done = td["next", "done"].reshape(shape)
+        learner.learn_tensors(x, td["action"], td["next", "observation"], done=done)
+        learned = time.perf_counter()
+        if k >= 0:
+            t[k] = (t0 + k * dt, start, acted, moved, learned)
+            failures += int(td["next", "terminated"].sum())
+        td = td_next
+    return {"scheduled": t[:, 0], "start": t[:, 1], "acted": t[:, 2], "moved": t[:, 3], "learned": t[:, 4],
+            "failures": failures}  # fmt: skip
+
+
+def stats(ms: np.ndarray) -> dict:
+    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max()),
+            "mean": float(ms.mean())}  # fmt: skip
+
+
+def summarize(t: dict, dt: float) -> dict:
+    ms = lambda a, b: 1e3 * (t[b] - t[a])
+    action, learn = ms("start", "acted"), ms("moved", "learned")
+    late = t["learned"] > t["scheduled"] + dt  # the work ran into the next period
+    return {
+        "periods": len(t["start"]),
+        "action_latency_ms": stats(action),
+        "learning_step_ms": stats(learn),
+        "controller_ms": stats(action + learn),
+        "rig_emulation_ms": stats(ms("acted", "moved")),
+        "wakeup_jitter_ms": stats(ms("scheduled", "start")),
+        "deadline_misses": int(late.sum()),
+        "trials_failed": t["failures"],
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--periods", type=int, default=100_000)
+    parser.add_argument("--warmup", type=int, default=200, help="untimed periods first (compiling happens there)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--no-compile", dest="compile", action="store_false", help="the eager learning step")
+    parser.add_argument("--out", type=Path, default=Path("outputs/realtime/realtime.json"))
+    parser.add_argument("overrides", nargs="*", help="kdhp-train overrides (default: env=cartpole_real algo=kdhp)")
+    args = parser.parse_args()
+    if args.periods < 1 or args.warmup < 0 or args.threads < 1:
+        raise ValueError(f"--periods and --threads must be >= 1 and --warmup >= 0, got {args.periods}, {args.threads}, {args.warmup}")
+    torch.set_num_threads(args.threads)
+    cfg, env, agent = make(args.overrides, args.compile, args.seed)
+    dt = float(env.plant.dt)
+    load_start = os.getloadavg()
+    t = run(env, agent, args.periods, dt, args.warmup)
+    summary = {
+        "command": "python scripts/realtime.py " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in
+                                                            (("periods", args.periods), ("warmup", args.warmup), ("seed", args.seed), ("threads", args.threads)))
+                   + ("" if args.compile else " --no-compile") + "".join(f" {o}" for o in args.overrides),
+        "commit": code_commit(), "env": cfg.env.name, "algo": cfg.algo.name, "compile": args.compile,
+        "period_ms": 1e3 * dt, "dictionary": int(agent.critic.size.max()) if hasattr(agent.critic, "size") else None,
+        "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+        "load_average_start": load_start, "load_average_end": os.getloadavg(),
+        **summarize(t, dt),
+    }  # fmt: skip
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(summary, indent=1) + "\n")
+    np.savez_compressed(args.out.with_suffix(".npz"), **{k: v for k, v in t.items() if k != "failures"})
+    print(json.dumps(summary, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""The real-time path: a learning step on plain tensors, and scripts/realtime.py's wall-clock loop."""
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torchrl_kdhp.training import OnlineLearner, run_protocol
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "realtime.py"
+spec = importlib.util.spec_from_file_location("realtime", SCRIPT)
+realtime = importlib.util.module_from_spec(spec)
+sys.modules[spec.name] = realtime
+spec.loader.exec_module(realtime)
+
+SMALL = ["env.max_steps=100", "eval.states=2"]
+
+
+def _state(agent):
+    return [p.detach().clone() for p in agent.actor.parameters()] + [agent.critic.alpha.clone(), agent.critic.size.clone()]
+
+
+def test_the_real_time_loop_learns_what_the_protocol_learns():
+    """scripts/realtime.py's loop (raw tensors, learn_tensors) and run_protocol with the fused learner
+    (TensorDicts) run the same fused step on the same transitions: bitwise the same weights, on the rig
+    (its noise, lag and resets included) and through failed trials."""
+    steps = 160
+    _, env, agent = realtime.make(SMALL, compile=False, seed=3)
+    t = realtime.run(env, agent, periods=steps - 20, dt=1e-4, warmup=20)  # a short period: the test's time
+    assert t["failures"] >= 1  # trials failed and the rig reset within the run
+    _, env2, agent2 = realtime.make(SMALL, compile=False, seed=3)
+    learner = OnlineLearner(agent2.learner.loss, agent2.learner.optimizer, fused=True)
+    run_protocol(env2, agent2.policy, learner, max_trials=1000, max_total_steps=steps)
+    for a, b in zip(_state(agent), _state(agent2)):
+        assert torch.equal(a, b)
+
+
+def test_learn_tensors_is_the_fused_learning_step():
+    """learn_tensors(x, u, x_next, done=...) = learn(td) of a fused learner, bitwise, for a batch of runs."""
+    _, env, agent = realtime.make(["env=cartpole", *SMALL], compile=False, seed=5)
+    _, _, agent2 = realtime.make(["env=cartpole", *SMALL], compile=False, seed=5)
+    fused = OnlineLearner(agent2.learner.loss, agent2.learner.optimizer, fused=True)
+    td = env.reset()
+    for _ in range(40):
+        with torch.no_grad():
+            td = agent.policy(td)
+        td, td_next = env.step_and_maybe_reset(td)
+        agent.learner.learn_tensors(td["observation"], td["action"], td["next", "observation"],
+                                    done=td["next", "done"].reshape(1))  # fmt: skip
+        fused.learn(td)
+        td = td_next
+    for a, b in zip(_state(agent), _state(agent2)):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match=r"batch shape \(1,\), got \(4,\)"):
+        agent.learner.learn_tensors(td["observation"][0], torch.zeros(1, 1, dtype=torch.float64), td["observation"][0])
+
+
+def test_the_summary_counts_deadline_misses_and_reports_latencies():
+    """The timings are read from the loop's own clock: a period whose work ends after the next period's
+    start is a miss; every latency is a difference of those times."""
+    t = {"scheduled": np.array([0.0, 0.02, 0.04]), "start": np.array([0.0001, 0.0201, 0.0405]),
+         "acted": np.array([0.0002, 0.0203, 0.0406]), "moved": np.array([0.0010, 0.0210, 0.0500]),
+         "learned": np.array([0.0030, 0.0230, 0.0650]), "failures": 0}  # fmt: skip
+    s = realtime.summarize(t, 0.02)
+    assert s["periods"] == 3 and s["deadline_misses"] == 1  # the third ends at 0.065 > 0.06
+    assert abs(s["action_latency_ms"]["max"] - 0.2) < 1e-9 and abs(s["learning_step_ms"]["max"] - 15.0) < 1e-9
+    assert abs(s["wakeup_jitter_ms"]["max"] - 0.5) < 1e-9
