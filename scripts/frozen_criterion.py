@@ -7,9 +7,9 @@ random state); a baseline run by its frozen deterministic policy keeping all ``e
 within the limits for ``env.max_steps`` steps (docs/results/baselines.md). This script loads each run's
 final actor (the one at its success: a finished run stops learning) from the run directory's TorchRL
 checkpoints and runs that same check, :func:`~torchrl_kdhp.training.evaluate.steps_balanced`, from the
-same test states, every run of the batch at once. On an emulated rig the noise differs: the batched check
-seeds its (state ``s``, run ``k``) element ``eval.seed + s R + k``, as the experiment's batched frozen test
-does, where a baseline's check seeds state ``s`` with ``eval.seed + s``. It writes ``frozen_criterion.jsonl``
+same test states, every run of the batch at once. On an emulated rig every run meets the noise of a
+baseline's check: test state ``s`` with the stream seeded ``eval.seed + s`` (before 4b8fcef the batched
+check seeded its (state ``s``, run ``k``) element ``eval.seed + s R + k``). It writes ``frozen_criterion.jsonl``
 into the run directory (``run``, ``seed``, ``steps_balanced`` per test state, ``meets``); the report
 (``scripts/baselines_report.py``) shows how many successful runs meet the baselines' criterion, for which
 the protocol's step count is then an upper bound of the steps to that criterion.

@@ -104,3 +104,12 @@ def test_a_runs_test_on_the_rig_is_the_same_alone_or_batched_with_others():
         # the same arithmetic element by element: bitwise
         assert torch.equal(rollout_cost(rig, alone, x0, gamma=0.9, steps=120, seed=11)["J"], together["J"][:, b])
         assert torch.equal(ev.steps_balanced(rig, alone, x0, 120, seed=11), held[:, b])
+    # the criterion's early-stopping check agrees with the full count, batched with a policy that meets it (LQR's
+    # gain on the rig) and policies that fail after 10 to 117 steps
+    K = LQRPolicy(rig.plant, R=1e-3, action_bound=rig.action_bound).module.K
+    with_lqr = torch.cat([-K, gains])  # run 0: LQR
+    policy = lambda x: (with_lqr * x).sum(-1, keepdim=True)
+    xs = x0[:, None].expand(4, 4, 4)
+    met = ev.balances_all(rig, policy, xs, 120, seed=11)
+    assert torch.equal(met, (ev.steps_balanced(rig, policy, xs, 120, seed=11) >= 120).all(0))
+    assert met.tolist() == [True, False, False, False]

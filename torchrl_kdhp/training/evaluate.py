@@ -124,6 +124,20 @@ def steps_balanced(env: PendulumEnv, policy: Policy, x0: torch.Tensor, steps: in
     return survived
 
 
+@torch.no_grad()
+def balances_all(env: PendulumEnv, policy: Policy, x0: torch.Tensor, steps: int, *, seed: int = 0) -> torch.Tensor:
+    """Whether ``policy`` keeps every one of the start states ``x0 (S, *B, n)`` within ``env``'s limits for
+    ``steps`` steps, for each of ``B``: bool ``(*B,)``. The same frozen rollout as :func:`steps_balanced`
+    (``(steps_balanced(...) >= steps).all(0)``), stopped as soon as every run has lost a state, so checking
+    policies that do not meet it costs the steps to their first failures only."""
+    ok = torch.ones(x0.shape[1:-1], dtype=torch.bool, device=x0.device)
+    for _, _, x_next in frozen_steps(env, policy, x0, steps=steps, seed=seed):
+        ok &= ~env.failed(x_next).any(0)
+        if not bool(ok.any()):
+            break
+    return ok
+
+
 def per_run(states: torch.Tensor, batch_shape: tuple[int, ...]) -> torch.Tensor:
     """Test states ``(S, n)`` for a policy batched over ``batch_shape`` runs: ``(S, *batch_shape, n)``, a view."""
     S, n = states.shape

@@ -11,7 +11,7 @@ from omegaconf import DictConfig
 from torchrl_kdhp.control import LQRPolicy
 from torchrl_kdhp.envs import ENV_PLANTS, PendulumEnv
 from torchrl_kdhp.training.agents import build_env
-from torchrl_kdhp.training.evaluate import Policy, evaluate_policy, per_run, steps_balanced, test_states
+from torchrl_kdhp.training.evaluate import Policy, balances_all, evaluate_policy, per_run, steps_balanced, test_states
 
 
 class FrozenTest:
@@ -54,6 +54,13 @@ class FrozenTest:
         check)."""
         return steps_balanced(self.env, policy, per_run(self.states, batch_shape), self.cfg.env.max_steps,
                               seed=self.cfg.eval.seed)  # fmt: skip
+
+    def meets_criterion(self, policy: Policy, batch_shape: tuple[int, ...] = ()) -> torch.Tensor:
+        """Whether ``policy`` meets that criterion, bool ``batch_shape``: :meth:`steps_balanced` reaching
+        ``env.max_steps`` from every test state (:func:`~torchrl_kdhp.training.evaluate.balances_all`: the same
+        rollout, stopped once every run has lost a state)."""
+        return balances_all(self.env, policy, per_run(self.states, batch_shape), self.cfg.env.max_steps,
+                            seed=self.cfg.eval.seed)  # fmt: skip
 
     def measure(self, policy: Policy, batch_shape: tuple[int, ...], runs: int, learned: torch.Tensor) -> list[dict]:
         """The test's fields of :class:`~torchrl_kdhp.training.results.RunRecord` for each of ``runs`` runs.
@@ -157,8 +164,7 @@ class FrozenCheck:
         if len(idx) == 0:
             return
         start = time.perf_counter()
-        held = self.test.steps_balanced(policy, batch_shape)  # (S, *batch_shape)
-        met = (held >= self.test.cfg.env.max_steps).all(0).expand(len(idx))
+        met = self.test.meets_criterion(policy, batch_shape).expand(len(idx))
         self.met_at[idx[met]] = steps[met]
         self.checks += 1
         self.seconds += time.perf_counter() - start
