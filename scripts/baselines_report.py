@@ -66,8 +66,9 @@ def label(cfg) -> str:
 
 # overrides that say which run it is, where and how fast, not which setting: left out of a group's key
 # (compile=true runs KDHP's exact arithmetic, DHP's to rounding: docs/benchmarks.md)
+# (eval.check_every: a measurement beside the learning, which it does not change; the table says its interval)
 RUN_KEYS = {"seed", "runs", "threads", "progress", "checkpoint", "compile", "env", "algo", "algo.step_budget",
-            "algo.scale_inputs", "hydra.run.dir", "resume", "log_every"}  # fmt: skip
+            "algo.scale_inputs", "hydra.run.dir", "resume", "log_every", "eval.check_every"}  # fmt: skip
 
 
 def setting(run_dir: Path) -> str:
@@ -201,7 +202,8 @@ def summary_table(groups: list[Group], plant: str) -> list[str]:
         if batched(g) and ok:
             before = fmt_steps([before_trial(r) for r in ok])
         elif ok:
-            before = "(no trials: checked frozen every 2,000 steps)"
+            every = ", ".join(f"{e:,}" for e in sorted({r["_every"] for r in ok}))
+            before = f"(no trials: checked frozen every {every} steps)"
         if batched(g):
             n = len(g.records)
             wall = "-" if not g.process_wall else f"{max(g.process_wall):,.0f} " + (
@@ -270,15 +272,18 @@ def goal(groups: list[Group], plant: str) -> list[str]:
     same = []
     met = [r["_frozen"] for r in kdhp.records if r["_every"] is not None and r["_frozen"] is not None]
     if met:  # the one measure: KDHP checked on the baselines' criterion while it learns
-        every = max(r["_every"] for r in base)
-        k_med, s_best = statistics.median(met), best["steps_to_success"]
+        # a baseline run that met it at its check s (checked every e) met it after more than s - e steps
+        upper = [r["steps_to_success"] for r in base]
+        lower = [max(r["steps_to_success"] - r["_every"], 0) for r in base]
+        k_med = statistics.median(met)
         checked = sum(r["_every"] is not None for r in kdhp.records)
         same = [
             f"  On the one measure, the baselines' criterion checked while learning: KDHP {fmt_steps(met)} steps "
             f"({len(met)} of {checked} runs met it, checked every {max(r['_every'] for r in kdhp.records if r['_every']):,}); "
-            f"the best baseline run {s_best:,}, which met it after more than {max(s_best - every, 0):,} steps (its "
-            f"check every {every:,}). Best baseline / KDHP median: {max(s_best - every, 0) / k_med:.1f}x to "
-            f"{s_best / k_med:.1f}x; median baseline / KDHP median: {max(med - every, 0) / k_med:.1f}x to {med / k_med:.1f}x.",
+            f"the best baseline run met it within {min(upper):,} steps and after more than {min(lower):,} (each run "
+            f"is rounded up to its own check interval). Best baseline / KDHP median: {min(lower) / k_med:.1f}x to "
+            f"{min(upper) / k_med:.1f}x; median baseline / KDHP median: {statistics.median(lower) / k_med:.1f}x to "
+            f"{statistics.median(upper) / k_med:.1f}x.",
         ]  # fmt: skip
     return [
         f"- {PLANTS.get(plant, plant)}: fewest steps of any successful baseline run {best['steps_to_success']:,} "
@@ -332,6 +337,10 @@ def figure(groups: list[Group], path: Path, max_steps: int = 10_000) -> None:
                     ax.axvline(statistics.mean(ok), color="tab:red" if g.algo == "kdhp" else "tab:brown",
                                lw=1.5, ls="-" if g.algo == "kdhp" else "--",
                                label=f"{name(g.algo)}: mean steps of {len(ok)}/{len(g.records)} successful runs")  # fmt: skip
+                met = [r["_frozen"] for r in g.records if r["_frozen"] is not None]
+                if met and g.algo == "kdhp":
+                    ax.axvline(statistics.median(met), color="tab:red", lw=1.2, ls=":",
+                               label=f"KDHP: median steps to the baselines' criterion ({len(met)}/{len(g.records)} runs)")  # fmt: skip
                 continue
             for i, r in enumerate(sorted(g.records, key=lambda r: r["seed"])):
                 steps, held = zip(*r["curve"]) if r["curve"] else ((), ())
@@ -345,8 +354,8 @@ def figure(groups: list[Group], path: Path, max_steps: int = 10_000) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
     axes[0][0].set_ylabel("steps balanced from the 20 test states (mean)")
-    fig.suptitle("TorchRL's baselines (frozen checks every 2,000 steps) and KDHP (red band: range of its successful runs)",
-                 fontsize=9)  # fmt: skip
+    fig.suptitle("TorchRL's baselines (a frozen check every algo.eval_every steps) and KDHP (red band: range of its "
+                 "successful runs; dotted: its median steps to the baselines' criterion)", fontsize=9)  # fmt: skip
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=130)

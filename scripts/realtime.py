@@ -79,7 +79,7 @@ def run(env, agent, periods: int, dt: float, warmup: int) -> dict[str, np.ndarra
         start = time.perf_counter()
         x = td["observation"]
         with torch.no_grad():
-            u = actor(x)
+            u = actor.act(x)
         acted = time.perf_counter()
         td.set("action", u)
         td, td_next = env.step_and_maybe_reset(td)

@@ -95,7 +95,9 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     # J / J_lqr 1.05 and 1.1; one of the two meets the baselines' frozen criterion; a baseline's success is it
     assert "| 1.075 (1.100) | 1 of 2 | aaa |" in text and "| 1.500 (1.500) | 1 of 1 | bbb, ccc |" in text
     assert "| DDPG (seeds 0, 1) | 60,000 steps | 2 | 1 of 2 | 24,000 | 24,000; 1 of 2 runs; checked every 2,000 | (no trials: checked frozen every 2,000 steps) | 84,000 |" in text
-    # the one measure: KDHP median 700 against the best baseline's 6,000, met after more than 4,000
+    # the one measure: KDHP median 700 against the best baseline's 6,000, met after more than 4,000; the
+    # successful baseline runs' 6,000, 24,000 and 50,000 (median 24,000) were met after more than 22,000 (median)
+    assert "the best baseline run met it within 6,000 steps and after more than 4,000" in text
     assert (f"Best baseline / KDHP median: {4_000 / 700:.1f}x to {6_000 / 700:.1f}x; median baseline / KDHP median: "
             f"{22_000 / 700:.1f}x to {24_000 / 700:.1f}x.") in text
     # the goal: the best baseline run is TD3 (scaled inputs) seed 4 at 6,000 steps

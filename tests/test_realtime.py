@@ -20,6 +20,13 @@ spec.loader.exec_module(realtime)
 SMALL = ["env.max_steps=100", "eval.states=2"]
 
 
+def realtime_config(overrides):
+    from hydra import compose, initialize_config_module
+
+    with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+        return compose(config_name="config", overrides=overrides)
+
+
 def _state(agent):
     return [p.detach().clone() for p in agent.actor.parameters()] + [agent.critic.alpha.clone(), agent.critic.size.clone()]
 
@@ -69,3 +76,29 @@ def test_the_summary_counts_deadline_misses_and_reports_latencies():
     assert s["periods"] == 3 and s["deadline_misses"] == 1  # the third ends at 0.065 > 0.06
     assert abs(s["action_latency_ms"]["max"] - 0.2) < 1e-9 and abs(s["learning_step_ms"]["max"] - 15.0) < 1e-9
     assert abs(s["wakeup_jitter_ms"]["max"] - 0.5) < 1e-9
+
+
+def test_an_exported_policy_runs_without_the_package_and_acts_as_the_module(tmp_path):
+    """scripts/export_policy.py on a KDHP run directory: a process with torch alone (torchrl_kdhp not
+    imported) loads the program and gives the actions of the run's actor (the same operations: bitwise)."""
+    import json
+    import subprocess
+
+    from torchrl_kdhp import load_agent
+    from torchrl_kdhp.experiment import run_experiment
+
+    run_dir = tmp_path / "run"
+    run_experiment(realtime_config(["env=cartpole", "runs=1", "max_trials=1", "env.max_steps=20", "eval.balance_steps=300",
+                                    "eval.states=2", "progress=false"]), run_dir)  # fmt: skip
+    spec = importlib.util.spec_from_file_location("export_policy", SCRIPT.parent / "export_policy.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    path = script.main([str(run_dir), "--run", "0", "--out", str(tmp_path / "policy.pt2")])
+    x = torch.randn(7, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(0)) * torch.tensor([0.5, 0.5, 0.2, 0.5])
+    code = ("import json, sys, torch; m = torch.export.load(sys.argv[1]).module(); "
+            "u = m(torch.tensor(json.loads(sys.argv[2]), dtype=torch.float64)); "
+            "assert 'torchrl_kdhp' not in sys.modules; print(json.dumps(u.tolist()))")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code, str(path), json.dumps(x.tolist())], capture_output=True, text=True,
+                         check=True, cwd=tmp_path)  # fmt: skip
+    actor, _ = load_agent(run_dir, run=0)
+    assert torch.equal(torch.tensor(json.loads(out.stdout), dtype=torch.float64), actor.act(x).detach())  # JSON round-trips float64

@@ -16,8 +16,8 @@ The pieces (each also in its own module):
   rollout ``[R, T]`` with ``runs_first=True``, or a replay sample); :class:`KernelValueLoss` (a scalar
   kernel critic ``V(x)`` learned in closed form, kernel HDP's critic, for any TorchRL agent).
 - Policies and control: :class:`MLPActor` with :func:`make_actor_policy` (a TensorDict policy for
-  ``env.rollout`` and collectors), :class:`LQRPolicy`, :func:`optimal_cost` (J_opt by trajectory
-  optimization).
+  ``env.rollout`` and collectors) and :func:`export_policy` (a ``torch.export`` program that runs
+  without this package), :class:`LQRPolicy`, :func:`optimal_cost` (J_opt by trajectory optimization).
 - Experiments: :func:`run_experiment` (what ``kdhp-train`` runs: the paper's protocol over a batch of
   runs, a record per run), :func:`validate` (the config checks), :func:`run_protocol` and
   :class:`OnlineLearner` (the protocol around a learner of one's own), :func:`load_policy` and
@@ -39,7 +39,7 @@ Examples:
 """
 from __future__ import annotations
 
-from torchrl_kdhp.actors import MLPActor, make_actor_policy
+from torchrl_kdhp.actors import MLPActor, export_policy, make_actor_policy
 from torchrl_kdhp.control import LQRPolicy, optimal_cost
 from torchrl_kdhp.critics import KernelCritic, MLPCritic
 from torchrl_kdhp.envs import PendulumEnv, make_env
@@ -69,6 +69,7 @@ __all__ = [
     "load_agent",
     "load_policy",
     "make_actor_policy",
+    "export_policy",
     "make_env",
     "make_plant",
     "optimal_cost",

@@ -1,8 +1,8 @@
 """The action network (eq. (8)), batched over independent runs, and its TorchRL policy."""
 from __future__ import annotations
 
-
 from collections.abc import Sequence
+from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -12,7 +12,7 @@ from torchrl_kdhp._compile import call_compiled, compile_step
 from torchrl_kdhp.nets import BatchedMLP, WrapsBatchedMLP
 from torchrl_kdhp.validation import NULL, POSITIVE, check, one_of
 
-__all__ = ["MLPActor", "make_actor_policy", "policy_actor", "BOUND_MODES"]
+__all__ = ["MLPActor", "make_actor_policy", "policy_actor", "export_policy", "BOUND_MODES"]
 
 BOUND_MODES = ("straight_through", "clamp", "tanh")
 
@@ -264,3 +264,38 @@ class _CompiledActing(torch.nn.Module):
         if torch.is_grad_enabled():
             return self.actor(x)
         return call_compiled(self, "_compiled", self.actor, x)
+
+
+class _Acting(torch.nn.Module):
+    """``x -> u`` of a one-run actor (:meth:`MLPActor.act`) or of a fixed controller's module, for export."""
+
+    def __init__(self, policy: torch.nn.Module) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.policy.act(x) if isinstance(self.policy, MLPActor) else self.policy(x)
+
+
+def export_policy(policy: torch.nn.Module, path: str | Path, *, state_dim: int, dtype: torch.dtype = torch.float64) -> Path:
+    """Save ``policy`` (one run's :class:`MLPActor`, e.g. ``actor[i]``, or a fixed controller's module, as
+    :func:`~torchrl_kdhp.load_agent` gives them) as a ``torch.export`` program: states ``(N, state_dim)`` in,
+    actions ``(N, m)`` out, any ``N``. A process with torch alone runs it, without this package:
+    ``torch.export.load(path).module()(x)``; the actions are the module's own (the same operations).
+
+    Examples:
+        >>> import tempfile, torch
+        >>> actor = MLPActor(in_dim=4, odd=True, action_bound=10.0)
+        >>> path = export_policy(actor, tempfile.mkdtemp() + "/policy.pt2", state_dim=4)
+        >>> x = torch.randn(3, 4, dtype=torch.float64)
+        >>> torch.equal(torch.export.load(path).module()(x), actor.act(x))
+        True
+    """
+    if isinstance(policy, MLPActor) and policy.batch_shape != ():
+        raise ValueError(f"export_policy takes one run's actor (actor[i], batch_shape ()), got batch_shape {tuple(policy.batch_shape)}")
+    example = torch.zeros(2, state_dim, dtype=dtype)
+    program = torch.export.export(_Acting(policy).eval(), (example,), dynamic_shapes={"x": {0: torch.export.Dim("N")}})
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.export.save(program, path)
+    return path
