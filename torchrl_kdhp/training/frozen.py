@@ -138,7 +138,7 @@ class FrozenTestQueue:
 
 
 class FrozenCheck:
-    """The baselines' success criterion (:meth:`FrozenTest.steps_balanced`: every test state balanced for
+    """The baselines' success criterion (:meth:`FrozenTest.meets_criterion`: every test state balanced for
     ``env.max_steps`` frozen steps) checked on learning runs, so that every algorithm is measured on it.
 
     :meth:`check` tests the given runs' current policies, batched, and records for each run the interaction
