@@ -2,6 +2,7 @@
 - algo=kdhp
 - seed=8000
 - runs=100
-- compile=true
 - threads=1
 - progress=false
+- eval.check_every=100
+- compile=true

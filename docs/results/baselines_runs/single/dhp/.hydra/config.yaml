@@ -16,9 +16,6 @@ env:
   - 0.5
   lqr_R: 1.0e-06
 algo:
-  name: dhp
-  actor_lr: 3.0
-  critic_lr: 0.1
   actor:
     hidden: 5
     activation: sigmoid
@@ -26,6 +23,10 @@ algo:
     odd: true
     bound_mode: straight_through
     scale_inputs: true
+  name: dhp
+  algorithm: dhp
+  actor_lr: 3.0
+  critic_lr: 0.1
   critic:
     hidden: 5
     activation: sigmoid
@@ -44,6 +45,7 @@ threads: 1
 compile: true
 resume: true
 log_every: 500
+logger: csv
 progress: false
 checkpoint: true
 eval:
@@ -53,6 +55,7 @@ eval:
   batch_runs: 10
   max_wait_s: 60.0
   deploy: null
+  check_every: 100
   validate_impulses:
     rate: 0.5
     std: 0.05

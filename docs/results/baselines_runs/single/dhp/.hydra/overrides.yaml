@@ -1,6 +1,7 @@
 - algo=dhp
 - runs=100
 - seed=5000
-- compile=true
 - threads=1
 - progress=false
+- eval.check_every=100
+- compile=true

@@ -16,8 +16,6 @@ env:
   - 0.5
   lqr_R: 1.0e-06
 algo:
-  name: kdhp
-  actor_lr: 30.0
   actor:
     hidden: 5
     activation: sigmoid
@@ -25,12 +23,20 @@ algo:
     odd: true
     bound_mode: straight_through
     scale_inputs: true
+  name: kdhp
+  algorithm: kdhp
+  actor_lr: 30.0
   critic:
     capacity: 300
     ald_threshold: 0.01
-    forgetting: 1.0
+    forgetting: 0.999
+    bounded_forgetting: false
+    trace_decay: 0.6
+    growth: zero
+    bounded_trace: false
     p0: 1.0
     td_mode: bootstrap
+    odd: false
     scale_inputs: true
     dictionary: online
     prebuilt_samples: 2000
@@ -47,6 +53,7 @@ threads: 1
 compile: true
 resume: true
 log_every: 500
+logger: csv
 progress: false
 checkpoint: true
 eval:
@@ -56,6 +63,7 @@ eval:
   batch_runs: 10
   max_wait_s: 60.0
   deploy: null
+  check_every: 100
   validate_impulses:
     rate: 0.5
     std: 0.05

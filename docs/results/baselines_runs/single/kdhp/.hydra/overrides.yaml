@@ -4,3 +4,4 @@
 - compile=true
 - threads=1
 - progress=false
+- eval.check_every=100
