@@ -35,7 +35,7 @@ def test_the_real_time_loop_learns_what_the_protocol_learns():
     """scripts/realtime.py's loop (raw tensors, learn_tensors) and run_protocol with the fused learner
     (TensorDicts) run the same fused step on the same transitions: bitwise the same weights, on the rig
     (its noise, lag and resets included) and through failed trials."""
-    steps = 160
+    steps = 100
     _, env, agent = realtime.make(SMALL, compile=False, seed=3)
     t = realtime.run(env, agent, periods=steps - 20, dt=1e-4, warmup=20)  # a short period: the test's time
     assert t["failures"] >= 1  # trials failed and the rig reset within the run

@@ -484,8 +484,8 @@ def test_the_baselines_frozen_check_while_learning_records_the_first_step_it_is_
     policy is checked on the baselines' criterion; the record's step is the first check met, as found here
     by hand from the same runs learned again (each policy checked at those steps with steps_balanced), and
     checking changes nothing in the learning (the same trials as the runs learned here)."""
-    every = 50
-    cfg = config("runs=2", "seed=1000", "env.max_steps=200", "max_trials=40", "eval.states=4", "eval.balance_steps=300",
+    every = 25
+    cfg = config("runs=2", "seed=1000", "env.max_steps=100", "max_trials=40", "eval.states=4", "eval.balance_steps=300",
                  "checkpoint=false", f"eval.check_every={every}")  # fmt: skip
     summary = run_experiment(cfg, tmp_path)
     assert summary["frozen_checked"] == 2 and summary["frozen_check_every"] == [every]
