@@ -101,8 +101,14 @@ def test_a_runs_test_on_the_rig_is_the_same_alone_or_batched_with_others():
     held = ev.steps_balanced(rig, batched, xs, 120, seed=11)
     for b in range(3):
         alone = lambda x, b=b: (gains[b] * x).sum(-1, keepdim=True)
-        # the same arithmetic element by element: bitwise
-        assert torch.equal(rollout_cost(rig, alone, x0, gamma=0.9, steps=120, seed=11)["J"], together["J"][:, b])
+        # the same operations element by element, but not always the same kernels: a vectorized sin/cos (the
+        # plant) may round an element otherwise than the scalar loop that handles a tensor's tail, and which
+        # elements fall in the tail depends on the batch's size and the CPU's vector width. Measured bitwise
+        # equal here (AVX2); the old seeding (element (s, b) seeded seed + 3 s + b) moves J by 4e-4 to 3e-2 of
+        # itself in every element but (0, 0), so 1e-9 of J still tells the two apart. The failure steps are integers of trajectories that leave the
+        # limits exponentially, which a last-bit difference does not move: equal.
+        torch.testing.assert_close(rollout_cost(rig, alone, x0, gamma=0.9, steps=120, seed=11)["J"], together["J"][:, b],
+                                   rtol=1e-9, atol=0)  # fmt: skip
         assert torch.equal(ev.steps_balanced(rig, alone, x0, 120, seed=11), held[:, b])
     # the criterion's early-stopping check agrees with the full count, batched with a policy that meets it (LQR's
     # gain on the rig) and policies that fail after 10 to 117 steps

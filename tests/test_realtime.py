@@ -34,7 +34,10 @@ def _state(agent):
 def test_the_real_time_loop_learns_what_the_protocol_learns():
     """scripts/realtime.py's loop (raw tensors, learn_tensors) and run_protocol with the fused learner
     (TensorDicts) run the same fused step on the same transitions: bitwise the same weights, on the rig
-    (its noise, lag and resets included) and through failed trials."""
+    (its noise, lag and resets included) and through failed trials. Bitwise on any CPU: one run each, so
+    the same operations run on tensors of the same shapes (the same kernels, each element in the same
+    place), and the policy's action is the actor's (``act`` and the policy's straight-through clamp give
+    the same value)."""
     steps = 100
     _, env, agent = realtime.make(SMALL, compile=False, seed=3)
     t = realtime.run(env, agent, periods=steps - 20, dt=1e-4, warmup=20)  # a short period: the test's time
@@ -47,7 +50,8 @@ def test_the_real_time_loop_learns_what_the_protocol_learns():
 
 
 def test_learn_tensors_is_the_fused_learning_step():
-    """learn_tensors(x, u, x_next, done=...) = learn(td) of a fused learner, bitwise, for a batch of runs."""
+    """learn_tensors(x, u, x_next, done=...) = learn(td) of a fused learner, bitwise: both call the loss's
+    fused_step on the same tensors (learn(td) reads them from the TensorDict), so the arithmetic is one."""
     _, env, agent = realtime.make(["env=cartpole", *SMALL], compile=False, seed=5)
     _, _, agent2 = realtime.make(["env=cartpole", *SMALL], compile=False, seed=5)
     fused = OnlineLearner(agent2.learner.loss, agent2.learner.optimizer, fused=True)
@@ -80,7 +84,9 @@ def test_the_summary_counts_deadline_misses_and_reports_latencies():
 
 def test_an_exported_policy_runs_without_the_package_and_acts_as_the_module(tmp_path):
     """scripts/export_policy.py on a KDHP run directory: a process with torch alone (torchrl_kdhp not
-    imported) loads the program and gives the actions of the run's actor (the same operations: bitwise)."""
+    imported) loads the program and gives the actions of the run's actor, bitwise: the exported graph is
+    the ATen operations ``act`` runs (not decomposed further), on the same shapes and dtype, so each runs
+    the kernel the eager call does on that CPU."""
     import json
     import subprocess
 

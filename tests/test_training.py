@@ -517,6 +517,9 @@ def test_the_baselines_frozen_check_while_learning_records_the_first_step_it_is_
         at(i, 0)
     state = run_protocol(env, agent.policy, agent.learner, max_trials=cfg.max_trials, on_finished=on_finished, on_step=on_step)
     assert [r["trial_lengths"] for r in ours] == state.trial_lengths  # the same learning
+    # the experiment checks the runs batched (balances_all), this by hand one run at a time (steps_balanced):
+    # the trajectories may differ in the last bits, the verdicts do not (a failing state leaves the limits
+    # exponentially, a balancing one stays well inside them)
     assert [r["steps_to_frozen_success"] for r in ours] == [first.get(i) for i in range(2)]
     # these seeds: run 0 meets it while learning (at a multiple of N, before its last step)
     assert first[0] % every == 0 and first[0] < ended[0]

@@ -146,13 +146,13 @@ class FrozenCheck:
     checks every run before it learns (step 0), then every ``every`` steps while it learns, and once more at
     its last step (its final policy, frozen from then on). Checking changes nothing in learning: the
     policies are copies, run on a rig copy of their own (:func:`~torchrl_kdhp.training.evaluate.frozen_steps`).
-    ``seconds`` and ``checks`` say what the checks cost.
+    ``seconds`` says what the checks cost.
     """
 
     def __init__(self, test: FrozenTest, *, every: int, runs: int) -> None:
         self.test, self.every = test, every
         self.met_at = torch.full((runs,), -1, dtype=torch.int64)
-        self.checks, self.seconds = 0, 0.0
+        self.seconds = 0.0
 
     def pending(self, idx: torch.Tensor) -> torch.Tensor:
         """Those of the runs ``idx`` whose policy has not met the criterion yet."""
@@ -166,7 +166,6 @@ class FrozenCheck:
         start = time.perf_counter()
         met = self.test.meets_criterion(policy, batch_shape).expand(len(idx))
         self.met_at[idx[met]] = steps[met]
-        self.checks += 1
         self.seconds += time.perf_counter() - start
 
     def steps_to_success(self, run: int) -> int | None:
