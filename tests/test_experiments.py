@@ -43,3 +43,15 @@ def test_rows_compose_validate_and_match_the_hydra_sweep(name):
     swept = {OmegaConf.to_yaml(_compose([f"+experiment={name}", *combo])) for combo in itertools.product(*grid)}
     assert swept <= {OmegaConf.to_yaml(c) for c in rows}
     assert len(swept) >= len(rows) - 1
+
+
+def test_the_run_directory_name_leaves_out_the_neutral_keys():
+    """conf/config.yaml's override_dirname.exclude_keys and training.config.NEUTRAL_KEYS name the same keys
+    (``experiment`` aside: ``+experiment=...`` sets the seeds and runs of a table, so it names the directory),
+    so the same settings resume in the same directory whatever the neutral keys say."""
+    from torchrl_kdhp.training.config import NEUTRAL_KEYS
+
+    with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+        cfg = compose(config_name="config", return_hydra_config=True)
+    excluded = set(cfg.hydra.job.config.override_dirname.exclude_keys)
+    assert set(NEUTRAL_KEYS) - {"experiment"} <= excluded and excluded - set(NEUTRAL_KEYS) == {"algo", "env"}
