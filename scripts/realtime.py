@@ -25,6 +25,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -134,9 +135,7 @@ def main() -> None:
     load_start = os.getloadavg()
     t = run(env, agent, args.periods, dt, args.warmup)
     summary = {
-        "command": "python scripts/realtime.py " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in
-                                                            (("periods", args.periods), ("warmup", args.warmup), ("seed", args.seed), ("threads", args.threads)))
-                   + ("" if args.compile else " --no-compile") + "".join(f" {o}" for o in args.overrides),
+        "command": " ".join(["python", "scripts/realtime.py", *sys.argv[1:]]),
         "commit": code_commit(), "env": cfg.env.name, "algo": cfg.algo.name, "compile": args.compile,
         "period_ms": 1e3 * dt, "dictionary": int(agent.critic.size.max()) if hasattr(agent.critic, "size") else None,
         "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
