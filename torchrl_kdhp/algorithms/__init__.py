@@ -3,6 +3,7 @@
     ALGORITHMS["kdhp"]   KDHP: kernel critic (ALD, kernel RLS-TD), MLP actor        (kdhp.py)
     ALGORITHMS["dhp"]    MLP DHP, the paper's baseline                             (dhp.py)
     ALGORITHMS["lqr"]    LQR on the linearization, the reference                   (lqr.py)
+    ALGORITHMS["mppi"]   TorchRL's MPPI planner on the nominal model (no learning)  (mppi.py)
     ALGORITHMS["ddpg"], ["td3"], ["sac"]   TorchRL's own off-policy agents         (offpolicy.py)
 
 A new algorithm is one module here (its config dataclass and an :class:`Algorithm` registered with
@@ -15,7 +16,7 @@ from collections.abc import Sequence
 
 from omegaconf import DictConfig
 
-from torchrl_kdhp.algorithms import dhp, kdhp, lqr, offpolicy  # noqa: F401  (each registers its algorithms)
+from torchrl_kdhp.algorithms import dhp, kdhp, lqr, mppi, offpolicy  # noqa: F401  (each registers its algorithms)
 from torchrl_kdhp.algorithms.base import ALGORITHMS, Algorithm, OnlineAlgorithm, get_algorithm, register
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.training.agents import Agent

@@ -88,6 +88,7 @@ class OnlineExperiment:
                 trials=int(state.trials[i]),
                 steps=int(state.steps[i]),
                 wall_s=float(state.wall_s[i]),
+                act_ms=1e3 * float(state.act_s[i]) / max(int(state.steps[i]), 1),
                 dict_size=None if sizes is None else int(sizes[j]),
                 trial_lengths=state.trial_lengths[i],
                 costate_slope=None if acc is None else _finite_or_none(acc["slope"][i]),

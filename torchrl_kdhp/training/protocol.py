@@ -121,8 +121,9 @@ class OnlineLearner:
 
 @dataclass
 class ProtocolState:
-    """Per-run counters, each ``(R,)``: trials ended, interaction steps, current trial length, outcome, and
-    the step at which the run's learning diverged (``-1``: it did not)."""
+    """Per-run counters, each ``(R,)``: trials ended, interaction steps, current trial length, outcome, the
+    step at which the run's learning diverged (``-1``: it did not), and ``act_s``, the wall time of the policy's
+    calls while the run learned (one call acts for all the learning runs)."""
 
     trials: torch.Tensor
     steps: torch.Tensor
@@ -131,6 +132,7 @@ class ProtocolState:
     finished: torch.Tensor
     wall_s: torch.Tensor
     diverged_step: torch.Tensor
+    act_s: torch.Tensor
     trial_lengths: list[list[int]] = field(default_factory=list)
 
     def divergence(self, i: int) -> str | None:
@@ -188,6 +190,7 @@ def run_protocol(
         finished=zeros(torch.bool),
         wall_s=zeros(torch.float64),
         diverged_step=torch.full((R,), -1, dtype=torch.int64, device=dev),
+        act_s=zeros(torch.float64),
         trial_lengths=[[] for _ in range(R)],
     )
     # a learner other than OnlineLearner may have no loss with finite_runs: then nothing is checked
@@ -199,8 +202,10 @@ def run_protocol(
         if max_total_steps is not None and t >= max_total_steps:
             break
         active = ~state.finished
+        acting = time.perf_counter()
         with torch.no_grad():
             td = policy(td)
+        state.act_s += active * (time.perf_counter() - acting)
         td.set("learn_mask", active)
         td, td_next = env.step_and_maybe_reset(td)
         metrics = learner.learn(td) if learner is not None else {}

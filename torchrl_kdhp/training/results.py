@@ -29,6 +29,8 @@ class RunRecord:
             on the same states.
         dict_size: a kernel critic's dictionary size.
         wall_s: the run's wall time.
+        act_ms: the acting policy's mean wall time per interaction step of the online protocol (one call
+            acts for every learning run of the batch; a planner's is its compute per control step).
         trial_lengths: the online protocol's steps per trial.
         costate_slope, costate_corr: the final critic against the exact costate of the linearized closed
             loop, per state component (:func:`~torchrl_kdhp.control.costate_accuracy`).
@@ -55,6 +57,7 @@ class RunRecord:
     balanced: float
     drift: float
     wall_s: float
+    act_ms: float | None = None
     dict_size: int | None = None
     trial_lengths: list[int] | None = None
     costate_slope: list[float] | None = None
@@ -226,6 +229,7 @@ def summarize(records: Sequence[dict]) -> dict:
         "costate_slope_median": _median_components([r.get("costate_slope") for r in ok]),
         "costate_corr_median": _median_components([r.get("costate_corr") for r in ok]),
         "wall_s_max": max((r["wall_s"] for r in records), default=float("nan")),
+        "act_ms_mean": _mean([r.get("act_ms") for r in records]),
     }
     checked = [r for r in records if r.get("frozen_check_every") is not None]
     if checked:  # the baselines' criterion, checked while learning (eval.check_every)
@@ -286,6 +290,8 @@ def summary_markdown(summary: dict, *, title: str, settings: dict | None = None)
         ("costate correlation per state component (median, successful runs)",
          _fmt_components(s.get("costate_corr_median"))),
         ("wall time (s)", _fmt(s["wall_s_max"], 4)),
+        ("acting policy's time per control step (ms; one call for the batch's learning runs), mean",
+         _fmt(s.get("act_ms_mean"), 3)),
     ]
     if "frozen_checked" in s:
         every = ", ".join(f"{e:,}" for e in s["frozen_check_every"])
