@@ -1,7 +1,8 @@
 """KDHP against TorchRL's DDPG, TD3 and SAC, from the run directories: the tables of docs/results/baselines.md and its figure.
 
     python scripts/baselines_report.py [--root outputs/baselines] [--doc docs/results/baselines.md] \
-        [--figure docs/results/figures/baselines_learning.png]
+        [--figure docs/results/figures/baselines_learning.png] \
+        [--criterion-figure docs/results/figures/baselines_frozen_success.png] [--j-opt docs/results/paper_runs/j_opt]
 
 Reads every run directory under ``--root`` (any depth): a ``kdhp-train`` run directory holds
 ``results.jsonl`` (one record per run), ``.hydra/config.yaml`` (the composed config: which algorithm, plant
@@ -9,9 +10,14 @@ and settings) and a ``commit`` file (the commit the run was made on, written by 
 Baseline directories hold one seed each (``kdhp-train algo=ddpg|td3|sac runs=1 ...``); KDHP and DHP
 directories hold a batch of runs (``runs=100``). Nothing is typed in by hand: each number in the tables is
 read from a record. The tables replace the text between the ``<!-- baselines_report: begin -->`` and
-``<!-- baselines_report: end -->`` markers of ``--doc``; the figure has one panel per plant.
+``<!-- baselines_report: end -->`` markers of ``--doc``; the figures have one panel per plant: the learning
+curves, and each run's steps to the baselines' frozen criterion (the one measure of every algorithm). Each plant's
+first table puts every algorithm on that criterion: median steps (a run that never met it counts as never),
+each over KDHP's median with a 95% percentile bootstrap interval over seeds (10,000 draws, each side's seeds
+resampled), J / J_opt (J_opt from ``--j-opt``, ``scripts/reproduce_paper.py``'s cache), and the record's
+``act_ms``.
 
-Needs only matplotlib and omegaconf (no torch).
+Needs only matplotlib, numpy and omegaconf (no torch).
 """
 from __future__ import annotations
 
@@ -32,7 +38,7 @@ PLANTS = {  # env.name -> the heading of its table, in the order of the tables
     "double_cartpole": "double link, nominal plant",
     "double_cartpole_real": "double link, emulated real plant",
 }
-ORDER = ["kdhp", "dhp", "lqr", "ddpg", "td3 (raw states)", "td3 (scaled inputs)", "sac", "sac (scaled inputs)"]
+ORDER = ["kdhp", "dhp", "lqr", "mppi", "ddpg", "td3 (raw states)", "td3 (scaled inputs)", "sac", "sac (scaled inputs)"]
 COLORS = {"ddpg": "tab:green", "td3 (raw states)": "tab:orange", "td3 (scaled inputs)": "tab:purple", "sac": "tab:blue",
           "sac (scaled inputs)": "tab:cyan"}  # fmt: skip
 
@@ -99,7 +105,17 @@ def elapsed_s(path: Path) -> float | None:
     return sum(p * 60**i for i, p in enumerate(reversed(parts)))
 
 
-def load(root: Path) -> list[Group]:
+def j_opt_of(cfg, j_opt_dir: Path | None) -> float | None:
+    """J_opt of the run's test states (``scripts/reproduce_paper.py``'s cache: the optimum over control sequences
+    within the bound, on the env's plant, a rig's true plant without its noise), or None where not computed."""
+    if j_opt_dir is None:
+        return None
+    key = f"{cfg.env.name}_g{cfg.gamma}_s{cfg.eval.states}_seed{cfg.eval.seed}_b{cfg.env.action_bound}_ilqr"
+    path = j_opt_dir / f"{key}.json"
+    return json.loads(path.read_text())["J_opt"] if path.exists() else None
+
+
+def load(root: Path, j_opt_dir: Path | None = None) -> list[Group]:
     groups: dict[tuple, Group] = {}
     for results in sorted(root.rglob("results.jsonl")):
         run_dir = results.parent
@@ -107,7 +123,8 @@ def load(root: Path) -> list[Group]:
         if not cfg_file.exists():
             raise SystemExit(f"{run_dir}: no .hydra/config.yaml, cannot tell which algorithm and plant it ran")
         cfg = OmegaConf.load(cfg_file)
-        key = (str(cfg.env.name), label(cfg), "-" if cfg.algo.name == "lqr" else budget(cfg), setting(run_dir))  # LQR does not learn
+        fixed = str(cfg.algo.name) in FIXED  # a fixed controller does not learn: no budget
+        key = (str(cfg.env.name), label(cfg), "-" if fixed else budget(cfg), setting(run_dir))
         g = groups.setdefault(key, Group(*key))
         recs = [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
         commit = (run_dir / "commit").read_text().strip() if (run_dir / "commit").exists() else "?"
@@ -125,6 +142,9 @@ def load(root: Path) -> list[Group]:
         elif str(cfg.algo.name) in ("ddpg", "td3", "sac"):  # a baseline's success is that criterion
             for r in recs:
                 r["_meets"] = r["success"]
+        opt = j_opt_of(cfg, j_opt_dir)
+        for r in recs:
+            r["_J_opt"] = opt
         g.records += recs
         g.commits.add(commit)
         wall = elapsed_s(run_dir / "time.txt")
@@ -134,8 +154,12 @@ def load(root: Path) -> list[Group]:
                                                   ORDER.index(g.algo) if g.algo in ORDER else 99, g.budget, g.setting))  # fmt: skip
 
 
+FIXED = ("lqr", "mppi")  # fixed controllers: no learning, checked before any interaction
+
+
 def batched(g: Group) -> bool:
-    return g.algo in ("kdhp", "dhp", "lqr")
+    """Whether the group's runs are the online protocol's (a batch of runs), not a baseline's (one seed each)."""
+    return g.algo in ("kdhp", "dhp", *FIXED)
 
 
 def name(algo: str) -> str:
@@ -188,6 +212,75 @@ def fmt_steps(values: list[float]) -> str:
     if len(values) == 1:
         return f"{values[0]:,.0f}"
     return f"{statistics.median(values):,.0f} median, {statistics.mean(values):,.0f} mean ({min(values):,.0f}-{max(values):,.0f})"
+
+
+def to_criterion(r: dict) -> float:
+    """A run's steps to the baselines' frozen criterion; ``inf`` where it never met it (failed runs count)."""
+    return math.inf if r["_frozen"] is None else r["_frozen"]
+
+
+def median_ratio_ci(num: list[float], den: list[float], *, draws: int = 10_000, seed: int = 0) -> tuple[float, float]:
+    """The 95% percentile bootstrap interval of ``median(num) / median(den)``, the seeds of each side resampled
+    on their own (``inf``: a run that never met the criterion; the interval may then reach ``inf``)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    a, b = np.asarray(num, dtype=float), np.asarray(den, dtype=float)
+    top = np.median(rng.choice(a, (draws, a.size)), axis=1)
+    bottom = np.median(rng.choice(b, (draws, b.size)), axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = np.where(bottom > 0, top / bottom, np.inf)
+    ratios = np.where(np.isnan(ratios), np.inf, ratios)  # inf / inf: neither side met it in that draw
+    return float(np.quantile(ratios, 0.025, method="lower")), float(np.quantile(ratios, 0.975, method="higher"))
+
+
+def fmt_ratio(x: float) -> str:
+    return "never" if math.isinf(x) else f"{x:.1f}x"
+
+
+def criterion_table(groups: list[Group], plant: str) -> list[str]:
+    """Every algorithm on the one criterion: the steps to the baselines' frozen check, each over KDHP's, with a
+    bootstrap interval over seeds; J / J_opt of the runs that met it; the acting policy's time per step."""
+    here = [g for g in groups if g.plant == plant and any(r["_every"] is not None for r in g.records)]
+    if not here:
+        return []
+    kdhp = next((g for g in here if g.algo == "kdhp"), None)
+    den = [to_criterion(r) for r in kdhp.records if r["_every"] is not None] if kdhp else []
+    rows = [
+        "| algorithm | runs (checked every) | met the criterion | steps to it: median (range of the runs that met it) "
+        "| median over KDHP's, 95% bootstrap interval over seeds | J / J_opt of those runs: median | acting policy, ms per control step (median) | commits |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]  # fmt: skip
+    for g in here:
+        checked = [r for r in g.records if r["_every"] is not None]
+        steps = [to_criterion(r) for r in checked]
+        met = [x for x in steps if math.isfinite(x)]
+        every = ", ".join(f"{e:,}" for e in sorted({r["_every"] for r in checked}))
+        med = statistics.median(steps)
+        span = f" ({min(met):,.0f}-{max(met):,.0f})" if len(met) > 1 else ""
+        median_text = ("never" if math.isinf(med) else f"{med:,.0f}") + span
+        if g.algo in FIXED:
+            median_text += " (no learning)"
+        ratio_text = "-"
+        if den and g is not kdhp and g.algo not in FIXED:
+            lo, hi = median_ratio_ci(steps, den)
+            point = med / statistics.median(den) if statistics.median(den) > 0 else math.inf
+            ratio_text = f"{fmt_ratio(point)} [{fmt_ratio(lo)}, {fmt_ratio(hi)}]"
+        opt = [ratio_opt(r) for r in checked if r["_frozen"] is not None and ratio_opt(r) is not None]
+        acts = [r["act_ms"] for r in checked if r.get("act_ms") is not None]
+        rows.append(
+            f"| {g.title} | {len(checked)} ({every}) | {len(met)} of {len(checked)} | {median_text} | {ratio_text} "
+            f"| {f'{statistics.median(opt):.3f}' if opt else '-'} | {f'{statistics.median(acts):.3g}' if acts else '-'} "
+            f"| {', '.join(sorted(g.commits))} |"
+        )  # fmt: skip
+    return rows
+
+
+def ratio_opt(r: dict) -> float | None:
+    """J / J_opt (None where J_opt is not computed for the plant, or J is not finite)."""
+    if r.get("_J_opt") is None or r["J"] is None or not math.isfinite(r["J"]):
+        return None
+    return r["J"] / r["_J_opt"]
 
 
 def summary_table(groups: list[Group], plant: str) -> list[str]:
@@ -305,7 +398,11 @@ def report(groups: list[Group], root: Path) -> str:
     out = [f"Generated by `python scripts/baselines_report.py --root {root}` from the run directories there", ""]
     for plant, heading in PLANTS.items():
         if any(g.plant == plant for g in groups):
-            out += [f"### {heading[0].upper() + heading[1:]} (`env={plant}`)", "", *summary_table(groups, plant), ""]
+            out += [f"### {heading[0].upper() + heading[1:]} (`env={plant}`)", ""]
+            one = criterion_table(groups, plant)
+            if one:
+                out += ["The one criterion (every algorithm's policy checked frozen on the baselines' criterion):", "", *one, ""]
+            out += ["Every run:", "", *summary_table(groups, plant), ""]
     lines = [line for plant in PLANTS for line in goal(groups, plant)]
     if lines:
         out += ["The goal (KDHP at least 10x fewer interaction steps than the best baseline):", "", *lines, ""]
@@ -324,7 +421,7 @@ def figure(groups: list[Group], path: Path, max_steps: int = 10_000) -> None:
     fig, axes = plt.subplots(1, len(plants), figsize=(5.2 * len(plants), 5.6), sharey=True, squeeze=False)
     for ax, plant in zip(axes[0], plants):
         for g in (g for g in groups if g.plant == plant):
-            if g.algo == "lqr":  # no learning: nothing to draw against interaction steps
+            if g.algo in FIXED:  # no learning: nothing to draw against interaction steps
                 continue
             if batched(g):
                 ok = [r["steps"] for r in g.records if r["success"]]
@@ -361,13 +458,65 @@ def figure(groups: list[Group], path: Path, max_steps: int = 10_000) -> None:
     fig.savefig(path, dpi=130)
 
 
+def criterion_figure(groups: list[Group], path: Path) -> None:
+    """Each run's steps to the baselines' frozen criterion, one row per algorithm, one panel per plant ("never":
+    a run that did not meet it within its budget; a fixed controller's 0 is drawn at the axis' left end)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    checked = lambda g: [r for r in g.records if r["_every"] is not None]  # noqa: E731
+    panels = [(p, [g for g in groups if g.plant == p and checked(g)]) for p in PLANTS]
+    panels = [(p, here) for p, here in panels if here]
+    if not panels:
+        return
+    finite = [to_criterion(r) for _, here in panels for g in here for r in checked(g) if r["_frozen"] is not None]
+    never_at, zero_at = 2.0 * max([*finite, 1_000]), 50.0
+    fig, axes = plt.subplots(len(panels), 1, sharex=True, squeeze=False,
+                             figsize=(9, 1.2 + sum(0.8 + 0.28 * len(here) for _, here in panels)),
+                             gridspec_kw={"height_ratios": [len(here) + 1 for _, here in panels]})  # fmt: skip
+    for ax, (plant, here) in zip(axes[:, 0], panels):
+        for y, g in enumerate(here):
+            steps = [to_criterion(r) for r in checked(g)]
+            color = {"kdhp": "tab:red", "dhp": "tab:brown"}.get(g.algo, COLORS.get(g.algo, "tab:gray"))
+            jitter = [y + 0.5 * ((i * 0.618) % 1 - 0.5) for i in range(len(steps))]
+            shown = [never_at if math.isinf(x) else max(x, zero_at) for x in steps]
+            ax.scatter([x for x, v in zip(shown, steps) if math.isfinite(v)],
+                       [j for j, v in zip(jitter, steps) if math.isfinite(v)], s=10, color=color, alpha=0.6, lw=0)
+            ax.scatter([x for x, v in zip(shown, steps) if math.isinf(v)],
+                       [j for j, v in zip(jitter, steps) if math.isinf(v)], marker="x", s=16, color=color)  # fmt: skip
+            med = statistics.median(steps)
+            if math.isfinite(med):
+                ax.plot([max(med, zero_at)] * 2, [y - 0.4, y + 0.4], color="black", lw=1.4)
+        ax.set_yticks(range(len(here)), [f"{g.title} ({len(checked(g))} run{'s' * (len(checked(g)) > 1)})" for g in here], fontsize=7)
+        ax.set_ylim(-0.7, len(here) - 0.3)
+        ax.axvline(never_at / 1.4, color="gray", lw=0.6, ls=":")
+        ax.set_title(PLANTS[plant], fontsize=9)
+        ax.grid(alpha=0.3, axis="x")
+    ax = axes[-1, 0]
+    ax.set_xscale("log")
+    ax.set_xlim(zero_at / 1.5, never_at * 1.5)
+    ticks = [t for t in (100, 1_000, 10_000, 100_000) if t < never_at / 1.4]
+    ax.set_xticks([zero_at, *ticks, never_at], ["0", *[f"{t:,}" for t in ticks], "never"])
+    ax.set_xlabel("interaction steps to the first frozen check that balances every test state for env.max_steps")
+    fig.suptitle("The one criterion, per run (dots; x: never met; black bar: the median, runs that never met it counted)",
+                 fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", type=Path, default=Path("outputs/baselines"), help="where the run directories are")
     parser.add_argument("--doc", type=Path, default=Path("docs/results/baselines.md"))
     parser.add_argument("--figure", type=Path, default=Path("docs/results/figures/baselines_learning.png"))
+    parser.add_argument("--criterion-figure", type=Path, default=Path("docs/results/figures/baselines_frozen_success.png"))
+    parser.add_argument("--j-opt", type=Path, default=Path("docs/results/paper_runs/j_opt"),
+                        help="J_opt per plant (scripts/reproduce_paper.py's cache); a plant without one shows '-'")  # fmt: skip
     args = parser.parse_args(argv)
-    groups = load(args.root)
+    groups = load(args.root, args.j_opt if args.j_opt.is_dir() else None)
     if not groups:
         raise SystemExit(f"no results.jsonl under {args.root}")
     text = args.doc.read_text()
@@ -376,7 +525,8 @@ def main(argv: list[str] | None = None) -> None:
     head, rest = text.split(BEGIN, 1)
     args.doc.write_text(head + BEGIN + "\n" + report(groups, args.root) + "\n" + END + rest.split(END, 1)[1])
     figure(groups, args.figure)
-    print(f"wrote {args.doc} and {args.figure} from {sum(len(g.records) for g in groups)} runs in {len(groups)} groups")
+    criterion_figure(groups, args.criterion_figure)
+    print(f"wrote {args.doc}, {args.figure} and {args.criterion_figure} from {sum(len(g.records) for g in groups)} runs in {len(groups)} groups")
 
 
 if __name__ == "__main__":

@@ -83,7 +83,8 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     doc = tmp_path / "doc.md"
     doc.write_text(f"before\n{report.BEGIN}\nstale\n{report.END}\nafter\n")
     fig = tmp_path / "fig.png"
-    report.main(["--root", str(runs), "--doc", str(doc), "--figure", str(fig)])
+    report.main(["--root", str(runs), "--doc", str(doc), "--figure", str(fig), "--criterion-figure", str(tmp_path / "one.png"),
+                 "--j-opt", str(tmp_path / "none")])  # fmt: skip
     text = doc.read_text()
     assert text.startswith("before\n") and text.endswith("after\n") and "stale" not in text and fig.stat().st_size > 0
     # KDHP: 2 of 3 successful; steps 10,030 and 10,100, before the successful trial 30 and 100; all three
@@ -113,11 +114,45 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     assert "| cartpole | DDPG | 1 | no | - | 60,000 | 10 | 7 | 50 (at 2,000) | 25.000 |" in text
 
 
+def test_the_one_criterion_table_counts_runs_that_never_met_it_and_bootstraps_over_seeds(runs, tmp_path):
+    mppi = {**kdhp(0, [10_000], 0.019, 0), "act_ms": 12.5}
+    run_dir(runs, "single/mppi", ["algo=mppi", "runs=1"], [mppi], "eee")
+    (tmp_path / "jopt").mkdir()
+    (tmp_path / "jopt" / "cartpole_g0.95_s20_seed20140101_b10.0_ilqr.json").write_text(json.dumps({"J_opt": 0.02}))
+    doc, fig = tmp_path / "doc.md", tmp_path / "one.png"
+    doc.write_text(f"{report.BEGIN}\n{report.END}\n")
+    report.main(["--root", str(runs), "--doc", str(doc), "--figure", str(tmp_path / "f.png"), "--criterion-figure", str(fig),
+                 "--j-opt", str(tmp_path / "jopt")])  # fmt: skip
+    text, rows = doc.read_text(), {}
+    for line in text.split("The one criterion", 1)[1].split("Every run:", 1)[0].splitlines():
+        if line.startswith("| ") and not line.startswith("| algorithm"):
+            rows[line.split(" | ")[0][2:]] = line.split(" | ")[1:]
+    # KDHP 400, 1,000 and never: median 1,000; J / J_opt of the two that met it 1.05, 1.1
+    assert rows["KDHP"][:5] == ["3 (100)", "2 of 3", "1,000 (400-1,000)", "-", "1.075"]
+    # a fixed controller meets it before any interaction; its record's time per control step is shown
+    assert rows["MPPI"][:6] == ["1 (100)", "1 of 1", "0 (no learning)", "-", "0.950", "12.5"]
+    # DDPG met it once in two runs: its median is never; a draw of its met run twice is finite, over a draw of
+    # KDHP's never-met run twice (7 in 27) it is 0; TD3 (scaled inputs): 6,000 / 1,000
+    assert rows["DDPG"][2:4] == ["never", "never [0.0x, never]"]
+    assert rows["TD3 (scaled inputs)"][3].startswith("6.0x [")
+    assert fig.stat().st_size > 0
+
+
+def test_the_bootstrap_interval_is_the_percentiles_of_resampled_median_ratios():
+    assert report.median_ratio_ci([5.0] * 4, [2.0] * 7) == (2.5, 2.5)  # nothing to resample differently
+    lo, hi = report.median_ratio_ci([10.0, 20.0, 30.0, 40.0, 50.0], [1.0, 2.0, 3.0])
+    assert 10 / 3 <= lo < 30 / 2 < hi <= 50  # within the extreme ratios of medians, around the point estimate
+    assert report.median_ratio_ci([10.0, 20.0, 30.0, 40.0, 50.0], [1.0, 2.0, 3.0]) == (lo, hi)  # seeded
+    # by enumeration: a one-seed side against [1, inf] resamples to the median of (1, 1), (1, inf) or (inf, inf)
+    assert report.median_ratio_ci([4.0], [1.0, float("inf")]) == (0.0, 4.0)
+
+
 def test_refuses_a_doc_without_the_markers_and_a_directory_without_its_config(runs, tmp_path):
     doc = tmp_path / "doc.md"
     doc.write_text("no markers\n")
     with pytest.raises(SystemExit, match="no <!-- baselines_report: begin -->"):
-        report.main(["--root", str(runs), "--doc", str(doc), "--figure", str(tmp_path / "f.png")])
+        report.main(["--root", str(runs), "--doc", str(doc), "--figure", str(tmp_path / "f.png"),
+                     "--criterion-figure", str(tmp_path / "one.png")])  # fmt: skip
     assert doc.read_text() == "no markers\n"
     (runs / "single" / "ddpg" / "seed0" / ".hydra" / "config.yaml").unlink()
     with pytest.raises(SystemExit, match="no .hydra/config.yaml"):
