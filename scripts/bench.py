@@ -197,11 +197,13 @@ def learner_config(*overrides: str):
 
 
 KDHP = "kdhp_v0"  # the KDHP settings docs/benchmarks.md was measured with (RLS-TD(0), no forgetting)
+TABLE3_DICT = 54  # the mean dictionary size at the end of Table III's KDHP runs: the throughput's starting size
 
 
 def build_learner(R: int, *, algo: str = KDHP, dtype: str = "float64", capacity: int | None = None,
-                  compiled: bool = False, seed: int = 0):
-    """Env and agent of the default config for R runs; with ``capacity``, a dictionary prefilled to it."""
+                  fill: int | None = None, compiled: bool = False, seed: int = 0):
+    """Env and agent of the default config for R runs; with ``capacity``, a dictionary of that capacity, prefilled
+    by ALD to ``fill`` elements (default: full); ``fill`` alone prefills the config's capacity that far."""
     overrides = [f"algo={algo}", f"dtype={dtype}", f"compile={str(compiled).lower()}"]
     if capacity is not None:
         overrides.append(f"algo.critic.capacity={capacity}")
@@ -209,16 +211,20 @@ def build_learner(R: int, *, algo: str = KDHP, dtype: str = "float64", capacity:
     seeds = list(range(seed, seed + R))
     env = build_env(cfg, seeds)
     agent = build_agent(cfg, env, seeds)
-    if capacity is not None:
+    fill = capacity if fill is None else fill
+    if fill is not None:
         critic = agent.critic
         g = torch.Generator().manual_seed(seed)
         scale = torch.tensor(list(cfg.env.kernel_scale), dtype=critic.points.dtype)
-        for _ in range(20):  # ALD on wide random states until every dictionary is full
-            if bool((critic.size == capacity).all()):
+        for _ in range(200):  # ALD on wide random states, a few at a time, until every dictionary has ``fill``
+            short = critic.size < fill
+            if not bool(short.any()):
                 break
-            critic.build_dictionary(3.0 * scale * torch.randn(R, 2 * capacity, 4, generator=g, dtype=scale.dtype))
-        if not bool((critic.size == capacity).all()):
-            raise RuntimeError(f"could not prefill the dictionary to {capacity}: {int(critic.size.min())}")
+            draws = 3.0 * scale * torch.randn(R, 4, 4, generator=g, dtype=scale.dtype)
+            for j in range(draws.shape[1]):
+                critic.add_to_dictionary(draws[:, j], mask=critic.size < fill)
+        if not bool((critic.size == fill).all()):
+            raise RuntimeError(f"could not prefill the dictionary to {fill}: {int(critic.size.min())} to {int(critic.size.max())}")
     return env, agent
 
 
@@ -230,6 +236,29 @@ def time_protocol(env, agent, steps: int) -> np.ndarray:
     return np.diff(np.asarray(stamps))[1:]  # the first interval includes the reset
 
 
+def time_realtime(env, agent, steps: int) -> np.ndarray:
+    """Seconds of the controller's part of each step on the real-time path (``scripts/realtime.py``'s): the actor
+    on the state tensor, then ``OnlineLearner.learn_tensors`` on the transition; the env's step in between (the
+    plant, on a rig the world) is not timed."""
+    actor, learner = agent.actor, agent.learner
+    shape = actor.batch_shape
+    td = env.reset()
+    out = np.zeros(steps)
+    for k in range(steps):
+        x = td["observation"]
+        start = time.perf_counter()
+        with torch.no_grad():
+            u = actor.act(x)
+        acted = time.perf_counter()
+        td.set("action", u)
+        td, td_next = env.step_and_maybe_reset(td)
+        moved = time.perf_counter()
+        learner.learn_tensors(x, td["action"], td["next", "observation"], done=td["next", "done"].reshape(shape))
+        out[k] = (acted - start) + (time.perf_counter() - moved)
+        td = td_next
+    return out
+
+
 def bench_step(args: argparse.Namespace) -> str:
     host = machine()
     sizes = (100,) if args.quick else (25, 100, 400)
@@ -237,25 +266,26 @@ def bench_step(args: argparse.Namespace) -> str:
     modes = (False, True) if args.compiled else (False,)
     steps = 300 if args.quick else args.steps
     header = (
-        "| dtype | compile | d | p10 (ms) | median (ms) | p99 (ms) | steps |\n"
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: |"
+        "| path | dtype | compile | d | p10 (ms) | median (ms) | p99 (ms) | steps |\n"
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |"
     )
     rows, results = [], {}
-    for dtype in dtypes:
-        for compiled in modes:
-            for d in sizes:
-                env, agent = build_learner(1, dtype=dtype, capacity=d, compiled=compiled)
-                time_protocol(env, agent, 30)  # warm-up (and compilation)
-                dts = time_protocol(env, agent, steps) * 1e3
-                p10, med, p99 = (float(v) for v in np.percentile(dts, [10, 50, 99]))
-                results[(dtype, compiled, d)] = (med, p99)
-                row = (f"| {dtype} | {'true' if compiled else 'false'} | {d} | {p10:.3f} | {med:.3f} | {p99:.3f} "
-                       f"| {len(dts)} |")
-                print(row if rows else header + "\n" + row, flush=True)
-                rows.append(row)
+    for path, timer in (("protocol", time_protocol), ("real-time", time_realtime)):
+        for dtype in dtypes:
+            for compiled in modes:
+                for d in sizes:
+                    env, agent = build_learner(1, dtype=dtype, capacity=d, compiled=compiled)
+                    timer(env, agent, 30)  # warm-up (and compilation)
+                    dts = timer(env, agent, steps) * 1e3
+                    p10, med, p99 = (float(v) for v in np.percentile(dts, [10, 50, 99]))
+                    results[(path, dtype, compiled, d)] = (med, p99)
+                    row = (f"| {path} | {dtype} | {'true' if compiled else 'false'} | {d} | {p10:.3f} | {med:.3f} "
+                           f"| {p99:.3f} | {len(dts)} |")  # fmt: skip
+                    print(row if rows else header + "\n" + row, flush=True)
+                    rows.append(row)
     args.results["step"] = results
     body = "\n".join([
-        "One complete online learning step of one run (R = 1), as `run_protocol` runs it: the policy, "
+        "path = protocol: one complete online learning step of one run (R = 1), as `run_protocol` runs it: the policy, "
         "`env.step_and_maybe_reset` (resets included), the plant's Jacobians and cost gradient, the ALD test, "
         "the kernel RLS-TD step, the actor's forward/backward and SGD step, the trial bookkeeping. KDHP, default "
         "config of its time (`algo=kdhp_v0`: Gaussian sigma 1.8, bootstrap RLS-TD(0) critic, odd 4-5-1 actor) with the dictionary "
@@ -263,7 +293,10 @@ def bench_step(args: argparse.Namespace) -> str:
         "compile = true: the same step with `compile=true` (the critic's step and the actor's gradient fused "
         "in `KDHPLoss.fused_step` through `torch.compile`, the acting policy and the env's dynamics compiled; "
         "TorchRL's step bookkeeping and the SGD step eager). "
-        "Wall time between consecutive protocol steps after 30 warm-up steps; one torch thread. On the shared "
+        "Wall time between consecutive protocol steps after 30 warm-up steps. path = real-time: the controller's "
+        "part of a step on `scripts/realtime.py`'s path (the actor on the state tensor, then "
+        "`OnlineLearner.learn_tensors`: no TensorDict inside; the env's step between them not timed). "
+        "One torch thread. On the shared "
         "2-core machine the distribution is bimodal: steps that kept the CPU (about p10 to the median) and "
         "steps preempted by the other jobs for a few ms (the upper quartile and p99).",
         "",
@@ -303,13 +336,15 @@ def bench_throughput(args: argparse.Namespace) -> str:
     for algo in algos:
         for compiled in modes:
             for R in Rs:
-                env, agent = build_learner(R, algo=algo, compiled=compiled)
+                env, agent = build_learner(R, algo=algo, compiled=compiled, fill=TABLE3_DICT if algo == KDHP else None)
                 n = max(50, steps // max(1, R // 100))  # fewer steps for R = 1000
                 dts = time_protocol(env, agent, n + 100)[100:]  # skip 100 steps: warm-up, compilation
                 med = float(np.median(dts))
                 rate = R / med
                 results[(algo, compiled, R)] = rate
                 size = f"{float(agent.critic.size.double().mean()):.0f}" if algo == KDHP else "-"
+                if algo == KDHP and R == 100:
+                    args.results["dict_R100"] = round(float(agent.critic.size.double().mean()), 1)
                 row = (f"| {algo} | {'true' if compiled else 'false'} | {R} | {med * 1e3:.3f} | {rate:,.0f} "
                        f"| {size} | {state_bytes(env, agent) / 1e6:.2f} | {len(dts)} |")
                 print(row if rows else header + "\n" + row, flush=True)
@@ -318,7 +353,8 @@ def bench_throughput(args: argparse.Namespace) -> str:
     args.results["throughput"] = results
     body = "\n".join([
         "Learner-steps per second (runs x steps / s) of R runs batched in one learner (one env of batch size R, "
-        "one actor/critic of batch shape (R,)), default config, dictionaries growing online from empty as in "
+        "one actor/critic of batch shape (R,)), default config, KDHP's dictionaries prefilled by ALD to "
+        f"{TABLE3_DICT} elements (Table III's runs end at about that size) and growing online from there as in "
         f"`kdhp-train` (capacity 300); timed over steps 100 to 100 + n of a fresh learner (n = {steps}, "
         f"{max(50, steps // 10)} for R = 1000), median time per batched step; one torch thread; compile = true as "
         "in \"Complete learning step\" (DHP: its plant derivatives, acting and env dynamics compiled). "
@@ -467,13 +503,16 @@ def main(argv: list[str] | None = None) -> None:
         step, thr = args.results["step"], args.results["throughput"]
         out = {}  # the headline keys: compile=true (the fast path); "_eager": the default compile=false
         for compiled, suffix in ((True, ""), (False, "_eager")):
-            out |= {
-                f"step_median_ms_d100{suffix}": round(step[("float64", compiled, 100)][0], 4),
-                f"step_p99_ms_d100{suffix}": round(step[("float64", compiled, 100)][1], 4),
+            out |= {  # the step on the real-time path; "_protocol": the whole protocol step around it
+                f"step_median_ms_d100{suffix}": round(step[("real-time", "float64", compiled, 100)][0], 4),
+                f"step_p99_ms_d100{suffix}": round(step[("real-time", "float64", compiled, 100)][1], 4),
+                f"step_p99_ms_d100_protocol{suffix}": round(step[("protocol", "float64", compiled, 100)][1], 4),
                 f"batched_steps_per_s_R1{suffix}": round(thr[(KDHP, compiled, 1)], 1),
                 f"batched_steps_per_s_R100{suffix}": round(thr[(KDHP, compiled, 100)], 1),
             }
-        print(json.dumps(out | {"load_average": round(os.getloadavg()[0], 2)}))
+        size = args.results.get("dict_R100")
+        print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}; mean dictionary at R = 100: {size}")
+        print(json.dumps(out | {"mean_dict_R100": size, "load_average": round(os.getloadavg()[0], 2)}))
 
 
 if __name__ == "__main__":
