@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from hydra import compose, initialize_config_module
 
+import realtime  # scripts/realtime.py (scripts/ is on sys.path when this file runs)
 from torchrl_kdhp.algorithms import build_agent
 from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.kernels import GaussianKernel
@@ -237,26 +238,11 @@ def time_protocol(env, agent, steps: int) -> np.ndarray:
 
 
 def time_realtime(env, agent, steps: int) -> np.ndarray:
-    """Seconds of the controller's part of each step on the real-time path (``scripts/realtime.py``'s): the actor
-    on the state tensor, then ``OnlineLearner.learn_tensors`` on the transition; the env's step in between (the
-    plant, on a rig the world) is not timed."""
-    actor, learner = agent.actor, agent.learner
-    shape = actor.batch_shape
-    td = env.reset()
-    out = np.zeros(steps)
-    for k in range(steps):
-        x = td["observation"]
-        start = time.perf_counter()
-        with torch.no_grad():
-            u = actor.act(x)
-        acted = time.perf_counter()
-        td.set("action", u)
-        td, td_next = env.step_and_maybe_reset(td)
-        moved = time.perf_counter()
-        learner.learn_tensors(x, td["action"], td["next", "observation"], done=td["next", "done"].reshape(shape))
-        out[k] = (acted - start) + (time.perf_counter() - moved)
-        td = td_next
-    return out
+    """Seconds of the controller's part of each step on the real-time path, ``scripts/realtime.py``'s loop with no
+    wall clock to wait for: the actor on the state tensor, then ``OnlineLearner.learn_tensors`` on the
+    transition; the env's step in between (the plant, on a rig the world) is not timed."""
+    t = realtime.run(env, agent, steps, dt=0.0, warmup=0)
+    return (t["acted"] - t["start"]) + (t["learned"] - t["moved"])
 
 
 def bench_step(args: argparse.Namespace) -> str:
