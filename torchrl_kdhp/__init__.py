@@ -12,7 +12,7 @@ The pieces (each also in its own module):
   emulated rigs ``"cartpole_real"``, ``"double_cartpole_real"``).
 - Kernels and critics: :class:`GaussianKernel`, :class:`SigmoidKernel`, :class:`LinearKernel`,
   :class:`PolynomialKernel`; :class:`KernelCritic` (KDHP's), :class:`MLPCritic` (DHP's).
-- Losses: :class:`KDHPLoss`, :class:`DHPLoss` (TorchRL ``LossModule``\\ s; one transition per run, a
+- Losses: :class:`KDHPLoss`, :class:`DHPLoss`, :class:`HDPLoss` (TorchRL ``LossModule``\\ s; one transition per run, a
   rollout ``[R, T]`` with ``runs_first=True``, or a replay sample); :class:`KernelValueLoss` (a scalar
   kernel critic ``V(x)`` learned in closed form, kernel HDP's critic, for any TorchRL agent).
 - Policies and control: :class:`MLPActor` with :func:`make_actor_policy` (a TensorDict policy for
@@ -22,7 +22,7 @@ The pieces (each also in its own module):
   runs, a record per run), :func:`validate` (the config checks), :func:`run_protocol` and
   :class:`OnlineLearner` (the protocol around a learner of one's own), :func:`load_policy` and
   :func:`load_agent` (a run back from its directory). The algorithms an experiment can run are in
-  :mod:`torchrl_kdhp.algorithms` (KDHP, DHP, LQR, and TorchRL's DDPG, TD3, SAC).
+  :mod:`torchrl_kdhp.algorithms` (KDHP, DHP, HDP, LQR, MPPI, and TorchRL's DDPG, TD3, SAC).
 
 Command line: ``kdhp-train algo=kdhp env=cartpole runs=10`` (or ``python -m torchrl_kdhp``); README.md
 and docs/architecture.md say more.
@@ -45,7 +45,7 @@ from torchrl_kdhp.critics import KernelCritic, MLPCritic
 from torchrl_kdhp.envs import PendulumEnv, make_env
 from torchrl_kdhp.experiment import load_agent, load_policy, run_experiment, validate
 from torchrl_kdhp.kernels import GaussianKernel, LinearKernel, PolynomialKernel, SigmoidKernel
-from torchrl_kdhp.objectives import DHPLoss, KDHPLoss, KernelValueLoss
+from torchrl_kdhp.objectives import DHPLoss, HDPLoss, KDHPLoss, KernelValueLoss
 from torchrl_kdhp.plants import PlantModel, make_plant
 from torchrl_kdhp.training import OnlineLearner, run_protocol
 
@@ -54,6 +54,7 @@ __version__ = "0.1.0"
 __all__ = [
     "DHPLoss",
     "GaussianKernel",
+    "HDPLoss",
     "KDHPLoss",
     "KernelCritic",
     "KernelValueLoss",

@@ -1,4 +1,5 @@
-"""``algo.algorithm: dhp``: MLP DHP, the paper's baseline: an MLP costate critic trained by gradient steps."""
+"""``algo.algorithm: dhp``: MLP DHP, the paper's baseline: an MLP costate critic trained by gradient steps;
+``algo.algorithm: hdp``: HDP, the same with an MLP value critic (the actor through its autograd ``dV/dx``)."""
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -12,7 +13,7 @@ from torchrl_kdhp.algorithms.base import ActorCriticConfig, MLPConfig, OnlineAlg
 from torchrl_kdhp.algorithms.kdhp import build_actor, compile_env
 from torchrl_kdhp.critics import MLPCritic
 from torchrl_kdhp.envs import PendulumEnv
-from torchrl_kdhp.objectives import DHPLoss
+from torchrl_kdhp.objectives import DHPLoss, HDPLoss
 from torchrl_kdhp.training.agents import DTYPES, Agent, run_generators
 from torchrl_kdhp.training.protocol import OnlineLearner
 from torchrl_kdhp.validation import POSITIVE, nested, one_of, setting
@@ -27,22 +28,31 @@ class DHPConfig(ActorCriticConfig):
     critic: MLPConfig = nested(MLPConfig)
 
 
+@dataclass
+class HDPConfig(DHPConfig):
+    """``algo`` of HDP (conf/algo/hdp.yaml): DHP's keys; ``algo.critic`` is the value critic's MLP."""
+
+    algorithm: str = setting(rule=one_of(["hdp"]))
+
+
 class DHP(OnlineAlgorithm):
     """DHP: an MLP critic n-h-n and an MLP actor, one SGD optimizer with a parameter group for each."""
 
     name = "dhp"
     config = DHPConfig
+    loss_class = DHPLoss
+    critic_outputs = None  # the critic's outputs: None, one per state component (the costate)
 
     def build(self, cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> Agent:
         a = cfg.algo
         compiled = compile_env(cfg, env)
         actor = build_actor(cfg, env, seeds)
         critic = MLPCritic(
-            in_dim=env.plant.state_dim, hidden=a.critic.hidden, batch_shape=(len(seeds),), activation=a.critic.activation,
+            in_dim=env.plant.state_dim, out_dim=self.critic_outputs, hidden=a.critic.hidden, batch_shape=(len(seeds),), activation=a.critic.activation,
             init_range=a.critic.init_range, input_scale=list(cfg.env.kernel_scale) if a.critic.scale_inputs else None,
             dtype=DTYPES[cfg.dtype], generator=run_generators(seeds, 1),
         )  # fmt: skip
-        loss = DHPLoss(actor, critic, env.plant, gamma=cfg.gamma)
+        loss = self.loss_class(actor, critic, env.plant, gamma=cfg.gamma)
         optimizer = torch.optim.SGD(
             [{"params": actor.parameters(), "lr": a.actor_lr}, {"params": critic.parameters(), "lr": a.critic_lr}]
         )
@@ -50,4 +60,15 @@ class DHP(OnlineAlgorithm):
         return Agent(policy=make_actor_policy(actor, compile=compiled), learner=learner, actor=actor, critic=critic)
 
 
+class HDP(DHP):
+    """HDP: an MLP value critic n-h-1 (``V(x)``, semi-gradient TD(0)) and DHP's actor, trained through the model
+    with the critic's ``dV/dx`` (:class:`~torchrl_kdhp.objectives.HDPLoss`)."""
+
+    name = "hdp"
+    config = HDPConfig
+    loss_class = HDPLoss
+    critic_outputs = 1
+
+
 register(DHP())
+register(HDP())

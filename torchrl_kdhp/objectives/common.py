@@ -352,6 +352,11 @@ class DualHeuristicLoss(LossModule):
         """Mean of ``value (*B,)`` over the runs where ``mask``; 0 when none."""
         return torch.where(mask, value, torch.zeros_like(value)).sum() / mask.sum().clamp_min(1)
 
+    def costate(self, x: torch.Tensor) -> torch.Tensor:
+        """The critic's costate ``lambda(x) ~ dV/dx`` at ``x (*S, *B, n)``: its output (DHP, KDHP); a value
+        critic's gradient (:class:`HDPLoss`)."""
+        return self.critic_network(x)
+
     def update_critic(self, tensordict: TensorDictBase) -> TensorDictBase:
         """A closed-form critic step (KDHP); gradient critics (DHP) learn through ``loss_critic`` instead."""
         return TensorDict({}, batch_size=[])

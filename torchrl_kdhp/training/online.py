@@ -63,7 +63,9 @@ class OnlineExperiment:
         (None without a critic, or with one test state: a slope needs two)."""
         if self.agent.critic is None or len(self.test.states) < 2:
             return None
-        return costate_accuracy(self.agent.critic, self.agent.actor, self.env.plant, self.test.states,
+        loss = getattr(self.agent.learner, "loss", None)
+        costate = getattr(loss, "costate", self.agent.critic)  # a value critic's costate is its gradient
+        return costate_accuracy(costate, self.agent.actor, self.env.plant, self.test.states,
                                 gamma=self.cfg.gamma, batch_shape=(len(self.seeds),))  # fmt: skip
 
     def record_finished(self, idx: torch.Tensor, state: ProtocolState) -> None:

@@ -1,0 +1,109 @@
+"""HDPLoss: its critic's TD fixed point against the discounted Lyapunov value of a linear plant, and its actor's
+gradient against autograd through the model and the critic."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.linalg import solve_discrete_lyapunov
+from tensordict import TensorDict
+from torch import nn
+
+from torchrl_kdhp import make_env, make_plant
+from torchrl_kdhp.actors import MLPActor
+from torchrl_kdhp.critics import MLPCritic
+from torchrl_kdhp.objectives import HDPLoss
+from torchrl_kdhp.plants import PlantModel
+
+
+class LinearPlant(PlantModel):
+    """``x' = A x + B u`` with cost ``x^T Q x`` (a test plant)."""
+
+    state_dim, action_dim, angle_indices, position_index, velocity_index = 2, 1, (0,), 1, 1
+
+    def __init__(self, A, B):
+        super().__init__(dt=0.02, state_cost=[1.0, 0.5], action_cost=[0.0], init_low=[-1.0, -1.0], init_high=[1.0, 1.0])
+        self.register_buffer("A", torch.as_tensor(A, dtype=torch.float64))
+        self.register_buffer("B", torch.as_tensor(B, dtype=torch.float64))
+
+    def step(self, x, u):
+        return x @ self.A.mT + u @ self.B.mT
+
+
+class Quadratic(nn.Module):
+    """``V(x) = x^T W x``, ``W`` symmetric."""
+
+    def __init__(self, n):
+        super().__init__()
+        self.L = nn.Parameter(torch.zeros(n, n, dtype=torch.float64))
+
+    @property
+    def W(self):
+        return (self.L + self.L.mT) / 2
+
+    def forward(self, x):
+        return ((x @ self.W) * x).sum(-1, keepdim=True)
+
+
+def test_the_critics_td_fixed_point_is_the_discounted_lyapunov_value():
+    # with the actor's output 0 the closed loop is x' = A x: V(x) = x^T P x, P = Q + gamma A^T P A; a quadratic
+    # critic represents it exactly, so semi-gradient TD(0) on any states has P as its fixed point
+    A = np.array([[0.9, 0.2], [-0.1, 0.8]])
+    plant, gamma = LinearPlant(A, [[0.0], [0.1]]), 0.9
+    actor = MLPActor(in_dim=2, odd=True, action_bound=None)
+    for p in actor.parameters():
+        nn.init.zeros_(p)  # u(x) = net(x) - net(-x) = 0
+    critic = Quadratic(2)
+    loss = HDPLoss(actor, critic, plant, gamma=gamma)
+    x = torch.randn(64, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    u = torch.zeros(64, 1, dtype=torch.float64)
+    td = TensorDict(observation=x, action=u, next=TensorDict(observation=plant.step(x, u), batch_size=[64]), batch_size=[64])
+    opt = torch.optim.SGD(critic.parameters(), lr=0.5)
+    for _ in range(300):  # measured: at rounding (3e-16 relative) by then
+        opt.zero_grad()
+        loss(td)["loss_critic"].backward()
+        opt.step()
+    P = solve_discrete_lyapunov(np.sqrt(gamma) * A.T, plant.Q.numpy())  # P = gamma A^T P A + Q
+    np.testing.assert_allclose(critic.W.detach().numpy(), P, rtol=1e-8)
+
+
+def test_the_actors_gradient_is_the_one_step_cost_to_go_through_the_model():
+    # for the action the actor takes (within the bound) and x' = f(x, u): d/dtheta [c(x, u) + gamma V(f(x, u))]
+    env = make_env("cartpole", batch_size=[3], seed=0)
+    g = torch.Generator().manual_seed(1)
+    actor = MLPActor(in_dim=4, batch_shape=(3,), odd=True, input_scale=[0.2, 0.2, 0.05, 0.25], generator=g)
+    critic = MLPCritic(in_dim=4, out_dim=1, batch_shape=(3,), generator=g)
+    plant, gamma = make_plant("cartpole"), 0.95
+    loss = HDPLoss(actor, critic, plant, gamma=gamma)
+    x = env.reset()["observation"]
+    with torch.no_grad():
+        u = actor(x)
+    assert u.abs().max() < 10.0
+    td = TensorDict(observation=x, action=u, next=TensorDict(observation=plant.step(x, u), batch_size=[3]), batch_size=[3])
+    loss(td)["loss_actor"].backward()
+    mine = [p.grad.clone() for p in actor.parameters()]
+    actor.zero_grad()
+    u_theta = actor(x)
+    (plant.cost(x, u_theta) + gamma * critic(plant.step(x, u_theta)).squeeze(-1)).sum().backward()
+    for a, b in zip(mine, (p.grad for p in actor.parameters()), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-14)
+    # the critic's costate is V's gradient (a central difference on one run's state)
+    h, e = 1e-6, torch.eye(4, dtype=torch.float64)
+    fd = torch.stack([(critic(x + h * e[i]) - critic(x - h * e[i])).squeeze(-1) / (2 * h) for i in range(4)], -1)
+    torch.testing.assert_close(loss.costate(x), fd, rtol=1e-6, atol=1e-9)
+
+
+def test_algo_hdp_runs_the_protocol(tmp_path):
+    from hydra import compose, initialize_config_module
+
+    from torchrl_kdhp.experiment import run_experiment
+    from torchrl_kdhp.training import ResultsFile
+
+    with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+        cfg = compose(config_name="config", overrides=["algo=hdp", "runs=2", "max_trials=2", "env.max_steps=100", "eval.states=2",
+                                                       "eval.balance_steps=300", "progress=false"])  # fmt: skip
+    run_experiment(cfg, tmp_path)
+    records = ResultsFile(tmp_path / "results.jsonl").read()
+    assert sorted(r["run"] for r in records) == [0, 1] and all(r["steps"] == sum(r["trial_lengths"]) for r in records)
+    # the costate measures of a value critic are those of its gradient dV/dx (None: the closed loop of an actor
+    # that has not learned yet has no discounted costate)
+    assert all(r["costate_corr"] is None or len(r["costate_corr"]) == 4 for r in records)
