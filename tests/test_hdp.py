@@ -3,6 +3,7 @@ gradient against autograd through the model and the critic."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from scipy.linalg import solve_discrete_lyapunov
 from tensordict import TensorDict
@@ -92,14 +93,15 @@ def test_the_actors_gradient_is_the_one_step_cost_to_go_through_the_model():
     torch.testing.assert_close(loss.costate(x), fd, rtol=1e-6, atol=1e-9)
 
 
-def test_algo_hdp_runs_the_protocol(tmp_path):
+@pytest.mark.parametrize("algo", ["hdp", "khdp"])
+def test_algo_hdp_and_khdp_run_the_protocol(tmp_path, algo):
     from hydra import compose, initialize_config_module
 
-    from torchrl_kdhp.experiment import run_experiment
+    from torchrl_kdhp.experiment import run_experiment, validate
     from torchrl_kdhp.training import ResultsFile
 
     with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
-        cfg = compose(config_name="config", overrides=["algo=hdp", "runs=2", "max_trials=2", "env.max_steps=100", "eval.states=2",
+        cfg = compose(config_name="config", overrides=[f"algo={algo}", "runs=2", "max_trials=2", "env.max_steps=100", "eval.states=2",
                                                        "eval.balance_steps=300", "progress=false"])  # fmt: skip
     run_experiment(cfg, tmp_path)
     records = ResultsFile(tmp_path / "results.jsonl").read()
@@ -107,3 +109,41 @@ def test_algo_hdp_runs_the_protocol(tmp_path):
     # the costate measures of a value critic are those of its gradient dV/dx (None: the closed loop of an actor
     # that has not learned yet has no discounted costate)
     assert all(r["costate_corr"] is None or len(r["costate_corr"]) == 4 for r in records)
+    if algo == "khdp":
+        assert all(r["dict_size"] >= 1 for r in records)
+        with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+            odd = compose(config_name="config", overrides=["algo=khdp", "algo.critic.odd=true"])
+        with pytest.raises(ValueError, match="config key algo.critic.odd must be false for khdp"):
+            validate(odd)
+
+
+def test_kernel_hdp_learns_the_discounted_lyapunov_value_in_closed_form():
+    # kernel HDP's critic on the same linear plant: a degree-2 polynomial kernel spans x^T P x, so bootstrap
+    # kernel RLS-TD (a wide prior; forgetting 0.8 lets each pass's targets, made by better weights, replace the
+    # earlier ones) moves V to the TD fixed point, the discounted Lyapunov value. Measured: 3e-12 relative
+    # after 30 passes (without forgetting the average over all earlier targets is still 80% off)
+    from torchrl_kdhp.critics import KernelCritic
+    from torchrl_kdhp.kernels import PolynomialKernel
+    from torchrl_kdhp.objectives import KHDPLoss
+
+    A = np.array([[0.9, 0.2], [-0.1, 0.8]])
+    plant, gamma = LinearPlant(A, [[0.0], [0.1]]), 0.9
+    actor = MLPActor(in_dim=2, odd=True, action_bound=None)
+    for p in actor.parameters():
+        nn.init.zeros_(p)
+    critic = KernelCritic(kernel=PolynomialKernel(degree=2), in_dim=2, out_dim=1, capacity=20, ald_threshold=1e-3, p0=1e6,
+                          forgetting=0.8)  # fmt: skip
+    loss = KHDPLoss(actor, critic, plant, gamma=gamma)
+    x = torch.randn(40, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    u = torch.zeros(40, 1, dtype=torch.float64)
+    td = TensorDict(observation=x, action=u, next=TensorDict(observation=plant.step(x, u), batch_size=[40]), batch_size=[40])
+    for _ in range(30):  # passes over the same transitions, each one RLS-TD step per transition in order
+        loss.update_critic(td)
+    assert int(critic.size) >= 6  # the kernel's features: 1, x1, x2, x1^2, x1 x2, x2^2
+    P = solve_discrete_lyapunov(np.sqrt(gamma) * A.T, plant.Q.numpy())
+    probe = torch.randn(10, 2, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    exact = ((probe @ torch.as_tensor(P)) * probe).sum(-1)
+    torch.testing.assert_close(critic(probe).squeeze(-1), exact, rtol=1e-8, atol=1e-12)
+    torch.testing.assert_close(loss.costate(probe), 2 * probe @ torch.as_tensor(P), rtol=1e-8, atol=1e-12)
+    with pytest.raises(ValueError, match=r"KHDPLoss needs a value critic, KernelCritic\(out_dim=1\), got out_dim=2"):
+        KHDPLoss(actor, KernelCritic(kernel=PolynomialKernel(degree=2), in_dim=2, out_dim=2, capacity=5), plant)

@@ -166,8 +166,8 @@ def test_bad_config_is_rejected_before_training(tmp_path, override, key):
 
 
 def test_dhp_and_double_link_configs_are_valid():
-    for overrides in (["algo=dhp"], ["algo=hdp"], ["algo=lqr"], ["algo=mppi", "env=double_cartpole_real"], ["env=double_cartpole"],
-                      ["algo=kdhp_paper", "kernel=sigmoid"],
+    for overrides in (["algo=dhp"], ["algo=hdp"], ["algo=khdp", "env=double_cartpole"], ["algo=lqr"],
+                      ["algo=mppi", "env=double_cartpole_real"], ["env=double_cartpole"], ["algo=kdhp_paper", "kernel=sigmoid"],
                       ["algo=kdhp_v0", "env=double_cartpole_real"], ["env=double_cartpole", "kernel=linear"]):
         validate(config(*overrides))
 

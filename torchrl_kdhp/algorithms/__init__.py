@@ -1,6 +1,7 @@
 """Every algorithm an experiment can run, by the name its config's ``algo.algorithm`` gives.
 
     ALGORITHMS["kdhp"]   KDHP: kernel critic (ALD, kernel RLS-TD), MLP actor        (kdhp.py)
+    ALGORITHMS["khdp"]   kernel HDP: the kernel critic's value mode V(x)             (kdhp.py)
     ALGORITHMS["dhp"]    MLP DHP, the paper's baseline                             (dhp.py)
     ALGORITHMS["hdp"]    HDP: an MLP value critic, the actor through its dV/dx     (dhp.py)
     ALGORITHMS["lqr"]    LQR on the linearization, the reference                   (lqr.py)

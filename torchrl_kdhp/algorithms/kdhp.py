@@ -1,4 +1,5 @@
-"""``algo.algorithm: kdhp``: Kernel DHP (Xu et al., 2014, Sec. III), a kernel critic learned in closed form."""
+"""``algo.algorithm: kdhp``: Kernel DHP (Xu et al., 2014, Sec. III), a kernel critic learned in closed form;
+``algo.algorithm: khdp``: kernel HDP, the same critic in its scalar value mode (the actor through its dV/dx)."""
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -13,7 +14,7 @@ from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.critics.kernel import GROWTHS, TD_MODES
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.kernels import OddKernel, make_kernel
-from torchrl_kdhp.objectives import KDHPLoss
+from torchrl_kdhp.objectives import KDHPLoss, KHDPLoss
 from torchrl_kdhp.training.agents import DTYPES, Agent, run_generators
 from torchrl_kdhp.training.protocol import OnlineLearner
 from torchrl_kdhp.validation import BOOL, POSITIVE, POSITIVE_INT, nested, number, one_of, setting
@@ -75,6 +76,13 @@ def compile_env(cfg: DictConfig, env: PendulumEnv) -> bool:
     return True
 
 
+@dataclass
+class KHDPConfig(KDHPConfig):
+    """``algo`` of kernel HDP (conf/algo/khdp.yaml): KDHP's keys."""
+
+    algorithm: str = setting(rule=one_of(["khdp"]))
+
+
 class KDHP(OnlineAlgorithm):
     """KDHP: an ALD-sparsified kernel critic learned by kernel RLS-TD, an MLP actor by eq. (19), SGD."""
 
@@ -82,6 +90,8 @@ class KDHP(OnlineAlgorithm):
     config = KDHPConfig
     uses_kernel = True
     compile_exact = True
+    loss_class = KDHPLoss
+    value_critic = False  # the critic learns the costate (n outputs), not the value (1)
 
     def settings(self, cfg: DictConfig) -> dict:
         return {"kernel": OmegaConf.to_container(cfg.kernel)}
@@ -93,7 +103,7 @@ class KDHP(OnlineAlgorithm):
         kernel = make_kernel(OmegaConf.to_container(cfg.kernel), list(cfg.env.kernel_scale) if a.critic.scale_inputs else None)
         c = a.critic
         critic = KernelCritic(
-            kernel=OddKernel(kernel) if c.odd else kernel, in_dim=n, out_dim=n, capacity=c.capacity,
+            kernel=OddKernel(kernel) if c.odd else kernel, in_dim=n, out_dim=1 if self.value_critic else n, capacity=c.capacity,
             ald_threshold=c.ald_threshold, forgetting=c.forgetting, p0=c.p0, trace_decay=c.trace_decay,
             bounded_forgetting=c.bounded_forgetting, growth=c.growth, bounded_trace=c.bounded_trace,
             batch_shape=(len(seeds),), td_mode=c.td_mode, dtype=dtype,
@@ -103,9 +113,26 @@ class KDHP(OnlineAlgorithm):
             half = torch.tensor(list(cfg.env.kernel_scale), dtype=dtype)
             draws = [torch.rand(c.prebuilt_samples, n, generator=g, dtype=dtype) for g in run_generators(seeds, 2)]
             critic.build_dictionary((2 * torch.stack(draws) - 1) * half)
-        loss = KDHPLoss(actor, critic, env.plant, gamma=cfg.gamma, grow_dictionary=not prebuilt)
+        loss = self.loss_class(actor, critic, env.plant, gamma=cfg.gamma, grow_dictionary=not prebuilt)
         learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=a.actor_lr), compile=compiled)
         return Agent(policy=make_actor_policy(actor, compile=compiled), learner=learner, actor=actor, critic=critic)
 
 
+class KHDP(KDHP):
+    """Kernel HDP: KDHP's critic in its scalar value mode, ``V(x)``, learned by kernel RLS-TD on the cost, and the
+    actor through the model with its ``dV/dx`` (:class:`~torchrl_kdhp.objectives.KHDPLoss`)."""
+
+    name = "khdp"
+    config = KHDPConfig
+    loss_class = KHDPLoss
+    value_critic = True
+
+    def check(self, cfg: DictConfig) -> None:
+        super().check(cfg)
+        if cfg.algo.critic.odd:
+            raise ValueError("config key algo.critic.odd must be false for khdp: an odd kernel makes V(-x) = -V(x), "
+                             "where the value of this symmetric problem is even")  # fmt: skip
+
+
 register(KDHP())
+register(KHDP())

@@ -61,6 +61,15 @@ def read_key(loss: LossModule, tensordict: TensorDictBase, key: NestedKey, remap
     return value
 
 
+def value_gradient(critic: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """``dV/dx`` of a value critic ``V: (*S, *B, n) -> (*S, *B, 1)`` at ``x``, by autograd, detached: every run's
+    ``V`` depends on its own state only, so the gradient of the sum is each run's own."""
+    with torch.enable_grad():
+        x = x.detach().requires_grad_(True)
+        (grad,) = torch.autograd.grad(critic(x).sum(), x)
+    return grad
+
+
 @dataclass
 class TransitionTerms:
     """The model quantities of one transition, per run: the inputs of eqs. (13), (14) and (19).

@@ -1,10 +1,12 @@
-"""HDPLoss: Heuristic Dynamic Programming, a value critic V(x) and an actor trained through the model."""
+"""HDPLoss and KHDPLoss: Heuristic Dynamic Programming, a value critic V(x) (an MLP; a kernel critic learned in
+closed form) and an actor trained through the model with the critic's dV/dx."""
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from torchrl_kdhp.objectives.common import DualHeuristicLoss
+from torchrl_kdhp.objectives.common import DualHeuristicLoss, value_gradient
+from torchrl_kdhp.objectives.kdhp import KDHPLoss
 
 
 class HDPLoss(DualHeuristicLoss):
@@ -41,12 +43,8 @@ class HDPLoss(DualHeuristicLoss):
     out_keys = ["loss_actor", "loss_critic", "td_residual", "dJ_du"]
 
     def costate(self, x: torch.Tensor) -> torch.Tensor:
-        """``dV/dx`` at ``x (*S, *B, n)`` by autograd, detached: every run's ``V`` depends on its own state only,
-        so the gradient of the sum is each run's own."""
-        with torch.enable_grad():
-            x = x.detach().requires_grad_(True)
-            (grad,) = torch.autograd.grad(self.critic_network(x).sum(), x)
-        return grad
+        """``dV/dx`` at ``x (*S, *B, n)`` by autograd (:func:`value_gradient`)."""
+        return value_gradient(self.critic_network, x)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         td = self.samples_first(tensordict)
@@ -71,3 +69,34 @@ class HDPLoss(DualHeuristicLoss):
             "td_residual": self.masked_mean(residual.detach().abs(), mask),
             "dJ_du": self.masked_mean(dJdu.norm(dim=-1).detach(), mask),
         }, batch_size=[])  # fmt: skip
+
+
+class KHDPLoss(KDHPLoss):
+    """Kernel HDP (Xu, Hou, Lian & He, "Online learning control using adaptive critic designs with sparse kernel
+    machines", IEEE TNNLS 2013): KDHP's kernel critic in its scalar value mode, ``V(x) = sum_i alpha_i k(x, x_i)``
+    (``KernelCritic(out_dim=1)``), and HDP's actor.
+
+    :meth:`update_critic` is KDHP's (the ALD test, then one kernel RLS-TD step, traces and forgetting as the
+    critic has them) towards ``c(x_t, u_t) + gamma V(x_{t+1})``, the applied action's cost; the actor's gradient
+    is eq. (19) with ``lambda(x_{t+1}) = dV/dx (x_{t+1})`` by autograd through the kernel. No fused step (the
+    learner runs the two calls; ``compile=true`` compiles the model's derivatives and the env's dynamics).
+
+    Args and keyword args: :class:`KDHPLoss`'s, with ``critic_network`` a ``KernelCritic`` of ``out_dim = 1``.
+    """
+
+    fused_step = None
+
+    def __init__(self, actor_network, critic_network, plant, **kwargs) -> None:
+        super().__init__(actor_network, critic_network, plant, **kwargs)
+        if critic_network.out_dim != 1:
+            raise ValueError(f"KHDPLoss needs a value critic, KernelCritic(out_dim=1), got out_dim={critic_network.out_dim}")
+
+    def td_terms(self, tensordict: TensorDictBase, terms) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The RLS-TD step's ``(grad_cost, D)``: the applied action's cost ``c(x_t, u_t)`` ``(*S, *B, 1)`` and the
+        identity (``V(x_t) ~ c + gamma V(x_{t+1})``)."""
+        k = self.tensor_keys
+        return self.plant.cost(self.read(tensordict, k.observation), self.read(tensordict, k.action)).unsqueeze(-1), None
+
+    def costate(self, x: torch.Tensor) -> torch.Tensor:
+        """``dV/dx`` at ``x (*S, *B, n)`` by autograd through the kernel (:func:`value_gradient`)."""
+        return value_gradient(self.critic_network, x)

@@ -97,8 +97,12 @@ class KDHPLoss(DualHeuristicLoss):
             return critic.td_update(x, x_next, grad_cost, D, gamma=self.gamma, mask=mask, done=done, terminal=terminal)  # eqs. (13)-(17)
 
         samples = td.batch_size[: td.batch_dims - len(self.actor_network.batch_shape)]
-        residual = in_order(samples, step, x, x_next, terms.grad_cost, terms.D, mask, self.trajectory_done(td), self.terminal(td))
+        residual = in_order(samples, step, x, x_next, *self.td_terms(td, terms), mask, self.trajectory_done(td), self.terminal(td))
         return TensorDict(self._critic_metrics(residual, mask), batch_size=[])
+
+    def td_terms(self, tensordict: TensorDictBase, terms) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The RLS-TD step's ``(grad_cost, D)``: eq. (13)'s total derivatives through the actor (KHDP: the cost)."""
+        return terms.grad_cost, terms.D
 
     def _critic_metrics(self, residual: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
         """The critic step's metrics, means over the learning runs: ``td_residual`` (the norm of the TD
@@ -122,7 +126,7 @@ class KDHPLoss(DualHeuristicLoss):
         mask = self.learn_mask(td)
         terms = self.transition_terms(td, need_D=False)
         with torch.no_grad():
-            lam_next = self.no_cost_to_go(td, self.critic_network(self.read(td, ("next", self.tensor_keys.observation))))
+            lam_next = self.no_cost_to_go(td, self.costate(self.read(td, ("next", self.tensor_keys.observation))))
         loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
         return TensorDict(self._actor_metrics(loss_actor, dJdu, mask), batch_size=[])
 
