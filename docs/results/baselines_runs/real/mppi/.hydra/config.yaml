@@ -1,0 +1,75 @@
+env:
+  name: cartpole_real
+  action_bound: 10.0
+  theta_limit_deg: 12.0
+  x_limit: 0.5
+  max_steps: 10000
+  actor_scale:
+  - 0.2
+  - 0.2
+  - 0.05
+  - 0.25
+  kernel_scale:
+  - 0.2
+  - 0.2
+  - 0.1
+  - 0.5
+  lqr_R: 1.0e-06
+  real:
+    mismatch:
+      pole_mass: 0.12
+      half_length: 0.235
+    cart_viscous: 0.5
+    cart_coulomb: 0.05
+    joint_viscous: 0.05
+    joint_coulomb: 0.02
+    actuator_tau: 0.01
+    action_noise_std: 0.05
+    sensor_noise_std:
+    - 0.0001
+    - 0.0
+    - 0.0002
+    - 0.0
+    angle_resolution: 0.002617993877991494
+    position_resolution: 0.0001
+    velocity_from_differences: true
+    delay: 0
+    impulse_rate: 0.1
+    impulse_std: 0.05
+algo:
+  name: mppi
+  algorithm: mppi
+  horizon: 5
+  candidates: 64
+  top_k: 16
+  optim_steps: 3
+  temperature: 1000.0
+  terminal_value: lqr
+  R: ${env.lqr_R}
+kernel:
+  name: gaussian
+  sigma: 1.8
+runs: 1
+seed: 0
+max_trials: 200
+max_total_steps: null
+gamma: 0.95
+dtype: float64
+threads: 1
+compile: false
+resume: true
+log_every: 500
+logger: csv
+progress: false
+checkpoint: true
+eval:
+  states: 20
+  seed: 20140101
+  balance_steps: 2000
+  batch_runs: 10
+  max_wait_s: 60.0
+  deploy: null
+  check_every: 10000
+  validate_impulses:
+    rate: 0.5
+    std: 0.05

@@ -1,0 +1,7 @@
+- algo=mppi
+- env=cartpole
+- seed=0
+- runs=1
+- threads=1
+- progress=false
+- eval.check_every=10000
