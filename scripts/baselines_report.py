@@ -38,7 +38,7 @@ PLANTS = {  # env.name -> the heading of its table, in the order of the tables
     "double_cartpole": "double link, nominal plant",
     "double_cartpole_real": "double link, emulated real plant",
 }
-ORDER = ["kdhp", "dhp", "lqr", "mppi", "ddpg", "td3 (raw states)", "td3 (scaled inputs)", "sac", "sac (scaled inputs)"]
+ORDER = ["kdhp", "khdp", "dhp", "hdp", "lqr", "mppi", "ddpg", "td3 (raw states)", "td3 (scaled inputs)", "sac", "sac (scaled inputs)"]
 COLORS = {"ddpg": "tab:green", "td3 (raw states)": "tab:orange", "td3 (scaled inputs)": "tab:purple", "sac": "tab:blue",
           "sac (scaled inputs)": "tab:cyan"}  # fmt: skip
 
@@ -54,6 +54,7 @@ class Group:
     records: list[dict] = field(default_factory=list)
     commits: set[str] = field(default_factory=set)
     process_wall: list[float] = field(default_factory=list)  # batched directories: the whole process
+    baseline: bool = False  # an off-policy baseline's runs (its config has algo.eval_every), not the protocol's
 
     @property
     def title(self) -> str:
@@ -125,7 +126,7 @@ def load(root: Path, j_opt_dir: Path | None = None) -> list[Group]:
         cfg = OmegaConf.load(cfg_file)
         fixed = str(cfg.algo.name) in FIXED  # a fixed controller does not learn: no budget
         key = (str(cfg.env.name), label(cfg), "-" if fixed else budget(cfg), setting(run_dir))
-        g = groups.setdefault(key, Group(*key))
+        g = groups.setdefault(key, Group(*key, baseline="eval_every" in cfg.algo))
         recs = [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
         commit = (run_dir / "commit").read_text().strip() if (run_dir / "commit").exists() else "?"
         baseline = "eval_every" in cfg.algo  # an off-policy baseline: its success is the frozen check
@@ -158,8 +159,9 @@ FIXED = ("lqr", "mppi")  # fixed controllers: no learning, checked before any in
 
 
 def batched(g: Group) -> bool:
-    """Whether the group's runs are the online protocol's (a batch of runs), not a baseline's (one seed each)."""
-    return g.algo in ("kdhp", "dhp", *FIXED)
+    """Whether the group's runs are the online protocol's (a batch of runs), not an off-policy baseline's (one
+    seed each, checked every ``algo.eval_every``)."""
+    return not g.baseline
 
 
 def name(algo: str) -> str:
