@@ -136,6 +136,14 @@ def test_the_one_criterion_table_counts_runs_that_never_met_it_and_bootstraps_ov
     assert rows["DDPG"][2:4] == ["never", "never [0.0x, never]"]
     assert rows["TD3 (scaled inputs)"][3].startswith("6.0x [")
     assert fig.stat().st_size > 0
+    # several roots, and only some algorithms' rows: the MPPI run moved to a root of its own
+    other = tmp_path / "other"
+    (runs / "single/mppi").rename(other / "mppi" if other.mkdir() is None else other)
+    report.main(["--root", str(runs), str(other), "--algos", "kdhp", "mppi", "--doc", str(doc), "--figure", str(tmp_path / "f.png"),
+                 "--criterion-figure", str(fig), "--j-opt", str(tmp_path / "jopt")])  # fmt: skip
+    text = doc.read_text()
+    assert f"python scripts/baselines_report.py --root {runs} {other} --algos kdhp mppi --doc {doc}" in text
+    assert "| MPPI | 1 (100) |" in text and "| KDHP | 3 (100) |" in text and "DDPG" not in text
 
 
 def test_the_bootstrap_interval_is_the_percentiles_of_resampled_median_ratios():
