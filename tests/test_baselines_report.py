@@ -138,7 +138,8 @@ def test_the_one_criterion_table_counts_runs_that_never_met_it_and_bootstraps_ov
     assert fig.stat().st_size > 0
     # several roots, and only some algorithms' rows: the MPPI run moved to a root of its own
     other = tmp_path / "other"
-    (runs / "single/mppi").rename(other / "mppi" if other.mkdir() is None else other)
+    other.mkdir()
+    (runs / "single/mppi").rename(other / "mppi")
     report.main(["--root", str(runs), str(other), "--algos", "kdhp", "mppi", "--doc", str(doc), "--figure", str(tmp_path / "f.png"),
                  "--criterion-figure", str(fig), "--j-opt", str(tmp_path / "jopt")])  # fmt: skip
     text = doc.read_text()
