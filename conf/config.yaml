@@ -1,8 +1,8 @@
 # kdhp-train: the paper's online protocol (Sec. IV) over `runs` independent runs, batched.
 defaults:
   - env: cartpole
+  - kernel: gaussian          # before algo: an algorithm's config may override it (algo/khdp.yaml)
   - algo: kdhp
-  - kernel: gaussian
   - optional algo_env: ${algo}_${env}   # an algorithm's settings for one plant (algo_env/kdhp_cartpole.yaml, ...)
   - optional algo_env_kernel: ${algo}_${env}_${kernel}   # ... and for one kernel on it
   - _self_

@@ -111,8 +111,11 @@ def test_algo_hdp_and_khdp_run_the_protocol(tmp_path, algo):
     assert all(r["costate_corr"] is None or len(r["costate_corr"]) == 4 for r in records)
     if algo == "khdp":
         assert all(r["dict_size"] >= 1 for r in records)
+        assert cfg.kernel.name == "polynomial"  # khdp's own default kernel; the command line still picks another
         with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
             odd = compose(config_name="config", overrides=["algo=khdp", "algo.critic.odd=true"])
+            assert compose(config_name="config", overrides=["algo=khdp", "kernel=gaussian"]).kernel.name == "gaussian"
+            assert compose(config_name="config", overrides=["algo=kdhp"]).kernel.name == "gaussian"
         with pytest.raises(ValueError, match="config key algo.critic.odd must be false for khdp"):
             validate(odd)
 

@@ -1,7 +1,12 @@
 # Kernel HDP (Xu, Hou, Lian & He, IEEE TNNLS 2013): KDHP's kernel critic in its scalar value mode V(x), learned
 # by kernel RLS-TD on the cost, and the same actor, trained through the model with the critic's dV/dx.
+# Its kernel is the degree-2 polynomial: a Gaussian value critic is 0 wherever nothing was seen, so its dV/dx
+# leads the actor out of the visited states (on tuning seeds 9100-9103, p0 = 100: its trials shortened from
+# about 30 steps to 8 over 60 trials, 0 of 4 learned; with the polynomial kernel, quadratic like the value near
+# the origin, p0 = 1: 2 of 4 within 60 trials; docs/results/family.md).
 defaults:
   - /algo_parts/actor@actor
+  - override /kernel@_global_.kernel: polynomial   # (1 + x . y)^2; kernel=... still wins
   - _self_
 
 name: khdp                  # this config's name (the run directory's prefix)
