@@ -199,6 +199,8 @@ def meets(ok: list[dict]) -> str:
     checked = [r["_meets"] for r in ok if r.get("_meets") is not None]
     if not ok:
         return "-"
+    if not checked:
+        return "not checked"
     return f"{sum(checked)} of {len(ok)}" + ("" if len(checked) == len(ok) else f" ({len(ok) - len(checked)} not checked)")
 
 
