@@ -256,7 +256,7 @@ def criterion_table(groups: list[Group], plant: str) -> list[str]:
     den = [to_criterion(r) for r in kdhp.records if r["_every"] is not None] if kdhp else []
     rows = [
         "| algorithm | runs (checked every) | met the criterion | steps to it: median (range of the runs that met it) "
-        "| median over KDHP's, 95% bootstrap interval over seeds | J / J_opt of those runs: median | acting policy, ms per control step (median) | commits |",
+        "| median over KDHP's, 95% bootstrap interval over seeds | J / J_opt of those runs' final policies: median | acting policy, ms per control step (median) | commits |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]  # fmt: skip
     for g in here:

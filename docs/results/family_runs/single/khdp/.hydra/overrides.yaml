@@ -1,0 +1,7 @@
+- algo=khdp
+- runs=100
+- seed=5000
+- compile=true
+- threads=1
+- progress=false
+- eval.check_every=100
