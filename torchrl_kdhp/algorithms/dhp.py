@@ -48,9 +48,10 @@ class DHP(OnlineAlgorithm):
         compiled = compile_env(cfg, env)
         actor = build_actor(cfg, env, seeds)
         critic = MLPCritic(
-            in_dim=env.plant.state_dim, out_dim=self.critic_outputs, hidden=a.critic.hidden, batch_shape=(len(seeds),), activation=a.critic.activation,
-            init_range=a.critic.init_range, input_scale=list(cfg.env.kernel_scale) if a.critic.scale_inputs else None,
-            dtype=DTYPES[cfg.dtype], generator=run_generators(seeds, 1),
+            in_dim=env.plant.state_dim, out_dim=self.critic_outputs, hidden=a.critic.hidden, batch_shape=(len(seeds),),
+            activation=a.critic.activation, init_range=a.critic.init_range,
+            input_scale=list(cfg.env.kernel_scale) if a.critic.scale_inputs else None, dtype=DTYPES[cfg.dtype],
+            generator=run_generators(seeds, 1),
         )  # fmt: skip
         loss = self.loss_class(actor, critic, env.plant, gamma=cfg.gamma)
         optimizer = torch.optim.SGD(

@@ -48,7 +48,9 @@ class ModelPlanningEnv(ModelBasedEnvBase):
     """
 
     def __init__(self, plant: PlantModel, action_bound: float) -> None:
-        world_model = TensorDictModule(ModelTransition(plant, action_bound), in_keys=["observation", "action"], out_keys=["observation", "reward"])
+        world_model = TensorDictModule(
+            ModelTransition(plant, action_bound), in_keys=["observation", "action"], out_keys=["observation", "reward"]
+        )
         super().__init__(world_model, device=plant.Q.device, batch_size=torch.Size([]))
         n, m, dtype = plant.state_dim, plant.action_dim, plant.Q.dtype
         self.observation_spec = Composite(observation=Unbounded((n,), dtype=dtype))
