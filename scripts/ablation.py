@@ -51,6 +51,11 @@ TABLE5 = ["kernel.sigma=3.6", "algo.critic.p0=100", "algo.critic.ald_threshold=0
 CRITIC = {
     "default": ("our earlier default (algo=kdhp_v0)", []),
     "kdhp": ("our default (algo=kdhp: the plant's own settings)", ["algo=kdhp"]),
+    **{f"kdhp_trace_{lam}": (f"our default (algo=kdhp) with RLS-TD({lam})", ["algo=kdhp", f"algo.critic.trace_decay={lam}"])
+       for lam in (0.7, 0.8, 0.85, 0.9, 0.95)},
+    **{f"kdhp_trace_{lam}_forgetting_0.999": (f"our default (algo=kdhp) with RLS-TD({lam}), forgetting 0.999",
+                                              ["algo=kdhp", f"algo.critic.trace_decay={lam}", "algo.critic.forgetting=0.999"])
+       for lam in (0.8,)},
     "forgetting_0.999": ("forgetting 0.999", ["algo.critic.forgetting=0.999"]),
     "forgetting_0.995_bounded": ("forgetting 0.995, bounded (constant-trace P)",
                                  ["algo.critic.forgetting=0.995", "algo.critic.bounded_forgetting=true"]),

@@ -175,9 +175,9 @@ def test_dhp_and_double_link_configs_are_valid():
 def test_kdhp_takes_each_plants_settings_and_the_command_line_still_wins():
     critic = lambda cfg: {k: cfg.algo.critic[k] for k in ("trace_decay", "forgetting", "p0", "ald_threshold")}
     single = config()
-    assert critic(single) == {"trace_decay": 0.6, "forgetting": 0.999, "p0": 1.0, "ald_threshold": 0.01}
+    assert critic(single) == {"trace_decay": 0.8, "forgetting": 0.999, "p0": 1.0, "ald_threshold": 0.01}
     assert single.kernel.sigma == 1.8
-    assert critic(config("env=cartpole_real"))["forgetting"] == 1.0
+    assert critic(config("env=cartpole_real")) == {"trace_decay": 0.6, "forgetting": 1.0, "p0": 1.0, "ald_threshold": 0.01}
     for env in ("double_cartpole", "double_cartpole_real"):
         double = config(f"env={env}")
         assert critic(double) == {"trace_decay": 0.6, "forgetting": 1.0, "p0": 100.0, "ald_threshold": 0.05}
@@ -192,6 +192,13 @@ def test_kdhp_takes_each_plants_settings_and_the_command_line_still_wins():
                                                        "ald_threshold": 0.01}
     assert earlier[0].kernel.sigma == earlier[1].kernel.sigma == 1.8
     assert critic(config("algo=kdhp_paper", "env=double_cartpole"))["p0"] == 1.0
+    # the previous per-plant defaults stay runnable by name: the paper's lambda = 0.6 on every plant
+    assert critic(config("algo=kdhp_v1")) == {"trace_decay": 0.6, "forgetting": 0.999, "p0": 1.0, "ald_threshold": 0.01}
+    assert critic(config("algo=kdhp_v1", "env=cartpole_real")) == critic(config("env=cartpole_real"))
+    for env in ("double_cartpole", "double_cartpole_real"):
+        previous = config("algo=kdhp_v1", f"env={env}")
+        assert critic(previous) == {"trace_decay": 0.6, "forgetting": 1.0, "p0": 100.0, "ald_threshold": 0.05}
+        assert previous.kernel.sigma == 3.6
 
 
 def test_every_per_plant_settings_file_names_an_algo_and_an_env():
@@ -423,7 +430,7 @@ def test_kdhp_train_help_keys_prints_the_keys_instead_of_training(monkeypatch, c
     assert "algo.critic_lr = 0.1" in help_text and "SGD on the MLP critic" in help_text
 
 
-@pytest.mark.parametrize("algo", ["kdhp", "kdhp_v0", "kdhp_paper", "dhp", "dhp_paper", "lqr", "ddpg", "td3", "sac"])
+@pytest.mark.parametrize("algo", ["kdhp", "kdhp_v1", "kdhp_v0", "kdhp_paper", "dhp", "dhp_paper", "lqr", "ddpg", "td3", "sac"])
 def test_help_keys_gives_every_key_a_meaning(algo):
     from torchrl_kdhp.cli import key_help
 

@@ -1,11 +1,11 @@
 # @package _global_
-# algo=kdhp on the single link: RLS-TD(lambda) with the paper's lambda = 0.6 (Sec. IV-A) and forgetting 0.999.
+# algo=kdhp on the single link: RLS-TD(0.8) with forgetting 0.999.
 # Hydra picks this file for algo=kdhp env=cartpole (config.yaml's `optional algo_env: ${algo}_${env}`);
 # command-line overrides still win. Chosen on seeds no table uses (docs/results/critic_settings_cartpole*.md):
-# against RLS-TD(0) without forgetting, 6.0 average trials instead of 12.7 in 20 runs, J / J_lqr 1.050
-# instead of 1.072, and a costate closer to the exact one (median slopes 0.72 / 0.56 / 0.64 / 0.53 against
-# 0.44 / 0.28 / 0.33 / 0.25).
+# against the paper's lambda = 0.6 (the previous default, algo=kdhp_v1), 4.0 average trials instead of 6.0
+# in 20 runs (seeds 20100-20119) and 4.3 instead of 6.5 in 6 (20000-20005), the same J / J_lqr (1.049
+# against 1.050); against RLS-TD(0) without forgetting (algo=kdhp_v0) 12.7 trials.
 algo:
   critic:
-    trace_decay: 0.6
+    trace_decay: 0.8
     forgetting: 0.999

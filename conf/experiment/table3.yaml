@@ -15,9 +15,11 @@ experiment:
   title: "Table III: DHP and KDHP in 100 runs (single link, simulated data)"
   paper_columns: [trials_min, trials_max, trials_mean, success]
   notes:
-    - "KDHP: our default, `algo=kdhp` (on this plant RLS-TD(0.6) with forgetting 0.999,
-      `conf/algo_env/kdhp_cartpole.yaml`); \"KDHP, earlier default\": `algo=kdhp_v0`, the same
-      settings on every plant (RLS-TD(0), no forgetting), the default before the per-plant settings."
+    - "KDHP: our default, `algo=kdhp` (on this plant RLS-TD(0.8) with forgetting 0.999,
+      `conf/algo_env/kdhp_cartpole.yaml`); \"KDHP, previous default\": RLS-TD(0.6) with forgetting 0.999, the
+      settings of `algo=kdhp_v1` (its runs were made as `algo=kdhp algo.critic.trace_decay=0.6`, the same
+      settings under the name they had then); \"KDHP, earlier default\": `algo=kdhp_v0`, the same settings on
+      every plant (RLS-TD(0), no forgetting), the default before the per-plant settings."
     - "\"KDHP, LSTD critic\": the earlier default with the exact vector LSTD critic (`algo=kdhp_v0
       algo.critic.td_mode=lstd algo.critic.capacity=100`) instead of the bootstrap RLS-TD one. With RLS-TD(0.6)
       and forgetting 0.999 (`algo=kdhp` with the same two overrides) the LSTD critic ran at about 3 steps a
@@ -25,6 +27,7 @@ experiment:
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 10, trials_max: 44, trials_mean: 25.3, success: 67}}
     - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
+    - {name: "KDHP, previous default", overrides: [algo=kdhp, algo.critic.trace_decay=0.6], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
     - {name: "KDHP, earlier default", overrides: [algo=kdhp_v0], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
     - {name: "KDHP, LSTD critic", overrides: [algo=kdhp_v0, algo.critic.td_mode=lstd, algo.critic.capacity=100], paper: {}}
     - {name: LQR, overrides: [algo=lqr], paper: {}}
@@ -32,7 +35,7 @@ experiment:
 hydra:
   sweeper:
     params:
-      algo: dhp,kdhp,kdhp_v0,lqr    # the LSTD row: kdhp-train +experiment=table3 algo=kdhp_v0 algo.critic.td_mode=lstd algo.critic.capacity=100
+      algo: dhp,kdhp,kdhp_v1,kdhp_v0,lqr    # the LSTD row: kdhp-train +experiment=table3 algo=kdhp_v0 algo.critic.td_mode=lstd algo.critic.capacity=100
   sweep:
     dir: outputs/paper/table3
     subdir: ${algo.name}
