@@ -180,12 +180,12 @@ def test_kdhp_takes_each_plants_settings_and_the_command_line_still_wins():
     assert critic(config("env=cartpole_real")) == {"trace_decay": 0.6, "forgetting": 1.0, "p0": 1.0, "ald_threshold": 0.01}
     for env in ("double_cartpole", "double_cartpole_real"):
         double = config(f"env={env}")
-        assert critic(double) == {"trace_decay": 0.6, "forgetting": 1.0, "p0": 100.0, "ald_threshold": 0.05}
+        assert critic(double) == {"trace_decay": 0.8, "forgetting": 1.0, "p0": 100.0, "ald_threshold": 0.05}
         assert double.kernel.sigma == 3.6
     # the kernel's width is the Gaussian's: another kernel gets no stray key
     assert "sigma" not in config("env=double_cartpole", "kernel=polynomial").kernel
     mine = config("env=double_cartpole", "kernel.sigma=2.0", "algo.critic.p0=5")
-    assert mine.kernel.sigma == 2.0 and mine.algo.critic.p0 == 5 and mine.algo.critic.trace_decay == 0.6
+    assert mine.kernel.sigma == 2.0 and mine.algo.critic.p0 == 5 and mine.algo.critic.trace_decay == 0.8
     # the earlier default is the same on every plant, and the paper's settings are its own
     earlier = [config("algo=kdhp_v0", f"env={env}") for env in ("cartpole", "double_cartpole_real")]
     assert critic(earlier[0]) == critic(earlier[1]) == {"trace_decay": 0.0, "forgetting": 1.0, "p0": 1.0,

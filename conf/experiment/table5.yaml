@@ -15,13 +15,16 @@ experiment:
   title: "Table V: DHP and KDHP in 100 runs (double link, simulated data)"
   paper_columns: [trials_min, trials_max, trials_mean, success]
   notes:
-    - "KDHP: our default, `algo=kdhp`: on this plant sigma 3.6, P0 = 100 I, ALD threshold 0.05 and RLS-TD(0.6)
+    - "KDHP: our default, `algo=kdhp`: on this plant sigma 3.6, P0 = 100 I, ALD threshold 0.05 and RLS-TD(0.8)
       (`conf/algo_env/kdhp_double_cartpole.yaml`, `algo_env_kernel/kdhp_double_cartpole_gaussian.yaml`).
+      \"KDHP, previous default\": the same with the paper's RLS-TD(0.6), the settings of `algo=kdhp_v1` (its runs
+      were made as `algo=kdhp`, then with lambda = 0.6, under the name they had then; the row's overrides
+      `algo=kdhp algo.critic.trace_decay=0.6` give the same settings).
       \"KDHP, earlier default + Table V settings\": `algo=kdhp_v0 kernel.sigma=3.6 algo.critic.p0=100
       algo.critic.ald_threshold=0.05` (RLS-TD(0)), this table's KDHP row before the per-plant defaults. Sigma, P0
       and the threshold were chosen in 31 experiments (about 25 distinct settings) on seeds 11000-11019 (9 of 20
       succeeded there; with the single link's settings 1 of 10: the dictionary fills its 300 slots); RLS-TD(0.6)
-      on seeds 30000-30005 (4 of 6 against 3 of 6). The runs that fail balance the poles but let the cart drift to
+      on seeds 30000-30005 (4 of 6 against 3 of 6), RLS-TD(0.8) on seeds 30000-30011 (10 of 12). The runs that fail balance the poles but let the cart drift to
       its limit: their actors' cart-velocity gain has the wrong sign, and the critic's costate is several times
       smaller than the exact one of the linearized closed loop (the costate columns of
       docs/results/critic_settings_double_cartpole.md)."
@@ -32,6 +35,8 @@ experiment:
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 56, trials_max: 143, trials_mean: 95.2, success: 31}}
     - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
+    - {name: "KDHP, previous default", overrides: [algo=kdhp, algo.critic.trace_decay=0.6],
+       paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
     - {name: "KDHP, earlier default + Table V settings",
        overrides: [algo=kdhp_v0, kernel.sigma=3.6, algo.critic.p0=100.0, algo.critic.ald_threshold=0.05],
        paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
@@ -40,7 +45,7 @@ experiment:
 hydra:
   sweeper:
     params:
-      algo: dhp,kdhp,lqr     # the earlier row: kdhp-train +experiment=table5 algo=kdhp_v0 kernel.sigma=3.6 ...
+      algo: dhp,kdhp,kdhp_v1,lqr     # the earlier row: kdhp-train +experiment=table5 algo=kdhp_v0 kernel.sigma=3.6 ...
   sweep:
     dir: outputs/paper/table5
     subdir: ${algo.name}
