@@ -52,7 +52,7 @@ CRITIC = {
     "default": ("our earlier default (algo=kdhp_v0)", []),
     "kdhp": ("our default (algo=kdhp: the plant's own settings)", ["algo=kdhp"]),
     **{f"kdhp_trace_{lam}": (f"our default (algo=kdhp) with RLS-TD({lam})", ["algo=kdhp", f"algo.critic.trace_decay={lam}"])
-       for lam in (0.7, 0.8, 0.85, 0.9, 0.95)},
+       for lam in (0.6, 0.7, 0.8, 0.85, 0.9, 0.95)},
     **{f"kdhp_trace_{lam}_forgetting_0.999": (f"our default (algo=kdhp) with RLS-TD({lam}), forgetting 0.999",
                                               ["algo=kdhp", f"algo.critic.trace_decay={lam}", "algo.critic.forgetting=0.999"])
        for lam in (0.8,)},

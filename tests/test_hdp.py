@@ -1,5 +1,6 @@
-"""HDPLoss: its critic's TD fixed point against the discounted Lyapunov value of a linear plant, and its actor's
-gradient against autograd through the model and the critic."""
+"""HDPLoss and GDHPLoss: their critics' TD fixed points against the discounted Lyapunov value of a linear plant,
+GDHP's critic loss against the two errors written out by hand, and the actor's gradient against autograd through
+the model and the critic."""
 from __future__ import annotations
 
 import numpy as np
@@ -12,7 +13,7 @@ from torch import nn
 from torchrl_kdhp import make_env, make_plant
 from torchrl_kdhp.actors import MLPActor
 from torchrl_kdhp.critics import MLPCritic
-from torchrl_kdhp.objectives import HDPLoss
+from torchrl_kdhp.objectives import GDHPLoss, HDPLoss
 from torchrl_kdhp.plants import PlantModel
 
 
@@ -45,19 +46,26 @@ class Quadratic(nn.Module):
         return ((x @ self.W) * x).sum(-1, keepdim=True)
 
 
-def test_the_critics_td_fixed_point_is_the_discounted_lyapunov_value():
-    # with the actor's output 0 the closed loop is x' = A x: V(x) = x^T P x, P = Q + gamma A^T P A; a quadratic
-    # critic represents it exactly, so semi-gradient TD(0) on any states has P as its fixed point
+def _linear_problem(n_samples=64):
+    """The linear plant of the fixed-point tests, a zero actor (u = 0: the closed loop is x' = A x) and one
+    batch of transitions from random states."""
     A = np.array([[0.9, 0.2], [-0.1, 0.8]])
-    plant, gamma = LinearPlant(A, [[0.0], [0.1]]), 0.9
+    plant = LinearPlant(A, [[0.0], [0.1]])
     actor = MLPActor(in_dim=2, odd=True, action_bound=None)
     for p in actor.parameters():
         nn.init.zeros_(p)  # u(x) = net(x) - net(-x) = 0
-    critic = Quadratic(2)
+    x = torch.randn(n_samples, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    u = torch.zeros(n_samples, 1, dtype=torch.float64)
+    nxt = TensorDict(observation=plant.step(x, u), batch_size=[n_samples])
+    return A, plant, actor, TensorDict(observation=x, action=u, next=nxt, batch_size=[n_samples])
+
+
+def test_the_critics_td_fixed_point_is_the_discounted_lyapunov_value():
+    # with the actor's output 0 the closed loop is x' = A x: V(x) = x^T P x, P = Q + gamma A^T P A; a quadratic
+    # critic represents it exactly, so semi-gradient TD(0) on any states has P as its fixed point
+    A, plant, actor, td = _linear_problem()
+    gamma, critic = 0.9, Quadratic(2)
     loss = HDPLoss(actor, critic, plant, gamma=gamma)
-    x = torch.randn(64, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
-    u = torch.zeros(64, 1, dtype=torch.float64)
-    td = TensorDict(observation=x, action=u, next=TensorDict(observation=plant.step(x, u), batch_size=[64]), batch_size=[64])
     opt = torch.optim.SGD(critic.parameters(), lr=0.5)
     for _ in range(300):  # measured: at rounding (3e-16 relative) by then
         opt.zero_grad()
@@ -65,6 +73,47 @@ def test_the_critics_td_fixed_point_is_the_discounted_lyapunov_value():
         opt.step()
     P = solve_discrete_lyapunov(np.sqrt(gamma) * A.T, plant.Q.numpy())  # P = gamma A^T P A + Q
     np.testing.assert_allclose(critic.W.detach().numpy(), P, rtol=1e-8)
+
+
+@pytest.mark.parametrize("eta", [0.0, 0.5, 1.0])
+def test_gdhps_critic_reaches_the_discounted_lyapunov_value_for_any_costate_weight(eta):
+    # V = x^T P x satisfies both the value's TD equation and the costate's (dV/dx = 2 P x = 2 Q x + gamma A^T 2 P
+    # A x): the fixed point of either error, and of any mix of them
+    A, plant, actor, td = _linear_problem()
+    gamma, critic = 0.9, Quadratic(2)
+    loss = GDHPLoss(actor, critic, plant, gamma=gamma, costate_weight=eta)
+    opt = torch.optim.SGD(critic.parameters(), lr=0.2)
+    for _ in range(600):  # measured: below 1e-12 relative by then at each eta
+        opt.zero_grad()
+        loss(td)["loss_critic"].backward()
+        opt.step()
+    P = solve_discrete_lyapunov(np.sqrt(gamma) * A.T, plant.Q.numpy())
+    np.testing.assert_allclose(critic.W.detach().numpy(), P, rtol=1e-8)
+
+
+def test_gdhps_critic_loss_is_its_two_errors_written_out():
+    # at a quadratic V(x) = x^T W x with W arbitrary: dV/dx = 2 W x by hand, the targets fixed
+    _, plant, actor, td = _linear_problem(8)
+    gamma, eta, critic = 0.9, 0.3, Quadratic(2)
+    with torch.no_grad():
+        critic.L.copy_(torch.tensor([[1.0, 0.4], [-0.2, 0.7]], dtype=torch.float64))
+    out = GDHPLoss(actor, critic, plant, gamma=gamma, costate_weight=eta)(td)
+    out["loss_critic"].backward()
+    mine = critic.L.grad.clone()
+    critic.L.grad = None
+    x, x1, A, Q = td["observation"], td["next", "observation"], plant.A, plant.Q
+    W = critic.W
+    with torch.no_grad():
+        v_target = (x @ Q * x).sum(-1) + gamma * ((x1 @ W) * x1).sum(-1)
+        lam_target = 2 * x @ Q + gamma * (2 * x1 @ W) @ A  # dc/dx + gamma D^T lambda(x'), D = A, Q symmetric
+    value = 0.5 * (v_target - ((x @ W) * x).sum(-1)).pow(2).mean()
+    costate = 0.5 * (lam_target - 2 * x @ W).pow(2).sum(-1).mean()
+    hand = (1 - eta) * value + eta * costate
+    torch.testing.assert_close(out["loss_critic"], hand, rtol=1e-12, atol=0.0)
+    hand.backward()
+    torch.testing.assert_close(mine, critic.L.grad, rtol=1e-12, atol=1e-15)
+    with pytest.raises(ValueError, match="costate_weight"):
+        GDHPLoss(actor, critic, plant, costate_weight=1.5)
 
 
 def test_the_actors_gradient_is_the_one_step_cost_to_go_through_the_model():
@@ -93,8 +142,8 @@ def test_the_actors_gradient_is_the_one_step_cost_to_go_through_the_model():
     torch.testing.assert_close(loss.costate(x), fd, rtol=1e-6, atol=1e-9)
 
 
-@pytest.mark.parametrize("algo", ["hdp", "khdp"])
-def test_algo_hdp_and_khdp_run_the_protocol(tmp_path, algo):
+@pytest.mark.parametrize("algo", ["hdp", "gdhp", "khdp"])
+def test_algo_hdp_gdhp_and_khdp_run_the_protocol(tmp_path, algo):
     from hydra import compose, initialize_config_module
 
     from torchrl_kdhp.experiment import run_experiment, validate

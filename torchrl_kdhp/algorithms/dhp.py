@@ -1,5 +1,6 @@
 """``algo.algorithm: dhp``: MLP DHP, the paper's baseline: an MLP costate critic trained by gradient steps;
-``algo.algorithm: hdp``: HDP, the same with an MLP value critic (the actor through its autograd ``dV/dx``)."""
+``algo.algorithm: hdp``: HDP, the same with an MLP value critic (the actor through its autograd ``dV/dx``);
+``algo.algorithm: gdhp``: GDHP, HDP's value critic trained on DHP's costate error as well."""
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -13,10 +14,10 @@ from torchrl_kdhp.algorithms.base import ActorCriticConfig, MLPConfig, OnlineAlg
 from torchrl_kdhp.algorithms.kdhp import build_actor, compile_env
 from torchrl_kdhp.critics import MLPCritic
 from torchrl_kdhp.envs import PendulumEnv
-from torchrl_kdhp.objectives import DHPLoss, HDPLoss
+from torchrl_kdhp.objectives import DHPLoss, GDHPLoss, HDPLoss
 from torchrl_kdhp.training.agents import DTYPES, Agent, run_generators
 from torchrl_kdhp.training.protocol import OnlineLearner
-from torchrl_kdhp.validation import POSITIVE, nested, one_of, setting
+from torchrl_kdhp.validation import POSITIVE, nested, number, one_of, setting
 
 
 @dataclass
@@ -33,6 +34,15 @@ class HDPConfig(DHPConfig):
     """``algo`` of HDP (conf/algo/hdp.yaml): DHP's keys; ``algo.critic`` is the value critic's MLP."""
 
     algorithm: str = setting(rule=one_of(["hdp"]))
+
+
+@dataclass
+class GDHPConfig(DHPConfig):
+    """``algo`` of GDHP (conf/algo/gdhp.yaml): HDP's keys and ``costate_weight``, the weight of DHP's costate error
+    in the value critic's loss (:class:`~torchrl_kdhp.objectives.GDHPLoss`)."""
+
+    algorithm: str = setting(rule=one_of(["gdhp"]))
+    costate_weight: float = setting(rule=number(0, 1))
 
 
 class DHP(OnlineAlgorithm):
@@ -53,12 +63,16 @@ class DHP(OnlineAlgorithm):
             input_scale=list(cfg.env.kernel_scale) if a.critic.scale_inputs else None, dtype=DTYPES[cfg.dtype],
             generator=run_generators(seeds, 1),
         )  # fmt: skip
-        loss = self.loss_class(actor, critic, env.plant, gamma=cfg.gamma)
+        loss = self.loss_class(actor, critic, env.plant, gamma=cfg.gamma, **self.loss_options(a))
         optimizer = torch.optim.SGD(
             [{"params": actor.parameters(), "lr": a.actor_lr}, {"params": critic.parameters(), "lr": a.critic_lr}]
         )
         learner = OnlineLearner(loss, optimizer, compile=compiled)
         return Agent(policy=make_actor_policy(actor, compile=compiled), learner=learner, actor=actor, critic=critic)
+
+    def loss_options(self, algo: DictConfig) -> dict:
+        """The loss's own keyword arguments from ``algo`` (none for DHP and HDP)."""
+        return {}
 
 
 class HDP(DHP):
@@ -71,5 +85,18 @@ class HDP(DHP):
     critic_outputs = 1
 
 
+class GDHP(HDP):
+    """GDHP: HDP's value critic n-h-1 trained on its TD error and on DHP's costate error of its gradient,
+    ``costate_weight`` weighing the two, and HDP's actor (:class:`~torchrl_kdhp.objectives.GDHPLoss`)."""
+
+    name = "gdhp"
+    config = GDHPConfig
+    loss_class = GDHPLoss
+
+    def loss_options(self, algo: DictConfig) -> dict:
+        return {"costate_weight": float(algo.costate_weight)}
+
+
 register(DHP())
 register(HDP())
+register(GDHP())

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from torchrl_kdhp.objectives.common import DualHeuristicLoss, TransitionTerms
 from torchrl_kdhp.objectives.dhp import DHPLoss
-from torchrl_kdhp.objectives.hdp import HDPLoss, KHDPLoss
+from torchrl_kdhp.objectives.hdp import GDHPLoss, HDPLoss, KHDPLoss
 from torchrl_kdhp.objectives.kdhp import KDHPLoss
 from torchrl_kdhp.objectives.value import KernelValueLoss
 
-__all__ = ["DHPLoss", "DualHeuristicLoss", "HDPLoss", "KDHPLoss", "KHDPLoss", "KernelValueLoss", "TransitionTerms"]
+__all__ = ["DHPLoss", "DualHeuristicLoss", "GDHPLoss", "HDPLoss", "KDHPLoss", "KHDPLoss", "KernelValueLoss", "TransitionTerms"]

@@ -61,12 +61,13 @@ def read_key(loss: LossModule, tensordict: TensorDictBase, key: NestedKey, remap
     return value
 
 
-def value_gradient(critic: nn.Module, x: torch.Tensor) -> torch.Tensor:
-    """``dV/dx`` of a value critic ``V: (*S, *B, n) -> (*S, *B, 1)`` at ``x``, by autograd, detached: every run's
-    ``V`` depends on its own state only, so the gradient of the sum is each run's own."""
+def value_gradient(critic: nn.Module, x: torch.Tensor, *, create_graph: bool = False) -> torch.Tensor:
+    """``dV/dx`` of a value critic ``V: (*S, *B, n) -> (*S, *B, 1)`` at ``x``, by autograd: every run's ``V``
+    depends on its own state only, so the gradient of the sum is each run's own. Detached, unless
+    ``create_graph`` keeps its graph to the critic's parameters (a loss on the gradient itself, GDHP's)."""
     with torch.enable_grad():
         x = x.detach().requires_grad_(True)
-        (grad,) = torch.autograd.grad(critic(x).sum(), x)
+        (grad,) = torch.autograd.grad(critic(x).sum(), x, create_graph=create_graph)
     return grad
 
 
@@ -333,6 +334,17 @@ class DualHeuristicLoss(LossModule):
         dJdu = terms.dcost_du + self.gamma * (lam_next.detach().unsqueeze(-2) @ terms.G).squeeze(-2)
         per_run = (terms.u * dJdu).sum(-1)
         return self.run_sum(torch.where(mask, per_run, torch.zeros_like(per_run))), dJdu
+
+    def costate_critic_loss(
+        self, terms: TransitionTerms, lam: torch.Tensor, lam_next: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The residual ``target - lambda(x_t)`` with the fixed target of eq. (13), ``dc/dx_t + gamma D^T
+        lambda(x_{t+1})`` (``lam_next`` and the model terms carry no gradient), and its half squared norm
+        summed over the learning runs (averaged over samples): DHP's critic loss, GDHP's costate part."""
+        target = terms.grad_cost.detach() + self.gamma * (lam_next.detach().unsqueeze(-2) @ terms.D.detach()).squeeze(-2)
+        residual = target - lam
+        per_run = 0.5 * residual.pow(2).sum(-1)
+        return residual, self.run_sum(torch.where(mask, per_run, torch.zeros_like(per_run)))
 
     def run_sum(self, per_run: torch.Tensor) -> torch.Tensor:
         """A loss from per-transition values ``(*S, *B)``: the sum over the runs of the mean over the samples

@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torch.func import functional_call, vjp
 
-from torchrl_kdhp.objectives.common import DualHeuristicLoss, TransitionTerms
+from torchrl_kdhp.objectives.common import DualHeuristicLoss
 
 
 class DHPLoss(DualHeuristicLoss):
@@ -47,7 +47,7 @@ class DHPLoss(DualHeuristicLoss):
         lam = self.critic_network(x)
         with torch.no_grad():
             lam_next = self.no_cost_to_go(td, self.critic_network(self.read(td, ("next", self.tensor_keys.observation))))
-        residual, loss_critic = self._critic_loss(terms, lam, lam_next, mask)
+        residual, loss_critic = self.costate_critic_loss(terms, lam, lam_next, mask)
         loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
         return TensorDict(self._metrics(loss_actor, loss_critic, residual, dJdu, mask), batch_size=[])
 
@@ -60,17 +60,6 @@ class DHPLoss(DualHeuristicLoss):
             "td_residual": self.masked_mean(residual.detach().norm(dim=-1), mask),
             "dJ_du": self.masked_mean(dJdu.norm(dim=-1).detach(), mask),
         }
-
-    def _critic_loss(
-        self, terms: TransitionTerms, lam: torch.Tensor, lam_next: torch.Tensor, mask: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The residual ``target - lambda(x_t)`` with the fixed target of eq. (13) (``lam_next`` carries no
-        gradient), and ``loss_critic``, its half squared norm summed over the learning runs (averaged over
-        samples)."""
-        target = terms.grad_cost.detach() + self.gamma * (lam_next.detach().unsqueeze(-2) @ terms.D.detach()).squeeze(-2)
-        residual = target - lam
-        per_run = 0.5 * residual.pow(2).sum(-1)
-        return residual, self.run_sum(torch.where(mask, per_run, torch.zeros_like(per_run)))
 
     def fused_step(
         self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int = 0,
@@ -88,7 +77,7 @@ class DHPLoss(DualHeuristicLoss):
         lam_next = critic(x_next)
         if terminal is not None:  # no cost-to-go past a terminal state
             lam_next = torch.where(terminal.unsqueeze(-1), 0.0, lam_next)
-        residual, loss_critic = self._critic_loss(terms, lam, lam_next, mask)
+        residual, loss_critic = self.costate_critic_loss(terms, lam, lam_next, mask)
         grads, loss_actor, dJdu = self.fused_actor_gradient(terms, actor_pullback, lam_next, mask)
         critic_grads = critic_pullback(torch.where(mask.unsqueeze(-1), -residual, 0.0))[0]
         grads |= {f"critic_network.{k}": g for k, g in critic_grads.items()}
