@@ -38,7 +38,7 @@ PLANTS = {  # env.name -> the heading of its table, in the order of the tables
     "double_cartpole": "double link, nominal plant",
     "double_cartpole_real": "double link, emulated real plant",
 }
-ORDER = ["kdhp", "khdp", "dhp", "hdp", "gdhp", "lqr", "mppi", "ddpg", "td3 (raw states)", "td3 (scaled inputs)", "sac", "sac (scaled inputs)"]
+ORDER = ["kdhp", "khdp", "dhp", "hdp", "gdhp", "adhdp", "lqr", "mppi", "ddpg", "td3 (raw states)", "td3 (scaled inputs)", "sac", "sac (scaled inputs)"]
 COLORS = {"ddpg": "tab:green", "td3 (raw states)": "tab:orange", "td3 (scaled inputs)": "tab:purple", "sac": "tab:blue",
           "sac (scaled inputs)": "tab:cyan"}  # fmt: skip
 

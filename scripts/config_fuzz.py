@@ -132,7 +132,7 @@ def _keys_of(cfg: DictConfig) -> set[str]:
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--algos", nargs="+", default=["kdhp", "khdp", "dhp", "hdp", "gdhp", "lqr", "mppi", "td3", "sac", "ddpg"])
+    p.add_argument("--algos", nargs="+", default=["kdhp", "khdp", "dhp", "hdp", "gdhp", "adhdp", "lqr", "mppi", "td3", "sac", "ddpg"])
     p.add_argument("--envs", nargs="+", default=["cartpole", "double_cartpole", "cartpole_real", "double_cartpole_real"])
     p.add_argument("--run-accepted", action="store_true")
     args = p.parse_args(argv)

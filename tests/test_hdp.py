@@ -142,8 +142,8 @@ def test_the_actors_gradient_is_the_one_step_cost_to_go_through_the_model():
     torch.testing.assert_close(loss.costate(x), fd, rtol=1e-6, atol=1e-9)
 
 
-@pytest.mark.parametrize("algo", ["hdp", "gdhp", "khdp"])
-def test_algo_hdp_gdhp_and_khdp_run_the_protocol(tmp_path, algo):
+@pytest.mark.parametrize("algo", ["hdp", "gdhp", "adhdp", "khdp"])
+def test_the_family_runs_the_protocol(tmp_path, algo):
     from hydra import compose, initialize_config_module
 
     from torchrl_kdhp.experiment import run_experiment, validate

@@ -430,7 +430,7 @@ def test_kdhp_train_help_keys_prints_the_keys_instead_of_training(monkeypatch, c
     assert "algo.critic_lr = 0.1" in help_text and "SGD on the MLP critic" in help_text
 
 
-@pytest.mark.parametrize("algo", ["kdhp", "kdhp_v1", "kdhp_v0", "kdhp_paper", "dhp", "dhp_paper", "lqr", "ddpg", "td3", "sac"])
+@pytest.mark.parametrize("algo", ["kdhp", "kdhp_v1", "kdhp_v0", "kdhp_paper", "dhp", "dhp_paper", "gdhp", "adhdp", "lqr", "ddpg", "td3", "sac"])
 def test_help_keys_gives_every_key_a_meaning(algo):
     from torchrl_kdhp.cli import key_help
 

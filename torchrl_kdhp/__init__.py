@@ -12,8 +12,8 @@ The pieces (each also in its own module):
   emulated rigs ``"cartpole_real"``, ``"double_cartpole_real"``).
 - Kernels and critics: :class:`GaussianKernel`, :class:`SigmoidKernel`, :class:`LinearKernel`,
   :class:`PolynomialKernel`; :class:`KernelCritic` (KDHP's), :class:`MLPCritic` (DHP's).
-- Losses: :class:`KDHPLoss`, :class:`DHPLoss`, :class:`HDPLoss`, :class:`GDHPLoss` (TorchRL ``LossModule``\\ s; one transition per run, a
-  rollout ``[R, T]`` with ``runs_first=True``, or a replay sample); :class:`KernelValueLoss` (a scalar
+- Losses: :class:`KDHPLoss`, :class:`DHPLoss`, :class:`HDPLoss`, :class:`GDHPLoss`, :class:`ADHDPLoss` (TorchRL
+  ``LossModule``\\ s; one transition per run, a rollout ``[R, T]`` with ``runs_first=True``, or a replay sample); :class:`KernelValueLoss` (a scalar
   kernel critic ``V(x)`` learned in closed form, kernel HDP's critic, for any TorchRL agent).
 - Policies and control: :class:`MLPActor` with :func:`make_actor_policy` (a TensorDict policy for
   ``env.rollout`` and collectors) and :func:`export_policy` (a ``torch.export`` program that runs
@@ -45,13 +45,14 @@ from torchrl_kdhp.critics import KernelCritic, MLPCritic
 from torchrl_kdhp.envs import PendulumEnv, make_env
 from torchrl_kdhp.experiment import load_agent, load_policy, run_experiment, validate
 from torchrl_kdhp.kernels import GaussianKernel, LinearKernel, PolynomialKernel, SigmoidKernel
-from torchrl_kdhp.objectives import DHPLoss, GDHPLoss, HDPLoss, KDHPLoss, KernelValueLoss
+from torchrl_kdhp.objectives import ADHDPLoss, DHPLoss, GDHPLoss, HDPLoss, KDHPLoss, KernelValueLoss
 from torchrl_kdhp.plants import PlantModel, make_plant
 from torchrl_kdhp.training import OnlineLearner, run_protocol
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "ADHDPLoss",
     "DHPLoss",
     "GDHPLoss",
     "GaussianKernel",

@@ -5,14 +5,15 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from tensordict.utils import NestedKey
 
 from torchrl_kdhp._compile import call_compiled, compile_step
 from torchrl_kdhp.nets import BatchedMLP, WrapsBatchedMLP
 from torchrl_kdhp.validation import NULL, POSITIVE, check, one_of
 
-__all__ = ["MLPActor", "make_actor_policy", "policy_actor", "export_policy", "BOUND_MODES"]
+__all__ = ["MLPActor", "make_actor_policy", "exploring_policy", "GaussianExploration", "policy_actor", "export_policy", "BOUND_MODES"]
 
 BOUND_MODES = ("straight_through", "clamp", "tanh")
 
@@ -234,6 +235,47 @@ def make_actor_policy(
     """
     module = _CompiledActing(actor) if compile else actor
     return TensorDictModule(_InObservationDtype(module), in_keys=[in_key], out_keys=[out_key])
+
+
+class GaussianExploration(TensorDictModuleBase):
+    """Adds ``N(0, std^2)`` noise to each run's action, then clamps it to ``|u| <= bound``: exploration for a
+    learner that must see actions vary apart from the state (ADHDP's ``Q(x, u)``).
+
+    Run ``i`` draws from its own generator (``generators[i]``), in blocks of ``block`` steps, so its noise does
+    not depend on the other runs of the batch. Acts on one transition per run: ``key (*B, m)``, ``B = (len(
+    generators),)``.
+    """
+
+    def __init__(self, std: float, bound: float | None, generators: Sequence[torch.Generator], out_dim: int, *,
+                 dtype: torch.dtype = torch.float64, key: NestedKey = "action", block: int = 1000) -> None:  # fmt: skip
+        super().__init__()
+        self.std = float(check("exploration_std", std, POSITIVE))
+        self.bound = None if bound is None else float(bound)
+        self.generators, self.out_dim, self.dtype, self.block = list(generators), int(out_dim), dtype, int(block)
+        self.in_keys = self.out_keys = [key]
+        self._noise, self._at = None, self.block
+
+    def _draw(self) -> torch.Tensor:
+        if self._at == self.block:
+            self._noise = torch.stack([torch.randn(self.block, self.out_dim, generator=g, dtype=self.dtype) for g in self.generators], 1)
+            self._at = 0
+        self._at += 1
+        return self._noise[self._at - 1]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        key = self.in_keys[0]
+        u = tensordict.get(key)
+        if u.shape != (len(self.generators), self.out_dim):
+            raise ValueError(f"GaussianExploration acts on one action per run, shape ({len(self.generators)}, {self.out_dim}), got {tuple(u.shape)}")
+        u = u + self.std * self._draw().to(u)
+        return tensordict.set(key, u if self.bound is None else u.clamp(-self.bound, self.bound))
+
+
+def exploring_policy(actor: MLPActor, std: float, generators: Sequence[torch.Generator], *, compile: bool = False) -> TensorDictSequential:
+    """:func:`make_actor_policy` followed by :class:`GaussianExploration` (``std``, the actor's bound, a generator
+    per run): the acting policy of a learner that explores; the frozen tests still run the actor alone."""
+    noise = GaussianExploration(std, actor.action_bound, generators, actor.out_dim, dtype=next(actor.parameters()).dtype)
+    return TensorDictSequential(make_actor_policy(actor, compile=compile), noise)
 
 
 class _InObservationDtype(torch.nn.Module):

@@ -5,6 +5,7 @@
     ALGORITHMS["dhp"]    MLP DHP, the paper's baseline                             (dhp.py)
     ALGORITHMS["hdp"]    HDP: an MLP value critic, the actor through its dV/dx     (dhp.py)
     ALGORITHMS["gdhp"]   GDHP: HDP's value critic on DHP's costate error as well  (dhp.py)
+    ALGORITHMS["adhdp"]  ADHDP: an MLP Q(x, u) critic, no model                   (dhp.py)
     ALGORITHMS["lqr"]    LQR on the linearization, the reference                   (lqr.py)
     ALGORITHMS["mppi"]   TorchRL's MPPI planner on the nominal model (no learning)  (mppi.py)
     ALGORITHMS["ddpg"], ["td3"], ["sac"]   TorchRL's own off-policy agents         (offpolicy.py)

@@ -1,6 +1,7 @@
 """``algo.algorithm: dhp``: MLP DHP, the paper's baseline: an MLP costate critic trained by gradient steps;
 ``algo.algorithm: hdp``: HDP, the same with an MLP value critic (the actor through its autograd ``dV/dx``);
-``algo.algorithm: gdhp``: GDHP, HDP's value critic trained on DHP's costate error as well."""
+``algo.algorithm: gdhp``: GDHP, HDP's value critic trained on DHP's costate error as well;
+``algo.algorithm: adhdp``: action-dependent HDP, an MLP ``Q(x, u)`` critic and no model."""
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -9,12 +10,12 @@ from dataclasses import dataclass
 import torch
 from omegaconf import DictConfig
 
-from torchrl_kdhp.actors import make_actor_policy
+from torchrl_kdhp.actors import exploring_policy, make_actor_policy
 from torchrl_kdhp.algorithms.base import ActorCriticConfig, MLPConfig, OnlineAlgorithm, register
 from torchrl_kdhp.algorithms.kdhp import build_actor, compile_env
 from torchrl_kdhp.critics import MLPCritic
 from torchrl_kdhp.envs import PendulumEnv
-from torchrl_kdhp.objectives import DHPLoss, GDHPLoss, HDPLoss
+from torchrl_kdhp.objectives import ADHDPLoss, DHPLoss, GDHPLoss, HDPLoss
 from torchrl_kdhp.training.agents import DTYPES, Agent, run_generators
 from torchrl_kdhp.training.protocol import OnlineLearner
 from torchrl_kdhp.validation import POSITIVE, nested, number, one_of, setting
@@ -45,6 +46,15 @@ class GDHPConfig(DHPConfig):
     costate_weight: float = setting(rule=number(0, 1))
 
 
+@dataclass
+class ADHDPConfig(DHPConfig):
+    """``algo`` of ADHDP (conf/algo/adhdp.yaml): DHP's keys, ``algo.critic`` the ``Q(x, u)`` critic's MLP, and
+    ``exploration_std``, the Gaussian noise on the applied action while learning (m/s^2)."""
+
+    algorithm: str = setting(rule=one_of(["adhdp"]))
+    exploration_std: float = setting(rule=POSITIVE)
+
+
 class DHP(OnlineAlgorithm):
     """DHP: an MLP critic n-h-n and an MLP actor, one SGD optimizer with a parameter group for each."""
 
@@ -57,18 +67,26 @@ class DHP(OnlineAlgorithm):
         a = cfg.algo
         compiled = compile_env(cfg, env)
         actor = build_actor(cfg, env, seeds)
+        in_dim, scale = self.critic_inputs(cfg, env)
         critic = MLPCritic(
-            in_dim=env.plant.state_dim, out_dim=self.critic_outputs, hidden=a.critic.hidden, batch_shape=(len(seeds),),
+            in_dim=in_dim, out_dim=self.critic_outputs, hidden=a.critic.hidden, batch_shape=(len(seeds),),
             activation=a.critic.activation, init_range=a.critic.init_range,
-            input_scale=list(cfg.env.kernel_scale) if a.critic.scale_inputs else None, dtype=DTYPES[cfg.dtype],
-            generator=run_generators(seeds, 1),
+            input_scale=scale if a.critic.scale_inputs else None, dtype=DTYPES[cfg.dtype], generator=run_generators(seeds, 1),
         )  # fmt: skip
         loss = self.loss_class(actor, critic, env.plant, gamma=cfg.gamma, **self.loss_options(a))
         optimizer = torch.optim.SGD(
             [{"params": actor.parameters(), "lr": a.actor_lr}, {"params": critic.parameters(), "lr": a.critic_lr}]
         )
         learner = OnlineLearner(loss, optimizer, compile=compiled)
-        return Agent(policy=make_actor_policy(actor, compile=compiled), learner=learner, actor=actor, critic=critic)
+        return Agent(policy=self.acting_policy(cfg, actor, seeds, compiled), learner=learner, actor=actor, critic=critic)
+
+    def critic_inputs(self, cfg: DictConfig, env: PendulumEnv) -> tuple[int, list[float]]:
+        """The critic's input size and the scale its inputs are divided by: the state (``env.kernel_scale``)."""
+        return env.plant.state_dim, list(cfg.env.kernel_scale)
+
+    def acting_policy(self, cfg: DictConfig, actor, seeds: Sequence[int], compiled: bool):
+        """The policy that acts while learning: the actor itself."""
+        return make_actor_policy(actor, compile=compiled)
 
     def loss_options(self, algo: DictConfig) -> dict:
         """The loss's own keyword arguments from ``algo`` (none for DHP and HDP)."""
@@ -97,6 +115,25 @@ class GDHP(HDP):
         return {"costate_weight": float(algo.costate_weight)}
 
 
+class ADHDP(HDP):
+    """ADHDP: an MLP critic ``Q(x, u)`` (n + m)-h-1 learned from the observed costs, the actor descending its
+    ``dQ/du``, no plant model (:class:`~torchrl_kdhp.objectives.ADHDPLoss`); the applied action carries
+    Gaussian exploration noise (``exploration_std``, a generator per run) while learning."""
+
+    name = "adhdp"
+    config = ADHDPConfig
+    loss_class = ADHDPLoss
+
+    def critic_inputs(self, cfg: DictConfig, env: PendulumEnv) -> tuple[int, list[float]]:
+        """``[x, u]``: the state scaled as the kernel's, the action by its bound."""
+        return env.plant.state_dim + env.plant.action_dim, [*cfg.env.kernel_scale, *[cfg.env.action_bound] * env.plant.action_dim]
+
+    def acting_policy(self, cfg: DictConfig, actor, seeds: Sequence[int], compiled: bool):
+        """The actor with Gaussian noise of ``algo.exploration_std`` (a generator per run: its own seed's stream 3)."""
+        return exploring_policy(actor, cfg.algo.exploration_std, run_generators(seeds, 3), compile=compiled)
+
+
 register(DHP())
 register(HDP())
 register(GDHP())
+register(ADHDP())
