@@ -1,7 +1,7 @@
 # @package _global_
 # algo=kdhp on the single link: RLS-TD(0.8) with forgetting 0.999.
 # Hydra picks this file for algo=kdhp env=cartpole (config.yaml's `optional algo_env: ${algo}_${env}`);
-# command-line overrides still win. Chosen on seeds no table uses (docs/results/critic_settings_cartpole*.md):
+# command-line overrides still win. Chosen on seeds no table uses (docs/results/critic_trace.md):
 # against the paper's lambda = 0.6 (the previous default, algo=kdhp_v1), 4.0 average trials instead of 6.0
 # in 20 runs (seeds 20100-20119) and 4.3 instead of 6.5 in 6 (20000-20005), the same J / J_lqr (1.049
 # against 1.050); against RLS-TD(0) without forgetting (algo=kdhp_v0) 12.7 trials.

@@ -3,8 +3,8 @@
 # kernel also a wider one (algo_env_kernel/kdhp_double_cartpole_gaussian.yaml).
 # Sigma, p0 and the ALD threshold were chosen on seeds 11000-11019 (9 of 20 succeeded, against 1 of 10 with
 # the single link's settings; docs/results/double_link_tuning.md), RLS-TD(lambda) on seeds 30000-30011
-# (docs/results/critic_trace_double_cartpole.md: lambda = 0.8 10 of 12, 46.2 average trials; the paper's
-# 0.6, the previous default algo=kdhp_v1, 4 of 6 in 52.5 on seeds 30000-30005).
+# (docs/results/critic_trace.md: lambda = 0.8 10 of 12, 46.2 average trials; the paper's
+# 0.6, the previous default algo=kdhp_v1, 7 of 12: 4 of 6 in 52.5 trials on 30000-30005, 3 of 6 in 76.7 on 30006-30011).
 algo:
   critic:
     p0: 100.0
