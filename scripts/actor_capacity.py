@@ -83,7 +83,7 @@ def fit(env_name: str, hidden: int, inits: int, seed: int, fit_steps: int, bptt_
     # 2. the J itself, through the model (each init its own loss: the sum keeps them independent)
     optim = torch.optim.Adam(actor.parameters(), lr=lr)
     best = J_fit.clone()
-    best_state = {k: v.clone() for k, v in actor.state_dict().items()}
+    best_state = {k: v.detach().clone() for k, v in actor.named_parameters()}  # each (inits, ...)
     for _ in range(bptt_steps):
         optim.zero_grad()
         J = rollout_J(plant, actor, per_run(x0, (inits,)), gamma, T, bound)
@@ -92,10 +92,11 @@ def fit(env_name: str, hidden: int, inits: int, seed: int, fit_steps: int, bptt_
         with torch.no_grad():
             better = J.detach() < best
             best = torch.where(better, J.detach(), best)
-            for k, v in actor.state_dict().items():
-                shape = (-1,) + (1,) * (v.ndim - 1)
-                best_state[k] = torch.where(better.view(shape), v, best_state[k])
-    actor.load_state_dict(best_state)
+            for k, v in actor.named_parameters():
+                best_state[k] = torch.where(better.view((-1,) + (1,) * (v.ndim - 1)), v, best_state[k])
+    with torch.no_grad():
+        for k, v in actor.named_parameters():
+            v.copy_(best_state[k])
     frozen = rollout_cost(env, actor_bounded(actor, bound), per_run(x0, (inits,)), gamma=gamma, steps=cfg.eval.balance_steps)
     J_frozen = frozen["J"].mean(0)
     balanced = (~frozen["failed"]).double().mean(0)
