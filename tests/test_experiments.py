@@ -42,7 +42,9 @@ def test_rows_compose_validate_and_match_the_hydra_sweep(name):
     grid = [[f"{k}={v.strip()}" for v in str(vals).split(",")] for k, vals in params.items()]
     swept = {OmegaConf.to_yaml(_compose([f"+experiment={name}", *combo])) for combo in itertools.product(*grid)}
     assert swept <= {OmegaConf.to_yaml(c) for c in rows}
-    assert len(swept) >= len(rows) - 1
+    # every row the sweep leaves out is one with overrides of its own, beyond the algorithm's choice
+    left_out = [cell for cell, c in zip(spec.cells, rows, strict=True) if OmegaConf.to_yaml(c) not in swept]
+    assert all(len(cell.overrides) > 1 for cell in left_out), [cell.name for cell in left_out]
 
 
 def test_the_run_directory_name_leaves_out_the_neutral_keys():

@@ -35,7 +35,7 @@ experiment:
 hydra:
   sweeper:
     params:
-      algo: dhp,kdhp,kdhp_v1,kdhp_v0,lqr    # the LSTD row: kdhp-train +experiment=table3 algo=kdhp_v0 algo.critic.td_mode=lstd algo.critic.capacity=100
+      algo: dhp,kdhp,kdhp_v0,lqr    # the LSTD row: kdhp-train +experiment=table3 algo=kdhp_v0 algo.critic.td_mode=lstd algo.critic.capacity=100; the previous default's: ... algo=kdhp algo.critic.trace_decay=0.6
   sweep:
     dir: outputs/paper/table3
     subdir: ${algo.name}

@@ -45,7 +45,7 @@ experiment:
 hydra:
   sweeper:
     params:
-      algo: dhp,kdhp,kdhp_v1,lqr     # the earlier row: kdhp-train +experiment=table5 algo=kdhp_v0 kernel.sigma=3.6 ...
+      algo: dhp,kdhp,lqr     # the previous default's row: kdhp-train +experiment=table5 algo=kdhp algo.critic.trace_decay=0.6; the earlier row: kdhp-train +experiment=table5 algo=kdhp_v0 kernel.sigma=3.6 ...
   sweep:
     dir: outputs/paper/table5
     subdir: ${algo.name}
