@@ -56,6 +56,7 @@ CRITIC = {
     **{f"kdhp_trace_{lam}_forgetting_0.999": (f"our default (algo=kdhp) with RLS-TD({lam}), forgetting 0.999",
                                               ["algo=kdhp", f"algo.critic.trace_decay={lam}", "algo.critic.forgetting=0.999"])
        for lam in (0.8,)},
+    **{f"kdhp_actor_lr_{a}": (f"our default (algo=kdhp) with actor rate {a}", ["algo=kdhp", f"algo.actor_lr={a}"]) for a in (10, 20)},
     "forgetting_0.999": ("forgetting 0.999", ["algo.critic.forgetting=0.999"]),
     "forgetting_0.995_bounded": ("forgetting 0.995, bounded (constant-trace P)",
                                  ["algo.critic.forgetting=0.995", "algo.critic.bounded_forgetting=true"]),

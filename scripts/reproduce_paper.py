@@ -49,7 +49,7 @@ from torchrl_kdhp.training.evaluate import test_states
 
 TABLES = ("table1", "table2", "table3", "table4", "table5", "kernels")
 TARGETS = {  # our goals for KDHP (README); the table says whether each is met
-    "table3": {"success": 0.99, "trials_mean": 10.0, "J_over_J_opt": 1.05},
+    "table3": {"success": 0.99, "trials_mean": 5.0, "J_over_J_opt": 1.05},
     "table5": {"success": 0.90},
 }
 
