@@ -93,7 +93,7 @@ class GDHPLoss(HDPLoss):
     Args and keyword args: :class:`HDPLoss`'s, and
 
     Keyword Args:
-        costate_weight (float): ``eta`` in [0, 1]. Default 0.5.
+        costate_weight (float): ``eta`` in [0, 1]. Default 0.2 (algo=gdhp's, chosen on tuning seeds).
 
     Examples:
         >>> from torchrl_kdhp import MLPActor, MLPCritic, make_env
@@ -109,7 +109,7 @@ class GDHPLoss(HDPLoss):
 
     out_keys = ["loss_actor", "loss_critic", "td_residual", "costate_residual", "dJ_du"]
 
-    def __init__(self, actor_network, critic_network, plant, *, costate_weight: float = 0.5, **kwargs) -> None:
+    def __init__(self, actor_network, critic_network, plant, *, costate_weight: float = 0.2, **kwargs) -> None:
         super().__init__(actor_network, critic_network, plant, **kwargs)
         self.costate_weight = float(check("costate_weight", costate_weight, number(0, 1)))
 
