@@ -70,7 +70,7 @@ def fit(env_name: str, hidden: int, inits: int, seed: int, fit_steps: int, bptt_
                      generator=torch.Generator().manual_seed(seed))  # fmt: skip
     # 1. supervised: the optimal (state, action) pairs, the same for every init
     xs = opt.states[:, :-1].reshape(-1, plant.state_dim)
-    us = opt.actions.reshape(-1, 1)
+    us = opt.actions.reshape(-1, plant.action_dim)
     optim = torch.optim.Adam(actor.parameters(), lr=3e-2)
     start = time.perf_counter()
     for _ in range(fit_steps):
@@ -87,13 +87,13 @@ def fit(env_name: str, hidden: int, inits: int, seed: int, fit_steps: int, bptt_
     for _ in range(bptt_steps):
         optim.zero_grad()
         J = rollout_J(plant, actor, per_run(x0, (inits,)), gamma, T, bound)
-        J.sum().backward()
-        optim.step()
-        with torch.no_grad():
+        with torch.no_grad():  # keep the parameters this J was measured at, before they step
             better = J.detach() < best
             best = torch.where(better, J.detach(), best)
             for k, v in actor.named_parameters():
                 best_state[k] = torch.where(better.view((-1,) + (1,) * (v.ndim - 1)), v, best_state[k])
+        J.sum().backward()
+        optim.step()
     with torch.no_grad():
         for k, v in actor.named_parameters():
             v.copy_(best_state[k])
