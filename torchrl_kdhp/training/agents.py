@@ -52,5 +52,5 @@ def build_env(cfg: DictConfig, seeds: Sequence[int], *, name: str | None = None,
 
 def run_generators(seeds: Sequence[int], stream: int) -> list[torch.Generator]:
     """One generator per run (seeded ``seeds[i]``) for the random draw ``stream`` (0: the actor's weights, 1: the
-    critic's, 2: a prebuilt dictionary's states), so run ``i``'s draws depend only on its seed."""
+    critic's, 2: a prebuilt dictionary's states, 3: exploration noise), so run ``i``'s draws depend only on its seed."""
     return [torch.Generator().manual_seed(int(s) * 1_000_003 + stream) for s in seeds]

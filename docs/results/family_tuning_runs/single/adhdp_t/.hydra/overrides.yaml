@@ -1,0 +1,5 @@
+- threads=1
+- progress=false
+- algo=adhdp
+- runs=10
+- seed=9000

@@ -1,0 +1,6 @@
+- threads=1
+- progress=false
+- algo=adhdp
+- runs=10
+- seed=9000
+- algo.exploration_std=1.0

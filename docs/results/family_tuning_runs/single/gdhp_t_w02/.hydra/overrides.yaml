@@ -1,0 +1,6 @@
+- threads=1
+- progress=false
+- algo=gdhp
+- runs=10
+- seed=9000
+- algo.costate_weight=0.2
