@@ -1,0 +1,6 @@
+- threads=1
+- progress=false
+- algo=gdhp
+- runs=100
+- seed=5000
+- eval.check_every=100
