@@ -38,6 +38,8 @@ class ADHDPLoss(DualHeuristicLoss):
         >>> actor, critic = MLPActor(in_dim=4, batch_shape=(2,)), MLPCritic(in_dim=5, out_dim=1, batch_shape=(2,))
         >>> out = ADHDPLoss(actor, critic, env.plant)(env.rand_step(make_actor_policy(actor)(env.reset())))
         >>> (out["loss_actor"] + out["loss_critic"]).backward()
+        >>> ("next", "reward") in ADHDPLoss(actor, critic, env.plant).in_keys
+        True
     """
 
     out_keys = ["loss_actor", "loss_critic", "td_residual", "dJ_du"]
@@ -47,6 +49,11 @@ class ADHDPLoss(DualHeuristicLoss):
         in_dim = getattr(critic_network, "in_dim", None)
         if in_dim is not None and in_dim != plant.state_dim + plant.action_dim:
             raise ValueError(f"ADHDPLoss needs a critic of [x, u], in_dim={plant.state_dim + plant.action_dim}, got in_dim={in_dim}")
+
+    @property
+    def in_keys(self) -> list:
+        """:class:`DualHeuristicLoss`'s keys and ``("next", "reward")``, the observed cost's negative."""
+        return sorted({*super().in_keys, ("next", "reward")}, key=str)
 
     def q(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """``Q(x, u)`` ``(*S, *B)``."""
