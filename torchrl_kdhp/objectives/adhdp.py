@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from torchrl_kdhp.objectives.common import DualHeuristicLoss
+from torchrl_kdhp.objectives.common import DualHeuristicLoss, value_gradient
 
 
 class ADHDPLoss(DualHeuristicLoss):
@@ -60,18 +60,12 @@ class ADHDPLoss(DualHeuristicLoss):
         return self.critic_network(torch.cat((x, u), -1)).squeeze(-1)
 
     def action_gradient(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """``dQ/du`` at ``(x, u)`` ``(*S, *B, m)``, detached (each run's ``Q`` depends on its own input only)."""
-        with torch.enable_grad():
-            u = u.detach().requires_grad_(True)
-            (grad,) = torch.autograd.grad(self.q(x.detach(), u).sum(), u)
-        return grad
+        """``dQ/du`` at ``(x, u)`` ``(*S, *B, m)``, detached (:func:`value_gradient` of ``Q(x, .)``)."""
+        return value_gradient(lambda a: self.q(x.detach(), a), u)
 
     def costate(self, x: torch.Tensor) -> torch.Tensor:
         """``dV/dx`` of ``V(x) = Q(x, u(x))`` (through the actor too) at ``x (*S, *B, n)``, detached."""
-        with torch.enable_grad():
-            x = x.detach().requires_grad_(True)
-            (grad,) = torch.autograd.grad(self.q(x, self.actor_network(x)).sum(), x)
-        return grad
+        return value_gradient(lambda s: self.q(s, self.actor_network(s)), x)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         td = self.samples_first(tensordict)
@@ -87,12 +81,10 @@ class ADHDPLoss(DualHeuristicLoss):
                 q_next = torch.where(terminal, 0.0, q_next)
             target = cost + self.gamma * q_next
         residual = target - self.q(x, u)
-        per_run = 0.5 * residual.pow(2)
-        loss_critic = self.run_sum(torch.where(mask, per_run, torch.zeros_like(per_run)))
+        loss_critic = self.masked_run_sum(0.5 * residual.pow(2), mask)
         u_pi = self.actor_network(x)
         dJdu = self.action_gradient(x, u_pi)
-        per_run = (u_pi * dJdu).sum(-1)
-        loss_actor = self.run_sum(torch.where(mask, per_run, torch.zeros_like(per_run)))
+        loss_actor = self.masked_run_sum((u_pi * dJdu).sum(-1), mask)
         return TensorDict({
             "loss_actor": loss_actor,
             "loss_critic": loss_critic,

@@ -61,7 +61,7 @@ def read_key(loss: LossModule, tensordict: TensorDictBase, key: NestedKey, remap
     return value
 
 
-def value_gradient(critic: nn.Module, x: torch.Tensor, *, create_graph: bool = False) -> torch.Tensor:
+def value_gradient(critic: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, *, create_graph: bool = False) -> torch.Tensor:
     """``dV/dx`` of a value critic ``V: (*S, *B, n) -> (*S, *B, 1)`` at ``x``, by autograd: every run's ``V``
     depends on its own state only, so the gradient of the sum is each run's own. Detached, unless
     ``create_graph`` keeps its graph to the critic's parameters (a loss on the gradient itself, GDHP's)."""
@@ -332,8 +332,7 @@ class DualHeuristicLoss(LossModule):
         Returns the loss (summed over learning runs, averaged over samples) and ``dJ/du (*S, *B, m)``.
         """
         dJdu = terms.dcost_du + self.gamma * (lam_next.detach().unsqueeze(-2) @ terms.G).squeeze(-2)
-        per_run = (terms.u * dJdu).sum(-1)
-        return self.run_sum(torch.where(mask, per_run, torch.zeros_like(per_run))), dJdu
+        return self.masked_run_sum((terms.u * dJdu).sum(-1), mask), dJdu
 
     def costate_critic_loss(
         self, terms: TransitionTerms, lam: torch.Tensor, lam_next: torch.Tensor, mask: torch.Tensor
@@ -343,8 +342,11 @@ class DualHeuristicLoss(LossModule):
         summed over the learning runs (averaged over samples): DHP's critic loss, GDHP's costate part."""
         target = terms.grad_cost.detach() + self.gamma * (lam_next.detach().unsqueeze(-2) @ terms.D.detach()).squeeze(-2)
         residual = target - lam
-        per_run = 0.5 * residual.pow(2).sum(-1)
-        return residual, self.run_sum(torch.where(mask, per_run, torch.zeros_like(per_run)))
+        return residual, self.masked_run_sum(0.5 * residual.pow(2).sum(-1), mask)
+
+    def masked_run_sum(self, per_run: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """:meth:`run_sum` of ``per_run (*S, *B)`` over the learning runs only (0 where ``mask`` is False)."""
+        return self.run_sum(torch.where(mask, per_run, torch.zeros_like(per_run)))
 
     def run_sum(self, per_run: torch.Tensor) -> torch.Tensor:
         """A loss from per-transition values ``(*S, *B)``: the sum over the runs of the mean over the samples

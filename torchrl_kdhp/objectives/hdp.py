@@ -61,8 +61,7 @@ class HDPLoss(DualHeuristicLoss):
                 v_next = torch.where(terminal, 0.0, v_next)
             target = self.plant.cost(x, u) + self.gamma * v_next
         residual = target - v
-        per_run = 0.5 * residual.pow(2)
-        return residual, self.run_sum(torch.where(mask, per_run, torch.zeros_like(per_run)))
+        return residual, self.masked_run_sum(0.5 * residual.pow(2), mask)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         td = self.samples_first(tensordict)
