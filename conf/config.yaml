@@ -3,6 +3,7 @@ defaults:
   - env: cartpole
   - kernel: gaussian          # before algo: an algorithm's config may override it (algo/khdp.yaml)
   - algo: kdhp
+  - model: nominal          # the learner's plant model: nominal (the plant's equations) | learned (identified online, conf/model/learned.yaml)
   - optional algo_env: ${algo}_${env}   # an algorithm's settings for one plant (algo_env/kdhp_cartpole.yaml, ...)
   - optional algo_env_kernel: ${algo}_${env}_${kernel}   # ... and for one kernel on it
   - _self_

@@ -12,7 +12,7 @@ from torchrl_kdhp.algorithms import ALGORITHMS
 PACKAGE = Path(torchrl_kdhp.__file__).parent
 
 CHECKS = {"validation", "_compile"}  # the bottom layer: every other part may use it
-CORE = {"plants", "kernels", "nets", "actors", "critics", "envs", "control"}
+CORE = {"plants", "kernels", "nets", "actors", "critics", "envs", "control", "models"}
 # what each part may import of ours beside CHECKS (a module may always import from its own part)
 ALLOWED = {
     "validation": set(),
@@ -23,6 +23,7 @@ ALLOWED = {
     "actors": {"nets"},
     "critics": {"kernels", "nets"},
     "envs": {"plants"},
+    "models": {"plants", "nets"},
     "control": {"plants", "envs", "actors", "critics", "kernels", "nets"},
     "objectives": {"actors", "critics", "kernels", "nets", "plants"},
     "baselines": set(),

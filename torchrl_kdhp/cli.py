@@ -50,13 +50,13 @@ def yaml_comments(text: str, prefix: str = "") -> dict[str, str]:
 
 def key_help(overrides: list[str]) -> str:
     """Every key of the config ``kdhp-train overrides`` would run, ``key = value  # meaning``, the meanings read
-    from the config files' comments (each algorithm's, plant's and kernel's own file for ``algo.``, ``env.``
-    and ``kernel.``)."""
+    from the config files' comments (each algorithm's, plant's, kernel's and model's own file for ``algo.``, ``env.``,
+    ``kernel.`` and ``model.``)."""
     with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
         cfg = compose(config_name="config", overrides=overrides, return_hydra_config=True)
     choices = cfg.hydra.runtime.choices
     conf = files("torchrl_kdhp.conf")
-    groups = (("env", "env."), ("algo", "algo."), ("kernel", "kernel."))
+    groups = (("env", "env."), ("algo", "algo."), ("kernel", "kernel."), ("model", "model."))
     sources = [("config.yaml", "")]  # later sources win: the chosen files over the parts they inherit
     for group, prefix in groups:  # a group's other files first: a file may inherit another's keys
         chosen = f"{choices[group]}.yaml"

@@ -15,6 +15,7 @@ from torch import nn
 
 from torchrl_kdhp.actors import MLPActor, make_actor_policy
 from torchrl_kdhp.algorithms import OnlineAlgorithm, get_algorithm
+from torchrl_kdhp.algorithms.base import model_name
 from torchrl_kdhp.kernels import check_kernel_config
 from torchrl_kdhp.training.agents import build_env
 from torchrl_kdhp.training.checkpoints import checkpoint_groups, load_checkpoint
@@ -75,6 +76,8 @@ def _run(cfg: DictConfig, algorithm, out_dir: Path) -> dict:
     records = sorted((r for r in results.read() if r["run"] < cfg.runs), key=lambda r: r["run"])
     summary = summarize(records)
     settings = {"algo": cfg.algo.name, "env": cfg.env.name, "runs": cfg.runs, "seed": cfg.seed, **algorithm.settings(cfg)}
+    if model_name(cfg) != "nominal":
+        settings["model"] = OmegaConf.to_container(cfg.model)
     text = summary_markdown(summary, title=f"{cfg.algo.name} on {cfg.env.name}", settings=settings)
     (out_dir / "summary.md").write_text(text)
     _say(text)

@@ -179,9 +179,9 @@ def _dataclass_type(f: dataclasses.Field) -> type | None:
     return kind if isinstance(kind, type) and dataclasses.is_dataclass(kind) else None
 
 
-def nested(schema: type, rule: Rule | None = None) -> Any:
+def nested(schema: type, rule: Rule | None = None, *, required: bool = True) -> Any:
     """A field holding another schema's block (checked by :func:`check_config`); ``rule`` allows other
-    values too (e.g. ``NULL`` for an optional block)."""
+    values too (e.g. ``NULL`` for an optional block); ``required=False``: the block may be absent."""
     allowed = Rule(f"a mapping of {schema.__name__}'s settings", lambda v: isinstance(v, Mapping))
-    return dataclasses.field(default_factory=schema, metadata={"schema": schema, "required": True,
+    return dataclasses.field(default_factory=schema, metadata={"schema": schema, "required": required,
                                                                "rule": allowed if rule is None else allowed | rule})

@@ -38,6 +38,8 @@ class Algorithm(ABC):
         uses_kernel: whether the ``kernel`` block configures it.
         compile_exact: whether ``compile=true`` (a compiled learning step) gives its eager results to rounding
             (KDHP); DHP's gradient critic amplifies rounding differences over thousands of steps.
+        learns_model: whether it learns through a plant model that ``model=learned`` may replace by one identified
+            online (the model-based adaptive critics); the others refuse that setting.
     """
 
     name: ClassVar[str]
@@ -45,10 +47,15 @@ class Algorithm(ABC):
     learns: ClassVar[bool] = True
     uses_kernel: ClassVar[bool] = False
     compile_exact: ClassVar[bool] = False
+    learns_model: ClassVar[bool] = False
 
     def check(self, cfg: DictConfig) -> None:
-        """Raise ``TypeError`` / ``ValueError`` naming the first ``algo`` key of ``cfg`` that its schema does not allow."""
+        """Raise ``TypeError`` / ``ValueError`` naming the first ``algo`` key of ``cfg`` that its schema does not allow
+        (or ``model=learned`` for an algorithm that learns through no model)."""
         check_config(self.config, cfg.algo, "algo.", label=f"algo={cfg.algo.name} ({self.name})")
+        if model_name(cfg) != "nominal" and not self.learns_model:
+            raise ValueError(f"config key model={model_name(cfg)!r} is for the algorithms that learn through a plant model "
+                             f"(model=nominal otherwise): algo={cfg.algo.name} ({self.name}) uses none it could learn")  # fmt: skip
 
     def settings(self, cfg: DictConfig) -> dict:
         """What the summary's settings line adds for this algorithm (beside algo, env, runs, seed)."""
@@ -98,6 +105,11 @@ class ActorCriticConfig:
     algorithm: str = setting()  # each design's own name: its subclass's rule
     actor_lr: float = setting(rule=POSITIVE)
     actor: ActorConfig = nested(ActorConfig)
+
+
+def model_name(cfg: DictConfig) -> str:
+    """``cfg.model.name``: ``"nominal"`` (also where a config from before the ``model`` block has none) or ``"learned"``."""
+    return OmegaConf.select(cfg, "model.name", default="nominal")
 
 
 def register(algorithm: Algorithm) -> Algorithm:

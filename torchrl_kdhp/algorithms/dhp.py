@@ -10,9 +10,9 @@ from dataclasses import dataclass
 import torch
 from omegaconf import DictConfig
 
-from torchrl_kdhp.actors import exploring_policy, make_actor_policy
+from torchrl_kdhp.actors import exploring_policy
 from torchrl_kdhp.algorithms.base import ActorCriticConfig, MLPConfig, OnlineAlgorithm, register
-from torchrl_kdhp.algorithms.kdhp import build_actor, compile_env
+from torchrl_kdhp.algorithms.kdhp import build_actor, compile_env, learner_plant, model_acting_policy
 from torchrl_kdhp.critics import MLPCritic
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.objectives import ADHDPLoss, DHPLoss, GDHPLoss, HDPLoss
@@ -62,6 +62,7 @@ class DHP(OnlineAlgorithm):
     config = DHPConfig
     loss_class = DHPLoss
     critic_outputs = None  # the critic's outputs: None, one per state component (the costate)
+    learns_model = True
 
     def build(self, cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> Agent:
         a = cfg.algo
@@ -73,20 +74,22 @@ class DHP(OnlineAlgorithm):
             activation=a.critic.activation, init_range=a.critic.init_range,
             input_scale=scale if a.critic.scale_inputs else None, dtype=DTYPES[cfg.dtype], generator=run_generators(seeds, 1),
         )  # fmt: skip
-        loss = self.loss_class(actor, critic, env.plant, gamma=cfg.gamma, **self.loss_options(a))
+        plant = learner_plant(cfg, env, seeds)
+        loss = self.loss_class(actor, critic, plant, gamma=cfg.gamma, **self.loss_options(a))
         optimizer = torch.optim.SGD(
             [{"params": actor.parameters(), "lr": a.actor_lr}, {"params": critic.parameters(), "lr": a.critic_lr}]
         )
         learner = OnlineLearner(loss, optimizer, compile=compiled)
-        return Agent(policy=self.acting_policy(cfg, actor, seeds, compiled), learner=learner, actor=actor, critic=critic)
+        return Agent(policy=self.acting_policy(cfg, actor, seeds, compiled), learner=learner, actor=actor, critic=critic,
+                     model=plant if plant is not env.plant else None)  # fmt: skip
 
     def critic_inputs(self, cfg: DictConfig, env: PendulumEnv) -> tuple[int, list[float]]:
         """The critic's input size and the scale its inputs are divided by: the state (``env.kernel_scale``)."""
         return env.plant.state_dim, list(cfg.env.kernel_scale)
 
     def acting_policy(self, cfg: DictConfig, actor, seeds: Sequence[int], compiled: bool):
-        """The policy that acts while learning: the actor itself."""
-        return make_actor_policy(actor, compile=compiled)
+        """The policy that acts while learning: the actor itself (with ``model=learned``, plus its excitation)."""
+        return model_acting_policy(cfg, actor, seeds, compiled)
 
     def loss_options(self, algo: DictConfig) -> dict:
         """The loss's own keyword arguments from ``algo`` (none for DHP and HDP)."""
@@ -123,6 +126,7 @@ class ADHDP(HDP):
     name = "adhdp"
     config = ADHDPConfig
     loss_class = ADHDPLoss
+    learns_model = False  # model-free: its critic learns Q(x, u) from the observed costs
 
     def critic_inputs(self, cfg: DictConfig, env: PendulumEnv) -> tuple[int, list[float]]:
         """``[x, u]``: the state scaled as the kernel's, the action by its bound."""

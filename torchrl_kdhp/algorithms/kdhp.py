@@ -8,13 +8,15 @@ from dataclasses import dataclass
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_kdhp.actors import MLPActor, make_actor_policy
-from torchrl_kdhp.algorithms.base import ActorCriticConfig, OnlineAlgorithm, register
+from torchrl_kdhp.actors import MLPActor, exploring_policy, make_actor_policy
+from torchrl_kdhp.algorithms.base import ActorCriticConfig, OnlineAlgorithm, model_name, register
 from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.critics.kernel import GROWTHS, TD_MODES
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.kernels import OddKernel, make_kernel
 from torchrl_kdhp.objectives import KDHPLoss, KHDPLoss
+from torchrl_kdhp.plants import PlantModel
+from torchrl_kdhp.models import MLPModel, RLSModel
 from torchrl_kdhp.training.agents import DTYPES, Agent, run_generators
 from torchrl_kdhp.training.protocol import OnlineLearner
 from torchrl_kdhp.validation import BOOL, POSITIVE, POSITIVE_INT, nested, number, one_of, setting
@@ -66,11 +68,37 @@ def build_actor(cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> MLPA
     )
 
 
+def learner_plant(cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> PlantModel:
+    """The model the learner's loss differentiates: ``env.plant`` (``model=nominal``), or with ``model=learned`` a
+    :class:`~torchrl_kdhp.models.LearnedModel` per run (inputs scaled by ``env.kernel_scale`` and the
+    action bound; an MLP model's weights drawn from each run's seed, stream 4), which the
+    :class:`~torchrl_kdhp.training.protocol.OnlineLearner` updates on every transition."""
+    if model_name(cfg) == "nominal":
+        return env.plant
+    m, plant = cfg.model, env.plant
+    common = dict(input_scale=[*cfg.env.kernel_scale, *[cfg.env.action_bound] * plant.action_dim], batch_shape=(len(seeds),),
+                  dtype=DTYPES[cfg.dtype])  # fmt: skip
+    if m.network == "linear":
+        return RLSModel(plant, degree=m.degree, p0=m.p0, forgetting=m.forgetting, bounded_forgetting=m.bounded_forgetting, **common)
+    return MLPModel(plant, hidden=m.hidden, activation=m.activation, init_range=m.init_range, lr=m.lr,
+                    generator=run_generators(seeds, 4), **common)  # fmt: skip
+
+
+def model_acting_policy(cfg: DictConfig, actor: MLPActor, seeds: Sequence[int], compiled: bool):
+    """The policy that acts while a model-based design learns: the actor, plus Gaussian noise of
+    ``model.excitation_std`` with ``model=learned`` (a generator per run, its seed's stream 3), the probing signal
+    that keeps the action from being a function of the state alone, so that ``G`` can be told from ``F``."""
+    std = float(OmegaConf.select(cfg, "model.excitation_std", default=0.0)) if model_name(cfg) == "learned" else 0.0
+    if std > 0:
+        return exploring_policy(actor, std, run_generators(seeds, 3), compile=compiled)
+    return make_actor_policy(actor, compile=compiled)
+
+
 def compile_env(cfg: DictConfig, env: PendulumEnv) -> bool:
     """With ``cfg.compile``: compile the plant's derivatives (the fused step's fallback) and the env's dynamics."""
     if not cfg.compile:
         return False
-    env.plant.compile_derivatives()
+    env.plant.compile_derivatives()  # a learned model's derivatives run in the fused step (or eager)
     if type(env) is PendulumEnv:  # an emulated rig steps its own way
         env.compile_dynamics()
     return True
@@ -90,6 +118,7 @@ class KDHP(OnlineAlgorithm):
     config = KDHPConfig
     uses_kernel = True
     compile_exact = True
+    learns_model = True
     loss_class = KDHPLoss
     value_critic = False  # the critic learns the costate (n outputs), not the value (1)
 
@@ -113,9 +142,11 @@ class KDHP(OnlineAlgorithm):
             half = torch.tensor(list(cfg.env.kernel_scale), dtype=dtype)
             draws = [torch.rand(c.prebuilt_samples, n, generator=g, dtype=dtype) for g in run_generators(seeds, 2)]
             critic.build_dictionary((2 * torch.stack(draws) - 1) * half)
-        loss = self.loss_class(actor, critic, env.plant, gamma=cfg.gamma, grow_dictionary=not prebuilt)
+        plant = learner_plant(cfg, env, seeds)
+        loss = self.loss_class(actor, critic, plant, gamma=cfg.gamma, grow_dictionary=not prebuilt)
         learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=a.actor_lr), compile=compiled)
-        return Agent(policy=make_actor_policy(actor, compile=compiled), learner=learner, actor=actor, critic=critic)
+        return Agent(policy=model_acting_policy(cfg, actor, seeds, compiled), learner=learner, actor=actor, critic=critic,
+                     model=plant if plant is not env.plant else None)  # fmt: skip
 
 
 class KHDP(KDHP):

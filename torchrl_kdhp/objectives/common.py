@@ -233,8 +233,9 @@ class DualHeuristicLoss(LossModule):
     def model_derivatives(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """``F, G, dc/dx, dc/du`` at ``(x_t, u_t)``: they do not depend on the actor, so one computation
         serves both :meth:`update_critic` and :meth:`forward` on the same transition. The cache holds the
-        tensors and their versions: a new tensor, or the same one written in place, is computed afresh."""
-        key = _TensorKey(x, u)
+        tensors and the model's and their versions: a new tensor, or the same one written in place (a learned
+        model's update), is computed afresh."""
+        key = _TensorKey(x, u, *self.plant.buffers(), *self.plant.parameters())  # a learned model's step bumps its versions
         cached = self._derivative_cache
         if cached is not None and cached[0] == key:
             return cached[1]

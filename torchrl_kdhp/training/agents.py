@@ -18,12 +18,14 @@ DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 @dataclass
 class Agent:
-    """What the protocol runs: the acting policy, its learner (None for LQR) and what to checkpoint."""
+    """What the protocol runs: the acting policy, its learner (None for LQR) and what to checkpoint: the actor,
+    the critic, and the model the learner identified (``model=learned``; None with the nominal model)."""
 
     policy: TensorDictModuleBase
     learner: OnlineLearner | None
     actor: nn.Module
     critic: nn.Module | None
+    model: nn.Module | None = None
 
 
 def build_env(cfg: DictConfig, seeds: Sequence[int], *, name: str | None = None, real: dict | None = None) -> PendulumEnv:
@@ -52,5 +54,5 @@ def build_env(cfg: DictConfig, seeds: Sequence[int], *, name: str | None = None,
 
 def run_generators(seeds: Sequence[int], stream: int) -> list[torch.Generator]:
     """One generator per run (seeded ``seeds[i]``) for the random draw ``stream`` (0: the actor's weights, 1: the
-    critic's, 2: a prebuilt dictionary's states, 3: exploration noise), so run ``i``'s draws depend only on its seed."""
+    critic's, 2: a prebuilt dictionary's states, 3: exploration noise, 4: a learned model's weights), so run ``i``'s draws depend only on its seed."""
     return [torch.Generator().manual_seed(int(s) * 1_000_003 + stream) for s in seeds]

@@ -17,7 +17,9 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_kdhp.control import LQRPolicy
 from torchrl_kdhp.envs import ENV_NAMES, ENV_PLANTS, PRESETS, Imperfections
 from torchrl_kdhp.envs.real import make_true_plant
+from torchrl_kdhp.nets import ACTIVATIONS
 from torchrl_kdhp.plants import make_plant
+from torchrl_kdhp.models import MODEL_NETWORKS
 from torchrl_kdhp.training.evaluate import horizon_for
 from torchrl_kdhp.training.results import LOGGERS, missing_logger_package
 from torchrl_kdhp.validation import (
@@ -50,9 +52,12 @@ NEUTRAL_KEYS = ("runs", "threads", "progress", "resume", "log_every", "logger", 
 
 def result_settings(cfg: DictConfig) -> dict:
     """The resolved config as a dict, without Hydra's block and without ``NEUTRAL_KEYS``: the settings that
-    decide a run's results."""
+    decide a run's results. The nominal model (``model: {name: nominal}``, the default) is left out too: runs
+    made before the ``model`` key existed used it, so their directories keep matching."""
     tree = OmegaConf.to_container(cfg, resolve=True)
     tree.pop("hydra", None)
+    if tree.get("model") == {"name": "nominal"}:
+        tree.pop("model")
     for key in NEUTRAL_KEYS:
         *parents, leaf = key.split(".")
         node = tree
@@ -101,6 +106,24 @@ class EvalConfig:
 
 
 @dataclass
+class ModelConfig:
+    """``model``: the learner's plant model (conf/model/*.yaml): the plant's equations, or one learned online
+    (:mod:`torchrl_kdhp.models`; the other keys are its settings, absent for ``nominal``)."""
+
+    name: str = setting(rule=one_of(("nominal", "learned")))
+    network: str = setting("linear", rule=one_of(MODEL_NETWORKS))
+    degree: int = setting(1, rule=integer(1, 3))
+    p0: float = setting(1e4, rule=POSITIVE)
+    forgetting: float = setting(1.0, rule=number(0, 1, low_open=True))
+    bounded_forgetting: bool = setting(False, rule=BOOL)
+    hidden: int = setting(20, rule=POSITIVE_INT)
+    activation: str = setting("tanh", rule=one_of(ACTIVATIONS))
+    init_range: float = setting(0.1, rule=POSITIVE)
+    lr: float = setting(1e-2, rule=POSITIVE)
+    excitation_std: float = setting(0.0, rule=NON_NEGATIVE)
+
+
+@dataclass
 class ExperimentConfig:
     """The top level of ``kdhp-train``'s config (conf/config.yaml); ``algo`` and ``kernel`` have their own schemas."""
 
@@ -120,6 +143,7 @@ class ExperimentConfig:
     checkpoint: bool = setting(rule=BOOL)
     env: EnvConfig = nested(EnvConfig)
     eval: EvalConfig = nested(EvalConfig)
+    model: ModelConfig = nested(ModelConfig, required=False)  # absent in run directories from before it: nominal
     algo: Any = setting(rule=ANY)
     kernel: Any = setting(rule=ANY)
     experiment: Any = setting(None, rule=ANY)  # a paper experiment's description (conf/experiment/*.yaml)

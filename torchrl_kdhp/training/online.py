@@ -1,6 +1,7 @@
 """The online experiment loop: the paper's protocol over a batch of runs, each run's record written as it ends."""
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -68,6 +69,19 @@ class OnlineExperiment:
         return costate_accuracy(costate, self.agent.actor, self.env.plant, self.test.states,
                                 gamma=self.cfg.gamma, batch_shape=(len(self.seeds),))  # fmt: skip
 
+    def model_error(self, idx: torch.Tensor) -> tuple[list, list] | None:
+        """With a learned model: each of the runs ``idx``' relative errors of ``F`` and ``G`` at the origin against the
+        plant the env simulates (a rig's true plant), or None; a non-finite error is None."""
+        model = self.agent.model
+        if model is None:
+            return None
+        truth = getattr(self.env, "true_plant", self.env.plant)
+        A, B = (T.double() for T in truth.linearize())
+        zeros = torch.zeros(len(self.seeds), truth.state_dim + truth.action_dim, dtype=model.input_scale.dtype)
+        F, G = model.jacobians(zeros[:, : truth.state_dim], zeros[:, truth.state_dim :])
+        errors = [((L.double() - T).flatten(1).norm(dim=-1) / T.norm())[idx] for L, T in ((F, A), (G, B))]
+        return tuple([v if math.isfinite(v) else None for v in e.tolist()] for e in errors)
+
     def record_finished(self, idx: torch.Tensor, state: ProtocolState) -> None:
         """Test the finished runs ``idx`` frozen and append their records."""
         agent = self.agent
@@ -78,9 +92,11 @@ class OnlineExperiment:
         sizes = agent.critic.size[idx] if isinstance(agent.critic, KernelCritic) else None
         acc = self.costate()
         nonfinite = {} if agent.learner is None else {
-            name: ~finite_runs(m, len(self.seeds)) for name, m in (("actor", agent.actor), ("critic", agent.critic))
+            name: ~finite_runs(m, len(self.seeds)) for name, m in (("actor", agent.actor), ("critic", agent.critic),
+                                                                   ("model", agent.model))
             if m is not None
         }  # fmt: skip
+        model_error = self.model_error(idx)
         records = []
         for j, i in enumerate(idx.tolist()):
             records.append(RunRecord(
@@ -100,6 +116,7 @@ class OnlineExperiment:
                 diverged=state.divergence(i),
                 frozen_check_every=None if self.check is None else self.check.every,
                 steps_to_frozen_success=None if self.check is None else self.check.steps_to_success(i),
+                **({} if model_error is None else {"model_error_F": model_error[0][j], "model_error_G": model_error[1][j]}),
                 **measured[j],
             ))  # fmt: skip
         if self.cfg.checkpoint:  # first: a run whose record is written has its checkpoint
@@ -128,6 +145,8 @@ class OnlineExperiment:
             components["actor"] = agent.actor.select_runs(idx)
             if agent.critic is not None:
                 components["critic"] = agent.critic.select_runs(idx)
+            if agent.model is not None:  # model=learned: the model the run identified
+                components["model"] = agent.model.select_runs(idx)
         directory = self.out_dir / "checkpoints"
         count = sum(1 for _ in directory.iterdir()) if directory.is_dir() else 0
         save_checkpoint(directory / f"group_{count:03d}_runs_{min(runs)}-{max(runs)}", **components)

@@ -12,6 +12,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl_kdhp._compile import call_compiled, compile_step
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.objectives import DualHeuristicLoss
+from torchrl_kdhp.models import LearnedModel
 
 
 class OnlineLearner:
@@ -20,7 +21,10 @@ class OnlineLearner:
     ``learn(td)`` runs ``loss.update_critic(td)`` (KDHP's RLS-TD; nothing for DHP), then steps the optimizer
     on the sum of the loss's ``loss_*`` entries (KDHP: ``loss_actor``; DHP: ``loss_actor + loss_critic``).
     Use an elementwise optimizer (SGD, Adam) so runs stay independent; runs masked out by the loss's mask
-    key get zero gradients and, with plain SGD, stay bitwise unchanged.
+    key get zero gradients and, with plain SGD, stay bitwise unchanged. A loss whose plant is a
+    :class:`~torchrl_kdhp.models.LearnedModel` (``model=learned``) has it updated on each transition
+    first (:meth:`~torchrl_kdhp.models.LearnedModel.update`, eager), so the critic and the actor learn
+    on it through the model that transition has just taught.
 
     With ``compile=True`` and a loss that has a ``fused_step`` (:class:`~torchrl_kdhp.objectives.KDHPLoss`,
     :class:`~torchrl_kdhp.objectives.DHPLoss`), the critic's step (DHP: its gradient) and the actor's
@@ -42,6 +46,8 @@ class OnlineLearner:
     ) -> None:
         self.loss = loss
         self.optimizer = optimizer
+        plant = getattr(loss, "plant", None)
+        self.model = plant if isinstance(plant, LearnedModel) else None  # identified online: updated first on each transition
         step = getattr(loss, "fused_step", None) if (compile if fused is None else fused) else None
         self._fused = compiler(step) if step is not None and compile else step
 
@@ -54,6 +60,8 @@ class OnlineLearner:
         """One learning step on a transition; returns the loss's metrics and ``actor_grad_norm``, the
         mean over learning runs of each run's actor-parameter gradient norm (eq. 19's step before the rate)."""
         one_transition = tensordict.batch_size == self.loss.actor_network.batch_shape
+        if self.model is not None:
+            self._learn_model(tensordict)
         if self._fused is not None and one_transition:  # the fused step is written for one transition per run
             metrics = self._learn_fused(tensordict)
             if metrics is not None:
@@ -81,6 +89,13 @@ class OnlineLearner:
             eager=lambda *a: None,  # compiling failed: this and later steps run the two calls
         )  # fmt: skip
 
+    def _learn_model(self, tensordict: TensorDictBase) -> None:
+        """The learned model's step on the transitions (their samples in order), before the critic and actor use it."""
+        loss, keys = self.loss, self.loss.tensor_keys
+        td = loss.samples_first(tensordict)
+        self.model.update(loss.read(td, keys.observation), loss.read(td, keys.action),
+                          loss.read(td, ("next", keys.observation)), loss.learn_mask(td))  # fmt: skip
+
     def learn_tensors(
         self, x: torch.Tensor, u: torch.Tensor, x_next: torch.Tensor, *, mask: torch.Tensor | None = None,
         done: torch.Tensor | None = None, terminal: torch.Tensor | None = None,
@@ -102,6 +117,8 @@ class OnlineLearner:
                              f"{shape}, got {tuple(x.shape)}, {tuple(x_next.shape)} and {tuple(u.shape)}")  # fmt: skip
         mask = torch.ones(shape, dtype=torch.bool, device=x.device) if mask is None else mask
         done = torch.zeros(shape, dtype=torch.bool, device=x.device) if done is None else done
+        if self.model is not None:
+            self.model.update(x, u, x_next, mask)
         return self._step_fused(x, u, x_next, mask, done, terminal, eager=self.loss.fused_step)
 
     def _step_fused(self, x, u, x_next, mask, done, terminal, *, eager: Callable) -> dict[str, torch.Tensor] | None:

@@ -43,6 +43,9 @@ class RunRecord:
             the steps to the first check the policy met (None: never met, or not checked). An online run is
             also checked before learning and at its last step.
         deploy_env ... balanced_lqr_deploy: scheme 1 (learn in simulation, deploy frozen), with ``eval.deploy``.
+        model_error_F, model_error_G: with ``model=learned``, the learned model's final ``F = dx'/dx`` and ``G =
+            dx'/du`` at the origin against those of the plant the env simulates (a rig's hidden true plant),
+            each ``|learned - true| / |true|`` (Frobenius norms).
     """
 
     run: int
@@ -75,6 +78,8 @@ class RunRecord:
     J_lqr_deploy: float | None = None
     balanced_deploy: float | None = None
     balanced_lqr_deploy: float | None = None
+    model_error_F: float | None = None
+    model_error_G: float | None = None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
