@@ -220,3 +220,42 @@ def test_model_settings_are_checked_and_the_nominal_model_keeps_old_run_director
     # model=nominal (the default) adds no setting: run directories made before the model key existed still match
     assert not any(k.startswith("model") for k in run_settings(_cfg()))
     assert run_settings(_cfg("model=learned"))["model.name"] == "learned"
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_actor_max_grad_norm_bounds_each_runs_step_and_leaves_smaller_ones_alone(fused):
+    # two runs, one learner with the bound and one without, from the same weights on the same transitions: each
+    # run's actor step is the unbounded one scaled to at most lr * max_grad_norm (the direction kept), and a run
+    # whose gradient is within the bound takes the same step
+    from torchrl_kdhp.actors import MLPActor
+    from torchrl_kdhp.critics import KernelCritic
+    from torchrl_kdhp.kernels import make_kernel
+    from torchrl_kdhp.objectives import KDHPLoss
+    from torchrl_kdhp.training.protocol import OnlineLearner
+
+    plant = make_plant("cartpole")
+    x, u = _data(1, 2, seed=7)
+    x, u = x[0], u[0]
+
+    def step(bound):
+        actor = MLPActor(in_dim=4, out_dim=1, batch_shape=(2,), generator=torch.Generator().manual_seed(0), action_bound=10.0)
+        critic = KernelCritic(kernel=make_kernel({"name": "gaussian", "sigma": 1.8}, [0.2, 0.2, 0.1, 0.5]), in_dim=4, out_dim=4,
+                              capacity=10, ald_threshold=1e-3, batch_shape=(2,))  # fmt: skip
+        critic.build_dictionary(torch.stack([x, -x], 1))  # two elements, then a weight so that the costate is not 0
+        critic.alpha.data[:, :2] = torch.tensor([[1.0, -2.0, 3.0, 0.5]], dtype=DT) * torch.tensor([[[1.0]], [[50.0]]], dtype=DT)
+        learner = OnlineLearner(KDHPLoss(actor, critic, plant), torch.optim.SGD(actor.parameters(), lr=0.1), fused=fused,
+                                actor_max_grad_norm=bound)  # fmt: skip
+        before = [p.detach().clone() for p in actor.parameters()]
+        td = TensorDict(observation=x, action=u, next=TensorDict(observation=plant(x, u), batch_size=[2]), batch_size=[2])
+        (learner.learn(td) if not fused else learner.learn_tensors(x, u, plant(x, u)))
+        return torch.cat([(p.detach() - b).flatten(1) for p, b in zip(actor.parameters(), before)], 1)
+
+    free = step(None)
+    norms = free.norm(dim=1) / 0.1
+    bound = float(norms.min() + norms.max()) / 2  # run 0 within it, run 1 above it
+    assert float(norms[0]) < bound < float(norms[1])
+    clipped = step(bound)
+    torch.testing.assert_close(clipped[0], free[0], rtol=1e-12, atol=0)
+    torch.testing.assert_close(clipped[1], free[1] * bound / float(norms[1]), rtol=1e-10, atol=0)
+    with pytest.raises(ValueError, match="actor_max_grad_norm"):
+        OnlineLearner(None, None, actor_max_grad_norm=0.0)

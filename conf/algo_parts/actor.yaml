@@ -5,3 +5,4 @@ init_range: 0.5             # weights drawn uniformly in +-init_range
 odd: true                   # u(s) = net(s) - net(-s): u(0) = 0
 bound_mode: straight_through  # straight_through | clamp | tanh: how |u| <= env.action_bound is kept
 scale_inputs: true          # divide states by env.actor_scale
+max_grad_norm: null         # bound on each run's actor gradient norm before the step (scaled down to it); null: off

@@ -10,7 +10,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from omegaconf import DictConfig, OmegaConf
 
@@ -20,7 +20,7 @@ from torchrl_kdhp.nets import ACTIVATIONS
 from torchrl_kdhp.training.agents import Agent
 from torchrl_kdhp.training.online import OnlineExperiment
 from torchrl_kdhp.training.results import ResultsFile
-from torchrl_kdhp.validation import BOOL, POSITIVE, POSITIVE_INT, SCALE, Rule, check_config, nested, one_of, setting
+from torchrl_kdhp.validation import BOOL, NULL, POSITIVE, POSITIVE_INT, SCALE, Rule, check_config, nested, one_of, setting
 
 ALGORITHMS: dict[str, Algorithm] = {}
 
@@ -95,6 +95,7 @@ class ActorConfig(MLPConfig):
 
     odd: bool = setting(rule=BOOL)
     bound_mode: str = setting(rule=one_of(BOUND_MODES))
+    max_grad_norm: Any = setting(None, rule=NULL | POSITIVE)  # each run's actor step bounded (OnlineLearner); null: off
 
 
 @dataclass

@@ -144,7 +144,8 @@ class KDHP(OnlineAlgorithm):
             critic.build_dictionary((2 * torch.stack(draws) - 1) * half)
         plant = learner_plant(cfg, env, seeds)
         loss = self.loss_class(actor, critic, plant, gamma=cfg.gamma, grow_dictionary=not prebuilt)
-        learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=a.actor_lr), compile=compiled)
+        learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=a.actor_lr), compile=compiled,
+                                actor_max_grad_norm=a.actor.get("max_grad_norm"))  # fmt: skip
         return Agent(policy=model_acting_policy(cfg, actor, seeds, compiled), learner=learner, actor=actor, critic=critic,
                      model=plant if plant is not env.plant else None)  # fmt: skip
 

@@ -50,14 +50,24 @@ NEUTRAL_KEYS = ("runs", "threads", "progress", "resume", "log_every", "logger", 
                 "eval.check_every")  # fmt: skip
 
 
+# settings added after runs were recorded, with the default that does what the code did before them: left out of
+# a run's settings at that default (dotted keys are nested ones)
+LATER_DEFAULTS = {"model": {"name": "nominal"}, "algo.actor.max_grad_norm": None}
+
+
 def result_settings(cfg: DictConfig) -> dict:
     """The resolved config as a dict, without Hydra's block and without ``NEUTRAL_KEYS``: the settings that
-    decide a run's results. The nominal model (``model: {name: nominal}``, the default) is left out too: runs
-    made before the ``model`` key existed used it, so their directories keep matching."""
+    decide a run's results. The settings added later are left out at their defaults (``LATER_DEFAULTS``): runs
+    made before they existed ran as those defaults do, so their directories keep matching."""
     tree = OmegaConf.to_container(cfg, resolve=True)
     tree.pop("hydra", None)
-    if tree.get("model") == {"name": "nominal"}:
-        tree.pop("model")
+    for key, default in LATER_DEFAULTS.items():
+        *parents, leaf = key.split(".")
+        node = tree
+        for k in parents:
+            node = node.get(k) if isinstance(node, dict) else None
+        if isinstance(node, dict) and leaf in node and node[leaf] == default:
+            node.pop(leaf)
     for key in NEUTRAL_KEYS:
         *parents, leaf = key.split(".")
         node = tree

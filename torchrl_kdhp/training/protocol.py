@@ -13,6 +13,7 @@ from torchrl_kdhp._compile import call_compiled, compile_step
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.objectives import DualHeuristicLoss
 from torchrl_kdhp.models import LearnedModel
+from torchrl_kdhp.validation import positive
 
 
 class OnlineLearner:
@@ -37,15 +38,19 @@ class OnlineLearner:
     compilation fails the learner warns once and stays eager (:attr:`fused_step` is then None).
     ``compiler`` (default :func:`~torchrl_kdhp._compile.compile_step`) compiles the fused step. The
     compiled step does not re-check the loss's attributes (gamma, the critic's capacity, ...) on each call:
-    build a new learner after changing them.
+    build a new learner after changing them. ``actor_max_grad_norm`` (default None: off) scales each run's actor
+    gradient down to at most that norm before the optimizer's step (the reported ``actor_grad_norm`` is the
+    gradient's own): a bound on the actor's step that keeps one large costate from throwing the actor's
+    weights to infinity.
     """
 
     def __init__(
         self, loss: DualHeuristicLoss, optimizer: torch.optim.Optimizer, *, compile: bool = False, fused: bool | None = None,
-        compiler: Callable[[Callable], Callable] = compile_step,
+        compiler: Callable[[Callable], Callable] = compile_step, actor_max_grad_norm: float | None = None,
     ) -> None:
         self.loss = loss
         self.optimizer = optimizer
+        self.actor_max_grad_norm = None if actor_max_grad_norm is None else positive("actor_max_grad_norm", actor_max_grad_norm)
         plant = getattr(loss, "plant", None)
         self.model = plant if isinstance(plant, LearnedModel) else None  # identified online: updated first on each transition
         step = getattr(loss, "fused_step", None) if (compile if fused is None else fused) else None
@@ -71,14 +76,25 @@ class OnlineLearner:
         total = sum(v for k, v in out.items() if k.startswith("loss_"))
         self.optimizer.zero_grad(set_to_none=False)
         total.backward()
-        self.optimizer.step()
-        metrics.update((k, v.detach()) for k, v in out.items())
         actor = self.loss.actor_network
         nb = len(actor.batch_shape)
         sq = sum(p.grad.pow(2).flatten(nb).sum(-1) for p in actor.parameters())
+        self._clip_actor({id(p): p.grad for p in actor.parameters()}, sq.sqrt())
+        self.optimizer.step()
+        metrics.update((k, v.detach()) for k, v in out.items())
         mask = self.loss.learn_mask(self.loss.samples_first(tensordict))
         metrics["actor_grad_norm"] = self.loss.masked_mean(sq.sqrt(), mask)
         return metrics
+
+    def _clip_actor(self, grads: dict, norm: torch.Tensor) -> None:
+        """With ``actor_max_grad_norm``: scale each run's actor gradient (in place) to at most that norm; ``norm
+        (*B,)`` is each run's norm over the actor's parameters. Per run, so runs stay independent."""
+        if self.actor_max_grad_norm is None:
+            return
+        scale = (self.actor_max_grad_norm / norm.clamp_min(torch.finfo(norm.dtype).tiny)).clamp(max=1.0)
+        for g in grads.values():
+            if g is not None:
+                g.mul_(scale.view(*scale.shape, *(1,) * (g.ndim - scale.ndim)))
 
     def _learn_fused(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor] | None:
         loss, keys = self.loss, self.loss.tensor_keys
@@ -130,6 +146,10 @@ class OnlineLearner:
         if out is None:
             return None
         grads, metrics = out
+        if self.actor_max_grad_norm is not None:
+            actor = {k: g for k, g in grads.items() if k.startswith("actor_network.")}
+            nb = len(loss.actor_network.batch_shape)
+            self._clip_actor(actor, sum(g.pow(2).flatten(nb).sum(-1) for g in actor.values()).sqrt())
         for name, p in loss.named_parameters():
             p.grad = grads.get(name)  # a trainable kernel critic's alpha: learned in closed form, no gradient
         self.optimizer.step()
