@@ -194,7 +194,7 @@ def test_model_learned_runs_the_protocol_and_records_the_models_error(tmp_path, 
     from torchrl_kdhp.experiment import run_experiment
     from torchrl_kdhp.training.checkpoints import checkpoint_groups
 
-    cfg = _cfg(f"algo={algo}", "model=learned", f"model.network={network}", "model.excitation_std=0.2")
+    cfg = _cfg(f"algo={algo}", "model=learned", f"model.network={network}")  # the default excitation, 0.2 m/s^2
     run_experiment(cfg, tmp_path)
     records = [json.loads(line) for line in (tmp_path / "results.jsonl").read_text().splitlines()]
     assert sorted(r["run"] for r in records) == [0, 1]

@@ -13,4 +13,4 @@ hidden: 20                  # mlp: hidden units
 activation: tanh            # mlp: tanh | sigmoid
 init_range: 0.1             # mlp: initial weights uniform in +-init_range
 lr: 1.0e-2                  # mlp: Adam's rate
-excitation_std: 0.0         # m/s^2: Gaussian noise on the applied action while learning (a probing signal; 0: none)
+excitation_std: 0.2         # m/s^2: Gaussian noise on the applied action while learning, the probing signal that tells G from F (0: none; chosen on tuning seeds, docs/results/family.md)
