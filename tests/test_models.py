@@ -259,3 +259,21 @@ def test_actor_max_grad_norm_bounds_each_runs_step_and_leaves_smaller_ones_alone
     torch.testing.assert_close(clipped[1], free[1] * bound / float(norms[1]), rtol=1e-10, atol=0)
     with pytest.raises(ValueError, match="actor_max_grad_norm"):
         OnlineLearner(None, None, actor_max_grad_norm=0.0)
+
+
+def test_the_acting_noise_is_the_actors_exploration_when_set_else_the_learned_models_excitation():
+    from torchrl_kdhp.actors import GaussianExploration
+    from torchrl_kdhp.algorithms import build_agent
+    from torchrl_kdhp.training.agents import build_env
+
+    def noise(*overrides):
+        cfg = _cfg(*overrides)
+        agent = build_agent(cfg, build_env(cfg, [0, 1]), [0, 1])
+        last = list(agent.policy.modules())[-1]
+        return last.std if isinstance(last, GaussianExploration) else None
+
+    assert noise() is None  # the nominal model: the actor alone, as the paper's protocol acts
+    assert noise("model=learned") == 0.2  # the learned model's default excitation
+    assert noise("model=learned", "model.excitation_std=0") is None
+    assert noise("algo.actor.exploration_std=0.3") == 0.3 and noise("model=learned", "algo.actor.exploration_std=0.05") == 0.05
+    assert noise("model=learned", "algo.actor.exploration_std=0") is None  # set, it wins, 0 included

@@ -6,3 +6,4 @@ odd: true                   # u(s) = net(s) - net(-s): u(0) = 0
 bound_mode: straight_through  # straight_through | clamp | tanh: how |u| <= env.action_bound is kept
 scale_inputs: true          # divide states by env.actor_scale
 max_grad_norm: null         # bound on each run's actor gradient norm before the step (scaled down to it); null: off
+exploration_std: null       # m/s^2: Gaussian noise on the applied action while learning (the frozen tests run the actor alone); null: none, or model.excitation_std with model=learned

@@ -20,7 +20,7 @@ from torchrl_kdhp.nets import ACTIVATIONS
 from torchrl_kdhp.training.agents import Agent
 from torchrl_kdhp.training.online import OnlineExperiment
 from torchrl_kdhp.training.results import ResultsFile
-from torchrl_kdhp.validation import BOOL, NULL, POSITIVE, POSITIVE_INT, SCALE, Rule, check_config, nested, one_of, setting
+from torchrl_kdhp.validation import BOOL, NON_NEGATIVE, NULL, POSITIVE, POSITIVE_INT, SCALE, Rule, check_config, nested, one_of, setting
 
 ALGORITHMS: dict[str, Algorithm] = {}
 
@@ -96,6 +96,7 @@ class ActorConfig(MLPConfig):
     odd: bool = setting(rule=BOOL)
     bound_mode: str = setting(rule=one_of(BOUND_MODES))
     max_grad_norm: Any = setting(None, rule=NULL | POSITIVE)  # each run's actor step bounded (OnlineLearner); null: off
+    exploration_std: Any = setting(None, rule=NULL | NON_NEGATIVE)  # Gaussian noise on the applied action while learning
 
 
 @dataclass

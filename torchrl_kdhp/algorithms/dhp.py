@@ -132,6 +132,12 @@ class ADHDP(HDP):
         """``[x, u]``: the state scaled as the kernel's, the action by its bound."""
         return env.plant.state_dim + env.plant.action_dim, [*cfg.env.kernel_scale, *[cfg.env.action_bound] * env.plant.action_dim]
 
+    def check(self, cfg: DictConfig) -> None:
+        super().check(cfg)
+        if cfg.algo.actor.get("exploration_std") is not None:
+            raise ValueError(f"config key algo.actor.exploration_std must be null for adhdp, got {cfg.algo.actor.exploration_std!r}: "
+                             "its exploration is algo.exploration_std")  # fmt: skip
+
     def acting_policy(self, cfg: DictConfig, actor, seeds: Sequence[int], compiled: bool):
         """The actor with Gaussian noise of ``algo.exploration_std`` (a generator per run: its own seed's stream 3)."""
         return exploring_policy(actor, cfg.algo.exploration_std, run_generators(seeds, 3), compile=compiled)

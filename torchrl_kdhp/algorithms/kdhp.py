@@ -85,10 +85,14 @@ def learner_plant(cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> Pl
 
 
 def model_acting_policy(cfg: DictConfig, actor: MLPActor, seeds: Sequence[int], compiled: bool):
-    """The policy that acts while a model-based design learns: the actor, plus Gaussian noise of
-    ``model.excitation_std`` with ``model=learned`` (a generator per run, its seed's stream 3), the probing signal
-    that keeps the action from being a function of the state alone, so that ``G`` can be told from ``F``."""
-    std = float(OmegaConf.select(cfg, "model.excitation_std", default=0.0)) if model_name(cfg) == "learned" else 0.0
+    """The policy that acts while a model-based design learns: the actor, plus Gaussian noise (a generator per
+    run, its seed's stream 3) of ``algo.actor.exploration_std`` when set, else with ``model=learned`` of
+    ``model.excitation_std``, the probing signal that keeps the action from being a function of the state alone,
+    so that ``G`` can be told from ``F``."""
+    std = OmegaConf.select(cfg, "algo.actor.exploration_std", default=None)
+    if std is None:
+        std = OmegaConf.select(cfg, "model.excitation_std", default=0.0) if model_name(cfg) == "learned" else 0.0
+    std = float(std)
     if std > 0:
         return exploring_policy(actor, std, run_generators(seeds, 3), compile=compiled)
     return make_actor_policy(actor, compile=compiled)

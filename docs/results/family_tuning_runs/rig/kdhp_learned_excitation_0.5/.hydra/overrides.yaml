@@ -1,0 +1,8 @@
+- threads=1
+- progress=false
+- env=cartpole_real
+- model=learned
+- model.excitation_std=0.5
+- runs=10
+- seed=9000
+- compile=true

@@ -1,0 +1,7 @@
+- threads=1
+- progress=false
+- env=cartpole_real
+- model=learned
+- runs=10
+- seed=9000
+- compile=true

@@ -1,0 +1,6 @@
+- threads=1
+- progress=false
+- env=cartpole_real
+- runs=10
+- seed=9000
+- compile=true

@@ -1,0 +1,7 @@
+- threads=1
+- progress=false
+- model=learned
+- model.excitation_std=0.2
+- runs=10
+- seed=9000
+- compile=true

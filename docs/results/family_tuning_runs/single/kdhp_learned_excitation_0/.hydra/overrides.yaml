@@ -1,0 +1,6 @@
+- threads=1
+- progress=false
+- model=learned
+- runs=10
+- seed=9000
+- compile=true

@@ -1,0 +1,8 @@
+- threads=1
+- progress=false
+- model=learned
+- model.network=mlp
+- model.excitation_std=0.2
+- runs=10
+- seed=9000
+- compile=true
