@@ -1,0 +1,7 @@
+- threads=1
+- progress=false
+- model=learned
+- runs=100
+- seed=5000
+- eval.check_every=100
+- compile=true
