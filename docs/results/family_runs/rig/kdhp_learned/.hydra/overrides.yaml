@@ -1,0 +1,7 @@
+- threads=1
+- progress=false
+- env=cartpole_real
+- model=learned
+- runs=100
+- seed=5000
+- compile=true
