@@ -130,7 +130,7 @@ class ModelConfig:
     activation: str = setting("tanh", rule=one_of(ACTIVATIONS))
     init_range: float = setting(0.1, rule=POSITIVE)
     lr: float = setting(1e-2, rule=POSITIVE)
-    excitation_std: float = setting(0.0, rule=NON_NEGATIVE)
+    excitation_std: float = setting(0.2, rule=NON_NEGATIVE)  # conf/model/learned.yaml's
 
 
 @dataclass

@@ -40,8 +40,8 @@ class OnlineLearner:
     compiled step does not re-check the loss's attributes (gamma, the critic's capacity, ...) on each call:
     build a new learner after changing them. ``actor_max_grad_norm`` (default None: off) scales each run's actor
     gradient down to at most that norm before the optimizer's step (the reported ``actor_grad_norm`` is the
-    gradient's own): a bound on the actor's step that keeps one large costate from throwing the actor's
-    weights to infinity.
+    gradient's own): a bound on each step of the actor, whatever the costate it descends (its weights still
+    follow a critic whose own weights diverge: docs/results/critic_trace.md).
     """
 
     def __init__(
