@@ -1,0 +1,8 @@
+- threads=1
+- progress=false
+- algo=dhp
+- model=learned
+- runs=100
+- seed=5000
+- eval.check_every=100
+- compile=true
