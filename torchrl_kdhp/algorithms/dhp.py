@@ -88,7 +88,7 @@ class DHP(OnlineAlgorithm):
         return env.plant.state_dim, list(cfg.env.kernel_scale)
 
     def acting_policy(self, cfg: DictConfig, actor, seeds: Sequence[int], compiled: bool):
-        """The policy that acts while learning: the actor itself (with ``model=learned``, plus its excitation)."""
+        """The policy that acts while learning: the actor, with the noise of :func:`model_acting_policy` if any."""
         return model_acting_policy(cfg, actor, seeds, compiled)
 
     def loss_options(self, algo: DictConfig) -> dict:
