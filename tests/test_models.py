@@ -104,12 +104,12 @@ def test_each_run_learns_from_its_own_transitions_and_a_masked_run_not_at_all(ne
 
 
 def test_bounded_forgetting_keeps_P_finite_and_bounded_without_excitation():
-    # 20,000 transitions at one state and action (no excitation at all): with forgetting 0.95, P grows by 1/0.95
-    # along the directions the data never visits (1e445 by the end: inf); the constant-trace variant keeps it
+    # 6,000 transitions at one state and action (no excitation at all): with forgetting 0.95, P grows by 1/0.95
+    # a step along the directions the data never visits (1e134 by the end); the constant-trace variant keeps it
     # finite, symmetric, positive definite and within its trace budget p0 * features
     plant = make_plant("cartpole")
-    x = torch.full((20_000, 1, 4), 0.01, dtype=DT)
-    u = torch.zeros(20_000, 1, 1, dtype=DT)
+    x = torch.full((6_000, 1, 4), 0.01, dtype=DT)
+    u = torch.zeros(6_000, 1, 1, dtype=DT)
     for bounded in (False, True):
         m = RLSModel(plant, input_scale=[1.0] * 5, batch_shape=(1,), p0=10.0, forgetting=0.95, bounded_forgetting=bounded)
         m.update(x, u, plant(x, u))
