@@ -23,7 +23,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from torchrl_kdhp.nets import ACTIVATIONS, BatchedMLP
+from torchrl_kdhp.nets import ACTIVATIONS, BatchedMLP, in_order
 from torchrl_kdhp.plants import PlantModel
 from torchrl_kdhp.validation import BOOL, POSITIVE, batch_shape_of, check, integer, number, positive, positive_int, sequence
 
@@ -94,12 +94,12 @@ class LearnedModel(PlantModel):
             mask = torch.ones(*S, *self.batch_shape, dtype=torch.bool, device=x.device)
         elif mask.shape != x.shape[:-1]:
             raise ValueError(f"mask must have shape {tuple(x.shape[:-1])}, got {tuple(mask.shape)}")
-        x, u, x_next = x.detach(), u.detach(), x_next.detach()
-        errors = []
-        for i in itertools.product(*map(range, S)):
-            errors.append(self._learn(self.inputs(x[i], u[i]), x_next[i] - x[i], mask[i]))
-            self.updates.add_(mask[i].long())
-        return torch.stack(errors).reshape(x.shape) if S else errors[0]
+
+        def one(x, u, x_next, mask):
+            self.updates.add_(mask.long())
+            return self._learn(self.inputs(x, u), x_next - x, mask)
+
+        return in_order(S, one, x.detach(), u.detach(), x_next.detach(), mask)
 
     def _learn(self, z: torch.Tensor, dx: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """One step on one transition per run: ``z (*B, n + m)``, the observed ``dx = x' - x (*B, n)``; returns

@@ -34,6 +34,18 @@ def _check_input_scale(input_scale, in_dim: int, dtype, device) -> torch.Tensor 
     return scale
 
 
+def in_order(samples: torch.Size, step, *tensors: torch.Tensor | None) -> torch.Tensor:
+    """``step`` on each sample of ``tensors`` (each ``(*samples, ...)``, or None), one after the other in
+    row-major order (a time-ordered batch in time order); its results stacked as ``(*samples, ...)``.
+    With no sample dims, ``step(*tensors)``."""
+    if not samples:
+        return step(*tensors)
+    N = samples.numel()
+    flat = [None if t is None else t.reshape(N, *t.shape[len(samples):]) for t in tensors]
+    out = [step(*(None if t is None else t[i] for t in flat)) for i in range(N)]
+    return torch.stack(out).reshape(*samples, *out[0].shape)
+
+
 class BatchedMLP(nn.Module):
     """A one-hidden-layer MLP with independent weights for every element of ``batch_shape``.
 

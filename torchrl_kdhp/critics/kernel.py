@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from torchrl_kdhp.kernels import Kernel
+from torchrl_kdhp.nets import in_order
 from torchrl_kdhp.validation import (
     BOOL, NON_NEGATIVE, batch_shape_of, check, integer, number, one_of, positive, positive_int,
 )
@@ -26,18 +27,6 @@ __all__ = ["KernelCritic", "in_order"]
 
 TD_MODES = ("bootstrap", "lstd")
 GROWTHS = ("zero", "krls")
-
-
-def in_order(samples: torch.Size, step, *tensors: torch.Tensor | None) -> torch.Tensor:
-    """``step`` on each sample of ``tensors`` (each ``(*samples, ...)``, or None), one after the other in
-    row-major order (a time-ordered batch in time order); its results stacked as ``(*samples, ...)``.
-    With no sample dims, ``step(*tensors)``."""
-    if not samples:
-        return step(*tensors)
-    N = samples.numel()
-    flat = [None if t is None else t.reshape(N, *t.shape[len(samples):]) for t in tensors]
-    out = [step(*(None if t is None else t[i] for t in flat)) for i in range(N)]
-    return torch.stack(out).reshape(*samples, *out[0].shape)
 
 
 class KernelCritic(nn.Module):

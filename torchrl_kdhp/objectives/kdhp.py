@@ -7,7 +7,7 @@ from tensordict.nn import TensorDictModule
 
 from torchrl_kdhp.actors import MLPActor
 from torchrl_kdhp.critics import KernelCritic
-from torchrl_kdhp.critics.kernel import in_order
+from torchrl_kdhp.nets import in_order
 from torchrl_kdhp.objectives.common import DualHeuristicLoss
 from torchrl_kdhp.plants import PlantModel
 

@@ -79,20 +79,20 @@ class OnlineLearner:
         actor = self.loss.actor_network
         nb = len(actor.batch_shape)
         sq = sum(p.grad.pow(2).flatten(nb).sum(-1) for p in actor.parameters())
-        self._clip_actor({id(p): p.grad for p in actor.parameters()}, sq.sqrt())
+        self._clip_actor([p.grad for p in actor.parameters()], sq.sqrt())
         self.optimizer.step()
         metrics.update((k, v.detach()) for k, v in out.items())
         mask = self.loss.learn_mask(self.loss.samples_first(tensordict))
         metrics["actor_grad_norm"] = self.loss.masked_mean(sq.sqrt(), mask)
         return metrics
 
-    def _clip_actor(self, grads: dict, norm: torch.Tensor) -> None:
+    def _clip_actor(self, grads: list[torch.Tensor | None], norm: torch.Tensor) -> None:
         """With ``actor_max_grad_norm``: scale each run's actor gradient (in place) to at most that norm; ``norm
         (*B,)`` is each run's norm over the actor's parameters. Per run, so runs stay independent."""
         if self.actor_max_grad_norm is None:
             return
         scale = (self.actor_max_grad_norm / norm.clamp_min(torch.finfo(norm.dtype).tiny)).clamp(max=1.0)
-        for g in grads.values():
+        for g in grads:
             if g is not None:
                 g.mul_(scale.view(*scale.shape, *(1,) * (g.ndim - scale.ndim)))
 
@@ -149,7 +149,7 @@ class OnlineLearner:
         if self.actor_max_grad_norm is not None:
             actor = {k: g for k, g in grads.items() if k.startswith("actor_network.")}
             nb = len(loss.actor_network.batch_shape)
-            self._clip_actor(actor, sum(g.pow(2).flatten(nb).sum(-1) for g in actor.values()).sqrt())
+            self._clip_actor(list(actor.values()), sum(g.pow(2).flatten(nb).sum(-1) for g in actor.values()).sqrt())
         for name, p in loss.named_parameters():
             p.grad = grads.get(name)  # a trainable kernel critic's alpha: learned in closed form, no gradient
         self.optimizer.step()
