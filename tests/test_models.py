@@ -181,6 +181,10 @@ def test_the_learner_updates_the_model_before_the_critic_and_the_actor_learn_on_
     for p, q in zip(a[2].parameters(), b[2].parameters()):
         torch.testing.assert_close(p, q, rtol=1e-9, atol=1e-12)
     assert a[0].model is a[1] and float(a[1].W.abs().max()) > 0
+    assert set(a[0].diverged_parts()) == {"actor", "critic", "model"} and not any(m.any() for m in a[0].diverged_parts().values())
+    a[1].P[1, 0, 0] = float("nan")  # the model's own tensors are watched too: W and P
+    assert {k: m.tolist() for k, m in a[0].diverged_parts().items()} == {
+        "actor": [False, False], "critic": [False, False], "model": [False, True]}
 
 
 def _cfg(*overrides):

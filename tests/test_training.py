@@ -279,7 +279,8 @@ def test_records_name_a_learner_whose_weights_became_non_finite():
     assert online.finite_runs(critic, 4).tolist() == [True, True, False, True]  # not fooled by scale (4,)
 
 
-def test_a_run_whose_weights_become_non_finite_stops_there_and_the_others_go_on():
+def _three_kdhp_runs(actor_lr: float):
+    """Three KDHP runs on the single link: their env, actor, critic, loss, learner and acting policy."""
     from torchrl_kdhp.actors import MLPActor, make_actor_policy
     from torchrl_kdhp.critics import KernelCritic
     from torchrl_kdhp.kernels import GaussianKernel
@@ -292,16 +293,53 @@ def test_a_run_whose_weights_become_non_finite_stops_there_and_the_others_go_on(
     critic = KernelCritic(kernel=GaussianKernel(sigma=1.8, scale=[0.2, 0.2, 0.1, 0.5]), in_dim=4, out_dim=4,
                           capacity=50, batch_shape=(3,))
     loss = KDHPLoss(actor, critic, env.plant)
+    learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=actor_lr))
+    return env, actor, critic, loss, learner, make_actor_policy(actor)
+
+
+def test_a_run_whose_weights_become_non_finite_stops_there_and_the_others_go_on():
+    env, actor, critic, loss, learner, policy = _three_kdhp_runs(actor_lr=1.0)
     assert loss.finite_runs().tolist() == [True, True, True]
     critic.P[1] = float("inf")  # P feeds alpha: the critic's next step makes run 1's weights non-finite
-    learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=1.0))
     finished = []
-    state = run_protocol(env, make_actor_policy(actor), learner, max_trials=3,
+    state = run_protocol(env, policy, learner, max_trials=3,
                          on_finished=lambda idx, s: finished.append(idx.tolist()))
     assert finished[0] == [1] and state.diverged_step.tolist() == [-1, 1, -1]
     assert not state.success[1] and state.trials[1] == 0 and state.steps[1] == 1
-    assert "inf or NaN at step 1, in trial 1" in state.divergence(1) and state.divergence(0) is None
+    assert state.divergence(1).startswith("actor and critic diverged at step 1, in trial 1") and state.divergence(0) is None
+    # an inf P makes the critic's weights NaN, and the actor, stepping on that critic in the same step, NaN too
+    assert state.diverged_parts == [[], ["actor", "critic"], []]
     assert (state.steps[[0, 2]] > 1).all() and loss.finite_runs()[[0, 2]].all()
+
+
+def test_divergence_is_inf_nan_or_past_the_square_root_of_the_dtypes_largest_value():
+    from torchrl_kdhp.nets import any_part, divergence_bound, diverged
+
+    for dtype in (torch.float64, torch.float32):
+        bound = divergence_bound(dtype)
+        assert bound == torch.finfo(dtype).max ** 0.5
+        below = torch.tensor(bound, dtype=dtype) * 0.99
+        assert torch.isinf(torch.tensor(bound, dtype=dtype) * 1.01 * torch.tensor(bound, dtype=dtype) * 1.01)
+        t = torch.zeros(5, 3, dtype=dtype)
+        t[1, 0], t[2, 1], t[3, 2], t[4, 0] = below, below * 1.02, float("nan"), -float("inf")
+        assert diverged([t], 1).tolist() == [False, False, True, True, True]
+        w = torch.zeros(5, 2, 2, dtype=dtype)
+        w[0, 1, 1] = -below * 1.02  # the magnitude counts, not the sign
+        assert diverged([t, w, torch.zeros(5, dtype=torch.long)], 1).tolist() == [True, False, True, True, True]
+    assert diverged([torch.zeros(3, dtype=torch.long)], 1) is None  # no floating tensor: nothing to check
+    parts = {"actor": torch.tensor([True, False, False]), "critic": torch.tensor([False, False, True])}
+    assert any_part(parts, (3,)).tolist() == [True, False, True] and not any_part({}, (3,)).any()
+
+
+def test_a_critic_that_diverges_stops_its_run_before_its_weights_become_inf_and_is_named_first():
+    # a finite but huge weight (past the bound, in run 1): the run stops at once, the critic named, nothing inf yet
+    env, actor, critic, loss, learner, policy = _three_kdhp_runs(actor_lr=0.0)  # the actor does not move
+    with torch.no_grad():
+        critic.alpha[1] = 1e160  # finite, past float64's bound of 1.3e154
+    state = run_protocol(env, policy, learner, max_trials=2)
+    assert state.diverged_step.tolist() == [-1, 1, -1] and state.diverged_parts == [[], ["critic"], []]
+    assert online.finite_runs(critic, 3).all() and online.finite_runs(actor, 3).all()  # stopped before inf
+    assert "past the square root of the dtype's largest value" in state.divergence(1)
 
 
 def test_records_say_which_runs_diverged_and_why(tmp_path, monkeypatch):
@@ -320,7 +358,7 @@ def test_records_say_which_runs_diverged_and_why(tmp_path, monkeypatch):
     assert records[0]["diverged"] is None and records[0]["nonfinite"] == [] and records[0]["trials"] >= 1
     bad = records[1]
     assert not bad["success"] and bad["trials"] == 0 and bad["steps"] == 1 and "critic" in bad["nonfinite"]
-    assert bad["diverged"].startswith("learned weights became inf or NaN at step 1, in trial 1")
+    assert bad["diverged"].startswith("actor and critic diverged at step 1, in trial 1")
     assert bad["costate_slope"] is None and not math.isfinite(bad["J"])
     assert summarize(list(records.values()))["nonfinite_runs"] == 1
 

@@ -126,6 +126,10 @@ class LearnedModel(PlantModel):
         """Run ``run``'s model alone (``batch_shape == ()``), a copy."""
         return self.select_runs(check("run", run, integer()))
 
+    def learned_tensors(self) -> list[torch.Tensor]:
+        """The per-run tensors learning writes (the weights and, for RLS, ``P``), runs' batch dims first."""
+        return [t for _, t in self._per_run_tensors() if t.is_floating_point()]
+
     def _per_run_tensors(self):
         nb = len(self.batch_shape)
         for name, t in [*self.named_parameters(), *self.named_buffers()]:

@@ -34,6 +34,34 @@ def _check_input_scale(input_scale, in_dim: int, dtype, device) -> torch.Tensor 
     return scale
 
 
+def divergence_bound(dtype: torch.dtype) -> float:
+    """The magnitude past which a learned tensor of ``dtype`` counts as diverged: the square root of the dtype's
+    largest value (1.3e154 in float64, 1.8e19 in float32), past which the product of two such entries, as the next
+    step's mat-vecs and rank-1 updates form them, overflows to inf."""
+    return torch.finfo(dtype).max ** 0.5
+
+
+def diverged(tensors, batch_dims: int) -> torch.Tensor | None:
+    """Whether each run's entries of ``tensors`` (floating ones, each with the same ``batch_dims`` leading run
+    dims) have diverged: an entry inf, NaN, or beyond :func:`divergence_bound` in magnitude; bool ``(*B,)``, or
+    None when there is no such tensor."""
+    out = None
+    for t in tensors:
+        if not t.is_floating_point():
+            continue
+        bad = ~(t.detach().flatten(batch_dims).abs() <= divergence_bound(t.dtype)).all(-1)  # NaN compares False
+        out = bad if out is None else out | bad
+    return out
+
+
+def any_part(parts: dict[str, torch.Tensor], batch_shape: Sequence[int]) -> torch.Tensor:
+    """Whether any of :func:`diverged`'s per-part masks ``parts`` is True, per run: bool ``batch_shape``."""
+    out = None
+    for bad in parts.values():
+        out = bad if out is None else out | bad
+    return torch.zeros(tuple(batch_shape), dtype=torch.bool) if out is None else out
+
+
 def in_order(samples: torch.Size, step, *tensors: torch.Tensor | None) -> torch.Tensor:
     """``step`` on each sample of ``tensors`` (each ``(*samples, ...)``, or None), one after the other in
     row-major order (a time-ordered batch in time order); its results stacked as ``(*samples, ...)``.

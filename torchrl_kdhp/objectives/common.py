@@ -13,6 +13,7 @@ from torch.func import functional_call, vjp, vmap
 from torchrl.objectives.common import LossModule
 
 from torchrl_kdhp.actors import MLPActor, policy_actor
+from torchrl_kdhp.nets import any_part, diverged
 from torchrl_kdhp.plants import PlantModel
 from torchrl_kdhp.validation import BOOL, check
 
@@ -356,20 +357,25 @@ class DualHeuristicLoss(LossModule):
         total = per_run.sum()
         return total if samples == 1 else total / samples
 
-    def learned_tensors(self) -> list[torch.Tensor]:
-        """The tensors learning writes, each with the runs' batch dims first: the networks' parameters."""
-        return [*self.actor_network.parameters(), *self.critic_network.parameters()]
+    def learned_tensors(self) -> dict[str, list[torch.Tensor]]:
+        """The tensors learning writes, by the part that owns them (``"actor"``, ``"critic"``), each with the runs'
+        batch dims first: the networks' parameters."""
+        return {"actor": [*self.actor_network.parameters()], "critic": [*self.critic_network.parameters()]}
+
+    @torch.no_grad()
+    def diverged_parts(self) -> dict[str, torch.Tensor]:
+        """For each part of :meth:`learned_tensors`, whether each run's tensors have diverged, bool ``(*B,)``: an
+        entry inf, NaN or beyond :func:`~torchrl_kdhp.nets.divergence_bound` (the next step's products would
+        overflow). The protocol stops a run there and records which part diverged first."""
+        nb = len(self.actor_network.batch_shape)
+        parts = {name: diverged(tensors, nb) for name, tensors in self.learned_tensors().items()}
+        return {name: bad for name, bad in parts.items() if bad is not None}
 
     @torch.no_grad()
     def finite_runs(self) -> torch.Tensor:
-        """Whether each run's :meth:`learned_tensors` are all finite, bool ``(*B,)``: a run where they are not
-        has diverged (its actions and critic targets are NaN from then on)."""
-        B = self.actor_network.batch_shape
-        ok = None
-        for t in self.learned_tensors():
-            finite = torch.isfinite(t).flatten(len(B)).all(-1)
-            ok = finite if ok is None else ok & finite
-        return ok
+        """Whether no part of each run has diverged (:meth:`diverged_parts`), bool ``(*B,)``: a run where one has
+        stops learning (its actions and critic targets would be NaN from the next step on)."""
+        return ~any_part(self.diverged_parts(), self.actor_network.batch_shape)
 
     @staticmethod
     def masked_mean(value: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -73,10 +73,10 @@ class KDHPLoss(DualHeuristicLoss):
                          bootstrap_terminal=bootstrap_terminal)  # fmt: skip
         self.grow_dictionary = bool(grow_dictionary)
 
-    def learned_tensors(self) -> list[torch.Tensor]:
+    def learned_tensors(self) -> dict[str, list[torch.Tensor]]:
         """The actor's parameters and the critic's weights ``alpha``: its ``P`` and trace enter ``alpha`` at
-        the next step, so a non-finite ``P`` shows there (checking ``alpha`` alone keeps the test cheap)."""
-        return [*self.actor_network.parameters(), self.critic_network.alpha]
+        the next step, so a diverging ``P`` shows there (checking ``alpha`` alone keeps the test cheap)."""
+        return {"actor": [*self.actor_network.parameters()], "critic": [self.critic_network.alpha]}
 
     @torch.no_grad()
     def update_critic(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -111,7 +111,7 @@ class OnlineExperiment:
                 trial_lengths=state.trial_lengths[i],
                 costate_slope=None if acc is None else _finite_or_none(acc["slope"][i]),
                 costate_corr=None if acc is None else _finite_or_none(acc["corr"][i]),
-                # a learner whose weights became inf or NaN: which, and when (the run stopped there)
+                # a learner whose weights are inf or NaN now (nonfinite), and which part diverged first, when
                 nonfinite=[name for name, bad in nonfinite.items() if bool(bad[i])],
                 diverged=state.divergence(i),
                 frozen_check_every=None if self.check is None else self.check.every,

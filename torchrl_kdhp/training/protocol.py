@@ -13,6 +13,7 @@ from torchrl_kdhp._compile import call_compiled, compile_step
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.objectives import DualHeuristicLoss
 from torchrl_kdhp.models import LearnedModel
+from torchrl_kdhp.nets import any_part, diverged
 from torchrl_kdhp.validation import positive
 
 
@@ -105,6 +106,18 @@ class OnlineLearner:
             eager=lambda *a: None,  # compiling failed: this and later steps run the two calls
         )  # fmt: skip
 
+    @torch.no_grad()
+    def diverged_parts(self) -> dict[str, torch.Tensor]:
+        """The loss's :meth:`~torchrl_kdhp.objectives.common.DualHeuristicLoss.diverged_parts` (actor, critic)
+        and, with a learned model, ``"model"``: whether each run's part has diverged (inf, NaN, or past
+        :func:`~torchrl_kdhp.nets.divergence_bound`), bool ``(*B,)`` each."""
+        parts = dict(self.loss.diverged_parts())
+        if self.model is not None:
+            bad = diverged(self.model.learned_tensors(), len(self.model.batch_shape))
+            if bad is not None:
+                parts["model"] = bad
+        return parts
+
     def _learn_model(self, tensordict: TensorDictBase) -> None:
         """The learned model's step on the transitions (their samples in order), before the critic and actor use it."""
         loss, keys = self.loss, self.loss.tensor_keys
@@ -159,7 +172,8 @@ class OnlineLearner:
 @dataclass
 class ProtocolState:
     """Per-run counters, each ``(R,)``: trials ended, interaction steps, current trial length, outcome, the
-    step at which the run's learning diverged (``-1``: it did not), and ``act_s``, the wall time of the policy's
+    step at which the run's learning diverged (``-1``: it did not) and, per run, the parts that diverged then
+    (``diverged_parts``: ``"actor"``, ``"critic"``, ``"model"``), and ``act_s``, the wall time of the policy's
     calls while the run learned (one call acts for all the learning runs)."""
 
     trials: torch.Tensor
@@ -171,13 +185,18 @@ class ProtocolState:
     diverged_step: torch.Tensor
     act_s: torch.Tensor
     trial_lengths: list[list[int]] = field(default_factory=list)
+    diverged_parts: list[list[str]] = field(default_factory=list)
 
     def divergence(self, i: int) -> str | None:
-        """Why run ``i`` stopped early, or None: its learned weights became inf or NaN (and at which step)."""
+        """Why run ``i`` stopped early, or None: which part's learned tensors diverged first (inf, NaN, or past
+        :func:`~torchrl_kdhp.nets.divergence_bound`), and at which step."""
         step = int(self.diverged_step[i])
         if step < 0:
             return None
-        return f"learned weights became inf or NaN at step {step}, in trial {int(self.trials[i]) + 1}; the run was stopped"
+        parts = " and ".join(self.diverged_parts[i]) or "learned weights"
+        return (f"{parts} diverged at step {step}, in trial {int(self.trials[i]) + 1} (an entry inf, NaN or past "
+                f"the square root of the dtype's largest value, where the next step's products overflow); the run "
+                f"was stopped")  # fmt: skip
 
 
 def run_protocol(
@@ -196,9 +215,10 @@ def run_protocol(
     (``env.max_steps`` steps balanced: success); the env resets that run on its own and learning carries
     on into its next trial. A run finishes at its first successful trial or after ``max_trials`` trials;
     from then on it no longer learns (its mask is False) while the others go on. ``max_total_steps`` caps
-    the loop (runs still going then count as unsuccessful). A run whose learned weights become inf or NaN
-    (``learner.loss.finite_runs()``, checked after every step) finishes there, unsuccessful, with the step
-    in ``diverged_step``: its trials would fail at once from then on.
+    the loop (runs still going then count as unsuccessful). A run whose learned tensors diverge (inf, NaN, or
+    past :func:`~torchrl_kdhp.nets.divergence_bound`: ``learner.diverged_parts()``, checked after every step)
+    finishes there, unsuccessful, with the step in ``diverged_step`` and the parts that diverged (actor, critic,
+    model) in ``diverged_parts``: its trials would fail at once from then on.
 
     Args:
         env: the batched environment, ``batch_size == (R,)``.
@@ -229,9 +249,10 @@ def run_protocol(
         diverged_step=torch.full((R,), -1, dtype=torch.int64, device=dev),
         act_s=zeros(torch.float64),
         trial_lengths=[[] for _ in range(R)],
+        diverged_parts=[[] for _ in range(R)],
     )
-    # a learner other than OnlineLearner may have no loss with finite_runs: then nothing is checked
-    finite_runs = getattr(getattr(learner, "loss", None), "finite_runs", None)
+    # a learner other than OnlineLearner may have no diverged_parts: then nothing is checked
+    diverged_parts = getattr(learner, "diverged_parts", None)
     start = time.perf_counter()
     td = env.reset()
     t = 0
@@ -250,9 +271,12 @@ def run_protocol(
         truncated = td.get(("next", "truncated")).reshape(R)
         state.steps += active
         state.trial_length += active
-        if finite_runs is not None:  # a run whose weights became inf or NaN stops here, unsuccessful
-            diverged = active & ~finite_runs()
+        if diverged_parts is not None:  # a run whose learned tensors diverged stops here, unsuccessful
+            parts = diverged_parts()
+            diverged = active & any_part(parts, (R,)).to(dev)
             if bool(diverged.any()):
+                for i in diverged.nonzero().flatten().tolist():
+                    state.diverged_parts[i] = [name for name, bad in parts.items() if bool(bad[i])]
                 state.diverged_step[diverged] = state.steps[diverged]
                 state.finished |= diverged
                 state.wall_s[diverged] = time.perf_counter() - start

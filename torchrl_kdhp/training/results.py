@@ -34,7 +34,9 @@ class RunRecord:
         trial_lengths: the online protocol's steps per trial.
         costate_slope, costate_corr: the final critic against the exact costate of the linearized closed
             loop, per state component (:func:`~torchrl_kdhp.control.costate_accuracy`).
-        nonfinite: the learner's modules whose weights became inf or NaN; ``diverged``: where, and when.
+        nonfinite: the learner's modules whose weights are inf or NaN at the end; ``diverged``: why the run was
+            stopped early, or None: which part (actor, critic, model) diverged first, at which step and trial
+            (inf, NaN, or past :func:`~torchrl_kdhp.nets.divergence_bound`).
         steps_to_success, curve: an off-policy baseline's steps to its first successful check, and its
             learning curve (``[steps, mean steps balanced from the test states]`` per check).
         frozen_check_every, steps_to_frozen_success: every algorithm's measure on the baselines' criterion
@@ -289,7 +291,7 @@ def summary_markdown(summary: dict, *, title: str, settings: dict | None = None)
         ("test states balanced for eval.balance_steps frozen steps (fraction, mean)", _fmt(s["balanced_mean"])),
         ("cart drift, max abs x (m), mean", _fmt(s["drift_mean"])),
         ("dictionary size (elements), mean over runs", _fmt(s["dict_size_mean"], 4)),
-        ("runs stopped because their learned weights became inf or NaN", _fmt(s.get("nonfinite_runs"))),
+        ("runs stopped because their learned weights diverged (inf, NaN or past the overflow bound)", _fmt(s.get("nonfinite_runs"))),
         ("costate slope per state component, learned on exact (median, successful runs)",
          _fmt_components(s.get("costate_slope_median"))),
         ("costate correlation per state component (median, successful runs)",
