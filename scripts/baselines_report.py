@@ -6,7 +6,8 @@
 
 Reads every run directory under ``--root`` (any depth): a ``kdhp-train`` run directory holds
 ``results.jsonl`` (one record per run), ``.hydra/config.yaml`` (the composed config: which algorithm, plant
-and settings) and a ``commit`` file (the commit the run was made on, written by the queue that started it).
+and settings; a ``scripts/reproduce_paper.py`` row's directory has its resolved ``config.yaml`` instead, and no
+overrides to name a setting by) and a ``commit`` file (the commit the run was made on, written by the queue that started it).
 Baseline directories hold one seed each (``kdhp-train algo=ddpg|td3|sac runs=1 ...``); KDHP and DHP
 directories hold a batch of runs (``runs=100``). Nothing is typed in by hand: each number in the tables is
 read from a record. The tables replace the text between the ``<!-- baselines_report: begin -->`` and
@@ -125,8 +126,10 @@ def load(roots: Path | list[Path], j_opt_dir: Path | None = None) -> list[Group]
     for root, results in found:
         run_dir = results.parent
         cfg_file = run_dir / ".hydra" / "config.yaml"
+        if not cfg_file.exists():  # a scripts/reproduce_paper.py row: its resolved config, its settings the row's
+            cfg_file = run_dir / "config.yaml"
         if not cfg_file.exists():
-            raise SystemExit(f"{run_dir}: no .hydra/config.yaml, cannot tell which algorithm and plant it ran")
+            raise SystemExit(f"{run_dir}: no .hydra/config.yaml or config.yaml, cannot tell which algorithm and plant it ran")
         cfg = OmegaConf.load(cfg_file)
         fixed = str(cfg.algo.name) in FIXED  # a fixed controller does not learn: no budget
         key = (str(cfg.env.name), label(cfg), "-" if fixed else budget(cfg), setting(run_dir))

@@ -163,8 +163,13 @@ def test_refuses_a_doc_without_the_markers_and_a_directory_without_its_config(ru
         report.main(["--root", str(runs), "--doc", str(doc), "--figure", str(tmp_path / "f.png"),
                      "--criterion-figure", str(tmp_path / "one.png")])  # fmt: skip
     assert doc.read_text() == "no markers\n"
-    (runs / "single" / "ddpg" / "seed0" / ".hydra" / "config.yaml").unlink()
-    with pytest.raises(SystemExit, match="no .hydra/config.yaml"):
+    seed0 = runs / "single" / "ddpg" / "seed0"
+    (seed0 / ".hydra" / "config.yaml").rename(seed0 / "config.yaml")  # as scripts/reproduce_paper.py leaves a row
+    (seed0 / ".hydra" / "overrides.yaml").unlink()
+    row = next(g for g in report.load(runs) if any(r["_dir"] == "single/ddpg/seed0" for r in g.records))
+    assert row.algo == "ddpg" and row.setting == "" and row.plant == "cartpole"
+    (seed0 / "config.yaml").unlink()
+    with pytest.raises(SystemExit, match="no .hydra/config.yaml or config.yaml"):
         report.load(runs)
 
 
