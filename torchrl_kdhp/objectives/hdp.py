@@ -155,9 +155,9 @@ class KHDPLoss(KDHPLoss):
         if critic_network.out_dim != 1:
             raise ValueError(f"KHDPLoss needs a value critic, KernelCritic(out_dim=1), got out_dim={critic_network.out_dim}")
 
-    def td_terms(self, tensordict: TensorDictBase, terms) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def td_terms(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The RLS-TD step's ``(grad_cost, D)``: the applied action's cost ``c(x_t, u_t)`` ``(*S, *B, 1)`` and the
-        identity (``V(x_t) ~ c + gamma V(x_{t+1})``)."""
+        identity (``V(x_t) ~ c + gamma V(x_{t+1})``): no model terms, no actor Jacobian."""
         k = self.tensor_keys
         return self.plant.cost(self.read(tensordict, k.observation), self.read(tensordict, k.action)).unsqueeze(-1), None
 

@@ -86,7 +86,6 @@ class KDHPLoss(DualHeuristicLoss):
         (through the actor) is computed once for the batch, the actor not moving during the critic's steps."""
         td = self.samples_first(tensordict)
         mask = self.learn_mask(td)
-        terms = self.transition_terms(td, need_u=False)
         x = self.read(td, self.tensor_keys.observation)
         x_next = self.read(td, ("next", self.tensor_keys.observation))
         critic = self.critic_network
@@ -97,11 +96,13 @@ class KDHPLoss(DualHeuristicLoss):
             return critic.td_update(x, x_next, grad_cost, D, gamma=self.gamma, mask=mask, done=done, terminal=terminal)  # eqs. (13)-(17)
 
         samples = td.batch_size[: td.batch_dims - len(self.actor_network.batch_shape)]
-        residual = in_order(samples, step, x, x_next, *self.td_terms(td, terms), mask, self.trajectory_done(td), self.terminal(td))
+        residual = in_order(samples, step, x, x_next, *self.td_terms(td), mask, self.trajectory_done(td), self.terminal(td))
         return TensorDict(self._critic_metrics(residual, mask), batch_size=[])
 
-    def td_terms(self, tensordict: TensorDictBase, terms) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """The RLS-TD step's ``(grad_cost, D)``: eq. (13)'s total derivatives through the actor (KHDP: the cost)."""
+    def td_terms(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The RLS-TD step's ``(grad_cost, D)``: eq. (13)'s total derivatives through the actor (KHDP: the cost;
+        ``u(x_t)`` is kept for the actor's step on the same transition)."""
+        terms = self.transition_terms(tensordict, need_u=False)
         return terms.grad_cost, terms.D
 
     def _critic_metrics(self, residual: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
