@@ -251,8 +251,8 @@ def run_protocol(
         trial_lengths=[[] for _ in range(R)],
         diverged_parts=[[] for _ in range(R)],
     )
-    # a learner other than OnlineLearner may have no diverged_parts: then nothing is checked
-    diverged_parts = getattr(learner, "diverged_parts", None)
+    # a learner other than OnlineLearner: its loss's diverged_parts, if it has one; else nothing is checked
+    diverged_parts = getattr(learner, "diverged_parts", None) or getattr(getattr(learner, "loss", None), "diverged_parts", None)
     start = time.perf_counter()
     td = env.reset()
     t = 0
