@@ -317,7 +317,8 @@ def summary_table(groups: list[Group], plant: str) -> list[str]:
             wall = fmt_steps([r["wall_s"] for r in ok])
         spent = "-" if per_success(g) is None else f"{per_success(g):,.0f}"
         J = f"{statistics.median([ratio(r) for r in ok]):.3f} ({max(ratio(r) for r in ok):.3f})" if ok else "-"
-        seeds = "" if batched(g) else f" (seeds {', '.join(str(r['seed']) for r in sorted(g.records, key=lambda r: r['seed']))})"
+        ss = sorted(r["seed"] for r in g.records)  # a batch's runs are seeded seed + i: its range; a baseline's seeds one by one
+        seeds = (f" (seeds {ss[0]}-{ss[-1]})" if len(ss) > 1 else "") if batched(g) else f" (seeds {', '.join(map(str, ss))})"
         rows.append(
             f"| {g.title}{seeds} | {g.budget} | {len(g.records)} | {len(ok)} of {len(g.records)} | {fmt_steps(steps)} "
             f"| {frozen_column(g)} | {before} | {spent} | {wall} | {J} | {meets(ok)} | {', '.join(sorted(g.commits))} |"

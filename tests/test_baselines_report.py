@@ -89,7 +89,7 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     assert text.startswith("before\n") and text.endswith("after\n") and "stale" not in text and fig.stat().st_size > 0
     # KDHP: 2 of 3 successful; steps 10,030 and 10,100, before the successful trial 30 and 100; all three
     # runs' steps (10,030 + 10,100 + 1,000) per success: 10,565
-    assert ("| KDHP | 200 trials | 3 | 2 of 3 | 10,065 median, 10,065 mean (10,030-10,100) | 700 median, 700 mean (400-1,000); "
+    assert ("| KDHP (seeds 100-102) | 200 trials | 3 | 2 of 3 | 10,065 median, 10,065 mean (10,030-10,100) | 700 median, 700 mean (400-1,000); "
             "2 of 3 runs; checked every 100 | 65 median, 65 mean (30-100) | 10,565 | 1,292 for all 3 runs in one process |") in text
     # a baseline's steps to the criterion are its steps to success, checked every algo.eval_every
     assert "| 24,000 | 24,000; 1 of 2 runs; checked every 2,000 | (no trials: checked frozen every 2,000 steps) |" in text
