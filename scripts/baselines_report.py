@@ -52,6 +52,7 @@ class Group:
     algo: str
     budget: str
     setting: str = ""  # the run's other overrides (settings beyond the algorithm's defaults), if any
+    seed: int | None = None  # a batch's first seed (its runs are seed + i): batches on other seeds are other rows
     records: list[dict] = field(default_factory=list)
     commits: set[str] = field(default_factory=set)
     process_wall: list[float] = field(default_factory=list)  # batched directories: the whole process
@@ -60,6 +61,14 @@ class Group:
     @property
     def title(self) -> str:
         return name(self.algo) + (f" [{self.setting}]" if self.setting else "")
+
+    @property
+    def title_seeds(self) -> str:
+        """:attr:`title` and the seeds: a batch's range (its runs are seeded seed + i), a baseline's one by one."""
+        ss = sorted(r["seed"] for r in self.records)
+        if self.baseline:
+            return f"{self.title} (seeds {', '.join(map(str, ss))})"
+        return self.title + (f" (seeds {ss[0]}-{ss[-1]})" if len(ss) > 1 else "")
 
 
 def label(cfg) -> str:
@@ -132,11 +141,13 @@ def load(roots: Path | list[Path], j_opt_dir: Path | None = None) -> list[Group]
             raise SystemExit(f"{run_dir}: no .hydra/config.yaml or config.yaml, cannot tell which algorithm and plant it ran")
         cfg = OmegaConf.load(cfg_file)
         fixed = str(cfg.algo.name) in FIXED  # a fixed controller does not learn: no budget
-        key = (str(cfg.env.name), label(cfg), "-" if fixed else budget(cfg), setting(run_dir))
-        g = groups.setdefault(key, Group(*key, baseline="eval_every" in cfg.algo))
+        baseline = "eval_every" in cfg.algo  # an off-policy baseline: its success is the frozen check
+        # a baseline's seeds, one directory each, gather into one row; a batch of runs is a row of its own seeds
+        first_seed = None if baseline or fixed else int(cfg.seed)
+        key = (str(cfg.env.name), label(cfg), "-" if fixed else budget(cfg), setting(run_dir), first_seed)
+        g = groups.setdefault(key, Group(*key, baseline=baseline))
         recs = [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
         commit = (run_dir / "commit").read_text().strip() if (run_dir / "commit").exists() else "?"
-        baseline = "eval_every" in cfg.algo  # an off-policy baseline: its success is the frozen check
         for r in recs:
             r["_dir"], r["_commit"] = str(run_dir.relative_to(root)), commit
             # the one measure of every algorithm: steps to the baselines' frozen criterion, and the check's interval
@@ -159,7 +170,7 @@ def load(roots: Path | list[Path], j_opt_dir: Path | None = None) -> list[Group]
         if wall is not None:
             g.process_wall.append(wall)
     return sorted(groups.values(), key=lambda g: (list(PLANTS).index(g.plant) if g.plant in PLANTS else 99,
-                                                  ORDER.index(g.algo) if g.algo in ORDER else 99, g.budget, g.setting))  # fmt: skip
+                                                  ORDER.index(g.algo) if g.algo in ORDER else 99, g.budget, g.setting, g.seed or 0))  # fmt: skip
 
 
 FIXED = ("lqr", "mppi")  # fixed controllers: no learning, checked before any interaction
@@ -280,7 +291,7 @@ def criterion_table(groups: list[Group], plant: str) -> list[str]:
         opt = [ratio_opt(r) for r in checked if r["_frozen"] is not None and ratio_opt(r) is not None]
         acts = [r["act_ms"] for r in checked if r.get("act_ms") is not None]
         rows.append(
-            f"| {g.title} | {len(checked)} ({every}) | {len(met)} of {len(checked)} | {median_text} | {ratio_text} "
+            f"| {g.title_seeds if batched(g) else g.title} | {len(checked)} ({every}) | {len(met)} of {len(checked)} | {median_text} | {ratio_text} "
             f"| {f'{statistics.median(opt):.3f}' if opt else '-'} | {f'{statistics.median(acts):.3g}' if acts else '-'} "
             f"| {', '.join(sorted(g.commits))} |"
         )  # fmt: skip
@@ -317,10 +328,8 @@ def summary_table(groups: list[Group], plant: str) -> list[str]:
             wall = fmt_steps([r["wall_s"] for r in ok])
         spent = "-" if per_success(g) is None else f"{per_success(g):,.0f}"
         J = f"{statistics.median([ratio(r) for r in ok]):.3f} ({max(ratio(r) for r in ok):.3f})" if ok else "-"
-        ss = sorted(r["seed"] for r in g.records)  # a batch's runs are seeded seed + i: its range; a baseline's seeds one by one
-        seeds = (f" (seeds {ss[0]}-{ss[-1]})" if len(ss) > 1 else "") if batched(g) else f" (seeds {', '.join(map(str, ss))})"
         rows.append(
-            f"| {g.title}{seeds} | {g.budget} | {len(g.records)} | {len(ok)} of {len(g.records)} | {fmt_steps(steps)} "
+            f"| {g.title_seeds} | {g.budget} | {len(g.records)} | {len(ok)} of {len(g.records)} | {fmt_steps(steps)} "
             f"| {frozen_column(g)} | {before} | {spent} | {wall} | {J} | {meets(ok)} | {', '.join(sorted(g.commits))} |"
         )  # fmt: skip
     return rows

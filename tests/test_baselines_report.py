@@ -77,6 +77,12 @@ def test_groups_by_algorithm_setting_and_plant(runs):
     assert len(groups["DDPG"].records) == 2 and groups["DDPG"].commits == {"bbb", "ccc"}
     assert len(groups["DDPG [algo.hidden=128]"].records) == 1
     assert groups["DDPG"].budget == "60,000 steps" and groups["KDHP"].budget == "200 trials"
+    # a batch of the same setting on other seeds is a row of its own, named by its seeds
+    run_dir(runs, "single/kdhp_other_seeds", ["algo=kdhp", "runs=2", "seed=500"],
+            [{**kdhp(i, [30, 10_000], 0.021, 400), "seed": 500 + i} for i in range(2)], "fff")  # fmt: skip
+    kdhp_rows = [g for g in report.load(runs) if g.algo == "kdhp"]
+    assert [(g.seed, g.title_seeds, len(g.records)) for g in kdhp_rows] == [(0, "KDHP (seeds 100-102)", 3),
+                                                                          (500, "KDHP (seeds 500-501)", 2)]  # fmt: skip
 
 
 def test_tables_and_the_goal_are_the_records(runs, tmp_path):
@@ -128,7 +134,7 @@ def test_the_one_criterion_table_counts_runs_that_never_met_it_and_bootstraps_ov
         if line.startswith("| ") and not line.startswith("| algorithm"):
             rows[line.split(" | ")[0][2:]] = line.split(" | ")[1:]
     # KDHP 400, 1,000 and never: median 1,000; J / J_opt of the two that met it 1.05, 1.1
-    assert rows["KDHP"][:5] == ["3 (100)", "2 of 3", "1,000 (400-1,000)", "-", "1.075"]
+    assert rows["KDHP (seeds 100-102)"][:5] == ["3 (100)", "2 of 3", "1,000 (400-1,000)", "-", "1.075"]
     # a fixed controller meets it before any interaction; its record's time per control step is shown
     assert rows["MPPI"][:6] == ["1 (100)", "1 of 1", "0 (no learning)", "-", "0.950", "12.5"]
     # DDPG met it once in two runs: its median is never; a draw of its met run twice is finite, over a draw of
@@ -144,7 +150,7 @@ def test_the_one_criterion_table_counts_runs_that_never_met_it_and_bootstraps_ov
                  "--criterion-figure", str(fig), "--j-opt", str(tmp_path / "jopt")])  # fmt: skip
     text = doc.read_text()
     assert f"python scripts/baselines_report.py --root {runs} {other} --algos kdhp mppi --doc {doc}" in text
-    assert "| MPPI | 1 (100) |" in text and "| KDHP | 3 (100) |" in text and "DDPG" not in text
+    assert "| MPPI | 1 (100) |" in text and "| KDHP (seeds 100-102) | 3 (100) |" in text and "DDPG" not in text
 
 
 def test_the_bootstrap_interval_is_the_percentiles_of_resampled_median_ratios():
