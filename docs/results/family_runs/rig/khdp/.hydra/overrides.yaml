@@ -1,0 +1,7 @@
+- threads=1
+- progress=false
+- algo=khdp
+- env=cartpole_real
+- runs=100
+- seed=5000
+- compile=true

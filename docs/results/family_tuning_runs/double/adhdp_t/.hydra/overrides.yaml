@@ -1,0 +1,7 @@
+- threads=1
+- progress=false
+- algo=adhdp
+- env=double_cartpole
+- runs=10
+- seed=9000
+- compile=true

@@ -1,0 +1,8 @@
+- threads=1
+- progress=false
+- algo=adhdp
+- algo.exploration_std=1.0
+- env=double_cartpole
+- runs=10
+- seed=9000
+- compile=true

@@ -1,0 +1,8 @@
+- threads=1
+- progress=false
+- algo=gdhp
+- algo.costate_weight=0.8
+- env=double_cartpole
+- runs=10
+- seed=9000
+- compile=true

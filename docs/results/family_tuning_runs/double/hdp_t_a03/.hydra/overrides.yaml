@@ -1,0 +1,8 @@
+- threads=1
+- progress=false
+- algo=hdp
+- algo.actor_lr=0.3
+- env=double_cartpole
+- runs=10
+- seed=9000
+- compile=true

@@ -1,0 +1,8 @@
+- threads=1
+- progress=false
+- algo=hdp
+- algo.critic_lr=0.1
+- env=double_cartpole
+- runs=10
+- seed=9000
+- compile=true

@@ -1,0 +1,9 @@
+- threads=1
+- progress=false
+- algo=khdp
+- algo.critic.p0=100.0
+- algo.critic.ald_threshold=0.05
+- env=double_cartpole
+- runs=10
+- seed=9000
+- compile=true
