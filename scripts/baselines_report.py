@@ -307,8 +307,8 @@ def ratio_opt(r: dict) -> float | None:
 
 def summary_table(groups: list[Group], plant: str) -> list[str]:
     rows = [
-        "| algorithm | budget per run | runs | success | steps to success (successful runs) | steps to the baselines' criterion (frozen, every test state, env.max_steps), checked while learning | steps before the successful trial | all runs' steps per success | wall time to success (s) | J / J_lqr (successful runs): median (largest) | successful runs whose final policy meets the baselines' criterion (frozen, every test state, env.max_steps) | commits |",
-        "| --- | --- | ---: | --- | --- | --- | --- | ---: | --- | ---: | --- | --- |",
+        "| algorithm | budget per run | runs | success | steps to success (successful runs) | steps to the baselines' criterion (frozen, every test state, env.max_steps), checked while learning | steps before the successful trial | all runs' steps per success | wall time to success (s) | J / J_lqr (successful runs): median (largest) | J / J_opt (successful runs): median | successful runs whose final policy meets the baselines' criterion (frozen, every test state, env.max_steps) | commits |",
+        "| --- | --- | ---: | --- | --- | --- | --- | ---: | --- | ---: | ---: | --- | --- |",
     ]  # fmt: skip
     for g in (g for g in groups if g.plant == plant):
         ok = [r for r in g.records if r["success"]]
@@ -328,9 +328,11 @@ def summary_table(groups: list[Group], plant: str) -> list[str]:
             wall = fmt_steps([r["wall_s"] for r in ok])
         spent = "-" if per_success(g) is None else f"{per_success(g):,.0f}"
         J = f"{statistics.median([ratio(r) for r in ok]):.3f} ({max(ratio(r) for r in ok):.3f})" if ok else "-"
+        opt = [x for x in (ratio_opt(r) for r in ok) if x is not None]
+        J_opt = f"{statistics.median(opt):.3f}" if opt else "-"
         rows.append(
             f"| {g.title_seeds} | {g.budget} | {len(g.records)} | {len(ok)} of {len(g.records)} | {fmt_steps(steps)} "
-            f"| {frozen_column(g)} | {before} | {spent} | {wall} | {J} | {meets(ok)} | {', '.join(sorted(g.commits))} |"
+            f"| {frozen_column(g)} | {before} | {spent} | {wall} | {J} | {J_opt} | {meets(ok)} | {', '.join(sorted(g.commits))} |"
         )  # fmt: skip
     return rows
 

@@ -100,7 +100,7 @@ def test_tables_and_the_goal_are_the_records(runs, tmp_path):
     # a baseline's steps to the criterion are its steps to success, checked every algo.eval_every
     assert "| 24,000 | 24,000; 1 of 2 runs; checked every 2,000 | (no trials: checked frozen every 2,000 steps) |" in text
     # J / J_lqr 1.05 and 1.1; one of the two meets the baselines' frozen criterion; a baseline's success is it
-    assert "| 1.075 (1.100) | 1 of 2 | aaa |" in text and "| 1.500 (1.500) | 1 of 1 | bbb, ccc |" in text
+    assert "| 1.075 (1.100) | - | 1 of 2 | aaa |" in text and "| 1.500 (1.500) | - | 1 of 1 | bbb, ccc |" in text  # no J_opt here
     assert "| DDPG (seeds 0, 1) | 60,000 steps | 2 | 1 of 2 | 24,000 | 24,000; 1 of 2 runs; checked every 2,000 | (no trials: checked frozen every 2,000 steps) | 84,000 |" in text
     # the one measure: KDHP median 700 against the best baseline's 6,000, met after more than 4,000; the
     # successful baseline runs' 6,000, 24,000 and 50,000 (median 24,000) were met after more than 22,000 (median)
@@ -140,6 +140,8 @@ def test_the_one_criterion_table_counts_runs_that_never_met_it_and_bootstraps_ov
     # DDPG met it once in two runs: its median is never; a draw of its met run twice is finite, over a draw of
     # KDHP's never-met run twice (7 in 27) it is 0; TD3 (scaled inputs): 6,000 / 1,000
     assert rows["DDPG"][2:4] == ["never", "never [0.0x, never]"]
+    # every run's table: J / J_opt of the successful runs too (KDHP's 0.021 and 0.022 over J_opt 0.02)
+    assert "| 1.075 (1.100) | 1.075 | 1 of 2 | aaa |" in text.split("Every run:", 1)[1]
     assert rows["TD3 (scaled inputs)"][3].startswith("6.0x [")
     assert fig.stat().st_size > 0
     # several roots, and only some algorithms' rows: the MPPI run moved to a root of its own
