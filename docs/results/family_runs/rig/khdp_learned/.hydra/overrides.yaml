@@ -1,0 +1,8 @@
+- threads=1
+- progress=false
+- algo=khdp
+- env=cartpole_real
+- model=learned
+- runs=100
+- seed=5000
+- compile=true
