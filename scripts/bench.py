@@ -6,6 +6,7 @@
     python scripts/bench.py learner step      # one complete online learning step, one run, d = 25/100/400
     python scripts/bench.py learner throughput  # learner-steps/s for R = 1, 10, 100, 1000 batched runs, memory
     python scripts/bench.py learner bound     # flops per step, this CPU's flop rate, our ratio to the bound
+    python scripts/bench.py rig               # the emulated rig's control period: TorchRL step, advance, compiled
     python scripts/bench.py --quick           # a short step + throughput, compile=true and false; last line: JSON
 
 Each section prints a markdown table; ``--write`` replaces that section of
@@ -447,6 +448,80 @@ def bench_bound(args: argparse.Namespace) -> str:
     return body
 
 
+# ------------------------------------------------------------ emulated rig
+def time_rig(name: str, states: int, runs: int, steps: int, path: str) -> float:
+    """Mean seconds per control period of rig ``name`` with ``states x runs`` elements under LQR on the
+    measurement, stepped by ``path``: ``"torchrl"`` (``env.step`` + ``step_mdp``), ``"advance"``, each eager
+    or compiled (``"torchrl compiled"``, ``"advance compiled"``: after ``compile_dynamics``); 20 untimed periods first. With one
+    state, each run has its own noise stream (a training batch); with more, the runs of a state share its
+    stream (a frozen check's layout, :func:`~torchrl_kdhp.training.evaluate.frozen_steps`)."""
+    from tensordict import TensorDict
+    from torchrl.envs.utils import step_mdp
+
+    from torchrl_kdhp import make_env
+    from torchrl_kdhp.control import LQRPolicy
+    from torchrl_kdhp.training.evaluate import test_states
+
+    N = states * runs
+    env = make_env(name, batch_size=[N], seed=0, max_steps=steps + 100)
+    if states > 1:
+        env.seed_elements([i // runs for i in range(N)])
+    if path.endswith("compiled"):
+        env.compile_dynamics()
+    policy = LQRPolicy(env.plant, R=1.0, action_bound=env.action_bound).module
+    x0 = test_states(env, states, seed=0).repeat_interleave(runs, 0)
+    td = env.reset(TensorDict(observation=x0, batch_size=[N]), set_state=True)
+    obs, dts = td["observation"], []
+    with torch.no_grad():
+        for k in range(steps + 20):
+            start = time.perf_counter()
+            u = policy(obs)
+            if path.startswith("torchrl"):
+                td = step_mdp(env.step(td.set("action", u)))
+                obs = td["observation"]
+            else:
+                _, obs = env.advance(u)
+            if k >= 20:
+                dts.append(time.perf_counter() - start)
+    return float(np.mean(dts))
+
+
+def bench_rig(args: argparse.Namespace) -> str:
+    host = machine()
+    paths = ("torchrl", "torchrl compiled", "advance", "advance compiled")
+    header = ("| rig | elements | TorchRL step (ms) | TorchRL step, compiled (ms) | advance (ms) | advance, compiled (ms) "
+              "| TorchRL step / advance, compiled |\n| --- | --- | ---: | ---: | ---: | ---: | ---: |")
+    layouts = {(1, 1): "1 run", (1, 100): "100 runs (a training batch)", (20, 100): "20 states x 100 runs (a frozen check)"}
+    rows = []
+    for name in ("cartpole_real", "double_cartpole_real"):
+        for (states, runs), label in layouts.items():
+            ms = [1e3 * time_rig(name, states, runs, args.steps, path) for path in paths]
+            row = f"| {name} | {label} | " + " | ".join(f"{t:.3f}" for t in ms) + f" | {ms[0] / ms[3]:.1f}x |"
+            print(row if rows else header + "\n" + row, flush=True)
+            rows.append(row)
+    body = "\n".join([
+        "One control period of the emulated rig (every imperfection of its preset: the servo's lag, noise, "
+        "impulses, quantized sensors, friction) under LQR on the measurement, mean of "
+        f"{args.steps} periods after 20 untimed ones, one torch thread. \"TorchRL step\": `env.step` and "
+        "`step_mdp`, as a collector or `run_protocol` steps it; \"advance\": `RealPendulumEnv.advance`, the same "
+        "period on the env's tensors alone (what the frozen tests and checks run, one element per test state "
+        "and run, the runs of a state sharing its noise stream); \"compiled\": after "
+        "`compile_dynamics()` (what `compile=true` does: the period's arithmetic in generated kernels; the "
+        "TorchRL step keeps its eager bookkeeping). The "
+        "noise is drawn in blocks of 512 periods, one generator call per stream (in these means).",
+        "",
+        f"- command: `python scripts/bench.py rig --steps {args.steps}`",
+        f"- date: {datetime.date.today().isoformat()}",
+        f"- machine: {host}; load average at the end {os.getloadavg()[0]:.2f}",
+        "",
+        header,
+        *rows,
+    ])
+    if args.write:
+        write_section("Emulated rig: one control period", body)
+    return body
+
+
 SECTIONS = {"step": bench_step, "throughput": bench_throughput, "bound": bench_bound}
 
 # ---------------------------------------------------------------------- cli
@@ -462,6 +537,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--threads", default="", help="comma list of torch thread counts; default: torch's default")
     p.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
     p.set_defaults(run=bench_critic)
+    p = sub.add_parser("rig", help="the emulated rig's control period: TorchRL step, advance, compiled")
+    p.add_argument("--steps", type=int, default=1000, help="timed periods per configuration")
+    p.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
+    p.set_defaults(run=bench_rig)
     p = sub.add_parser("learner", help="complete learning step, throughput and the lower bound")
     p.add_argument("parts", nargs="*", metavar="part", help=f"any of {list(SECTIONS)}; default: all")
     p.add_argument("--steps", type=int, default=1000, help="timed steps per configuration")
@@ -469,7 +548,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
     p.set_defaults(run=None)
     args = parser.parse_args(argv)
-    if args.section == "critic":
+    if args.section in ("critic", "rig"):
+        if args.section == "rig":
+            torch.set_num_threads(1)
         args.run(args)
         return
     if args.section is None and not args.quick:

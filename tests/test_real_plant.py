@@ -2,13 +2,14 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from importlib.resources import files
 
 import pytest
 import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
-from torchrl.envs.utils import check_env_specs
+from torchrl.envs.utils import check_env_specs, step_mdp
 
 from torchrl_kdhp import make_env, make_plant
 from torchrl_kdhp.control import LQRPolicy
@@ -188,6 +189,43 @@ def test_rng_state_round_trip_continues_the_noise_streams():
     first = torch.stack([env._draw() for _ in range(600)])  # crosses a block boundary
     env.set_rng_state(state)
     assert torch.equal(torch.stack([env._draw() for _ in range(600)]), first)
+
+
+def every_imperfection(name: str, batch: int, seed: int) -> RealPendulumEnv:
+    """The plant's rig preset with a delay of 2 periods too: every stage of the signal path on."""
+    imp = replace(PRESETS[f"{name}_real"], delay=2)
+    return RealPendulumEnv(make_plant(name), imperfections=imp, batch_size=[batch], seed=seed)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_compiled_rig_step_equals_eager(name):
+    eager, compiled = every_imperfection(name, 5, seed=3), every_imperfection(name, 5, seed=3).compile_dynamics()
+    policy = LQRPolicy(eager.plant, R=1e-6, action_bound=eager.action_bound)  # fails with the delay
+    a = eager.rollout(100, policy, break_when_any_done=False)
+    b = compiled.rollout(100, policy, break_when_any_done=False)
+    assert compiled._compiled_dynamics is not None  # compiled, no fallback
+    assert a["next", "done"].any()  # elements failed and were reset, at the same steps in both
+    assert torch.equal(a["next", "terminated"], b["next", "terminated"])
+    # the generated code rounds differently from eager kernels; far below a quantizer step
+    for key in ("observation", "true_state", ("next", "reward")):
+        torch.testing.assert_close(b[key], a[key], rtol=0, atol=1e-12)
+
+
+def test_advance_is_step_without_the_bookkeeping():
+    env, twin = every_imperfection("cartpole", 3, seed=1), every_imperfection("cartpole", 3, seed=1)
+    policy = LQRPolicy(env.plant, R=1.0, action_bound=env.action_bound).module
+    td, obs = env.reset(), twin.reset()["observation"]
+    for _ in range(40):  # no element fails before step 40 (no reset in either)
+        u = policy(td["observation"])
+        td = step_mdp(env.step(td.set("action", u)))
+        x_next, obs = twin.advance(u)
+        assert torch.equal(x_next, td["true_state"]) and torch.equal(obs, td["observation"])
+    assert not env.failed(td["true_state"]).any()
+    with pytest.raises(ValueError, match=r"action must have shape \(3, 1\), got \(1,\)"):
+        twin.advance(torch.zeros(1, dtype=F64))
+    replica = env.compile_dynamics().replica([7], max_steps=9)
+    assert replica.batch_size == (7,) and replica.max_steps == 9 and replica.imperfections == env.imperfections
+    assert replica._compiled_dynamics is env._compiled_dynamics  # a rig's step reads only its constants
 
 
 @pytest.mark.parametrize("name", [f"{n}_real" for n in NAMES])

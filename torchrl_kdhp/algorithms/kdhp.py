@@ -103,8 +103,7 @@ def compile_env(cfg: DictConfig, env: PendulumEnv) -> bool:
     if not cfg.compile:
         return False
     env.plant.compile_derivatives()  # a learned model's derivatives run in the fused step (or eager)
-    if type(env) is PendulumEnv:  # an emulated rig steps its own way
-        env.compile_dynamics()
+    env.compile_dynamics()
     return True
 
 

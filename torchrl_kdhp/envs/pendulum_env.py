@@ -176,7 +176,8 @@ class PendulumEnv(EnvBase):
         """Run the plant step, cost and failure test of :meth:`_step` as one ``torch.compile``d function when
         no gradient is asked for (TorchRL's step bookkeeping stays eager). Seconds to compile, then about
         0.5 ms less per step on the 2-core CPU (docs/benchmarks.md); falls back to eager with a warning if
-        compilation fails. The nominal plant only: an emulated rig steps its own way. Returns ``self``."""
+        compilation fails. An emulated rig compiles its whole control period (its own ``_dynamics``).
+        Returns ``self``."""
         self._compiled_dynamics = compile_step(self._dynamics)
         return self
 

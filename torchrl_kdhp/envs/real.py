@@ -52,6 +52,7 @@ from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from torchrl.data.tensor_specs import Unbounded
 
+from torchrl_kdhp._compile import call_compiled
 from torchrl_kdhp.envs.pendulum_env import PendulumEnv
 from torchrl_kdhp.plants import CartPole, DoubleCartPole, PlantModel
 from torchrl_kdhp.validation import BOOL, NON_NEGATIVE, NON_NEGATIVE_INT, NULL, POSITIVE, check, positive, sequence
@@ -340,6 +341,7 @@ class RealPendulumEnv(PendulumEnv):
         if imp.impulse_rate * plant.dt > 1:
             raise ValueError(f"impulse_rate must be <= 1/dt = {1 / plant.dt:g} per s, got {imp.impulse_rate}")
         self._noise_generators: list[torch.Generator] = []
+        self._noise_source: torch.Tensor | None = None  # each element's first element of the same seed, if any repeats
         super().__init__(plant, **kwargs)  # calls set_seed when seeded, which seeds the noise generators too
         dtype, dev, B = self.dtype, self.device, self.batch_size
         self.true_plant = true_plant.to(dtype=dtype, device=dev)
@@ -365,9 +367,16 @@ class RealPendulumEnv(PendulumEnv):
 
     # -- seeding ---------------------------------------------------------------------------------------
     def seed_elements(self, seeds: Sequence[int]) -> None:
+        """Seed each element on its own; elements given the same seed share one noise generator (their
+        streams are the same anyway: every element draws one row per period), which draws once per block
+        for all of them (a frozen test's replica has one stream per test state, for every run)."""
         super().seed_elements(seeds)
-        dev = self.device
-        self._noise_generators = [torch.Generator(device=dev).manual_seed(int(s) * 1_000_003 + 7) for s in seeds]
+        dev, shared = self.device, {}
+        for s in seeds:
+            shared.setdefault(int(s), torch.Generator(device=dev).manual_seed(int(s) * 1_000_003 + 7))
+        self._noise_generators = [shared[int(s)] for s in seeds]
+        first = {int(s): i for i, s in reversed(list(enumerate(seeds)))}  # each seed's first element
+        self._noise_source = None if len(first) == len(seeds) else torch.tensor([first[int(s)] for s in seeds], device=dev)
         self._block_pos = NOISE_BLOCK  # redraw from the new streams at the next step
 
     def rng_state(self) -> list[torch.Tensor]:
@@ -380,6 +389,9 @@ class RealPendulumEnv(PendulumEnv):
         if len(states) != 2 * k + 1:
             raise ValueError(f"expected {2 * k + 1} generator states, got {len(states)}")
         super().set_rng_state(states[:k])
+        if self._noise_source is not None:  # the given states need not repeat where the seeds did
+            self._noise_generators = [torch.Generator(device=self.device) for _ in self._noise_generators]
+            self._noise_source = None
         for g, s in zip(self._noise_generators, states[k : 2 * k]):
             g.set_state(s)
         pos = int(states[-1])
@@ -391,9 +403,14 @@ class RealPendulumEnv(PendulumEnv):
     def _refill(self) -> None:
         self._block_start = [g.get_state() for g in self._noise_generators]
         flat = self._block.view(-1, NOISE_BLOCK, self._block_width + 1)
-        for i, g in enumerate(self._noise_generators):
+        source = self._noise_source
+        firsts = range(len(self._noise_generators)) if source is None else sorted(set(source.tolist()))
+        for i in firsts:  # a shared generator draws once, for its first element
+            g = self._noise_generators[i]
             flat[i, :, :-1] = torch.randn(NOISE_BLOCK, self._block_width, generator=g, dtype=self.dtype, device=self.device)
             flat[i, :, -1] = torch.rand(NOISE_BLOCK, generator=g, dtype=self.dtype, device=self.device)
+        if source is not None:
+            flat.copy_(flat[source])
         self._block_pos = 0
 
     def _draw(self) -> torch.Tensor:
@@ -446,45 +463,93 @@ class RealPendulumEnv(PendulumEnv):
         out["true_state"] = x.clone()
         return out
 
-    def _actuate(self, u: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
-        """The acceleration the true plant receives over this period for the clipped command ``u``."""
+    def _actuate(
+        self, u: torch.Tensor, act: torch.Tensor, line: torch.Tensor, noise: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The acceleration the true plant receives over this period for the clipped command ``u``, given
+        the servo's realized acceleration ``act`` and the delay ``line``; and their next values."""
         imp, dt = self.imperfections, self.plant.dt
         if imp.delay:
-            line = torch.cat((self._delay_line, u.detach().unsqueeze(-2)), dim=-2)
-            u, self._delay_line = line[..., 0, :], line[..., 1:, :]
+            line = torch.cat((line, u.detach().unsqueeze(-2)), dim=-2)
+            u, line = line[..., 0, :], line[..., 1:, :]
         if imp.actuator_tau is not None:
             decay = math.exp(-dt / imp.actuator_tau)
-            a0 = self._act
-            mean = u + (a0 - u) * (imp.actuator_tau / dt) * (1.0 - decay)  # exact mean of the lag over the period
-            self._act = (decay * a0 + (1.0 - decay) * u).detach()
+            mean = u + (act - u) * (imp.actuator_tau / dt) * (1.0 - decay)  # exact mean of the lag over the period
+            act = (decay * act + (1.0 - decay) * u).detach()
             u = mean
         if noise is not None and imp.action_noise_std:
             u = u + imp.action_noise_std * noise
-        return u
+        return u, act, line
 
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        obs, u = tensordict["observation"], tensordict["action"]
-        expected = (*self.batch_size, self.plant.action_dim)
-        if u.shape != expected:
-            raise ValueError(f"action must have shape {expected}, got {tuple(u.shape)}")
-        u = u.clamp(-self.action_bound, self.action_bound)
+    def _dynamics(self, x, obs, u, act, line, last_pos, draws):
+        """One control period of the rig as a function of tensors (the module docstring's signal path), so
+        that it can be compiled: from the true state ``x``, the measurement ``obs`` the command ``u`` was
+        computed from, the servo's ``act``, the delay ``line``, the encoders' ``last_pos`` and this period's
+        ``draws`` (None: a rig without noise), ``(x_next, measured, act, line, last_pos, cost, failed)``.
+        It reads only the rig's constants (its plants, imperfections, limits), never its per-element state."""
         imp, m, n = self.imperfections, self.plant.action_dim, self.plant.state_dim
-        draws = self._draw() if imp.stochastic else None
-        a = self._actuate(u, None if draws is None else draws[..., :m])
-        x_next = self.true_plant.step(self._state, a)
+        u = u.clamp(-self.action_bound, self.action_bound)
+        a, act, line = self._actuate(u, act, line, None if draws is None else draws[..., :m])
+        x_next = self.true_plant.step(x, a)
         if draws is not None and imp.impulse_rate:
             hit = draws[..., -1:] < imp.impulse_rate * self.plant.dt
             kick = torch.zeros_like(x_next)
             kick[..., self._vel[1:]] = torch.where(hit, imp.impulse_std * draws[..., m + n : -1], 0.0)
             x_next = x_next + kick
         sensor = None if draws is None or imp.sensor_noise_std is None else draws[..., m : m + n]
-        measured = self._measure(x_next, self._last_pos, sensor)
-        self._last_pos = self._quantize(x_next[..., self._pos]).detach()
+        measured = self._measure(x_next, last_pos, sensor)
+        last_pos = self._quantize(x_next[..., self._pos]).detach()
+        return x_next, measured, act, line, last_pos, self.plant.cost(obs, u), self.failed(x_next)
+
+    def _advance(self, obs: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Draw this period's noise and run :meth:`_dynamics` from the rig's state (compiled after
+        :meth:`compile_dynamics`, unless a gradient is asked for); keep the next state. Returns ``(x_next,
+        measured, cost, failed)``."""
+        draws = self._draw() if self.imperfections.stochastic else None
+        args = (self._state, obs, u, self._act, self._delay_line, self._last_pos, draws)
+        if self._compiled_dynamics is not None and not (torch.is_grad_enabled() and (obs.requires_grad or u.requires_grad)):
+            out = call_compiled(self, "_compiled_dynamics", self._dynamics, *args)
+        else:
+            out = self._dynamics(*args)
+        x_next, measured, self._act, self._delay_line, self._last_pos, cost, failed = out
         self._state, self._obs = x_next.detach(), measured.detach()
+        return x_next, measured, cost, failed
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs, u = tensordict["observation"], tensordict["action"]
+        expected = (*self.batch_size, self.plant.action_dim)
+        if u.shape != expected:
+            raise ValueError(f"action must have shape {expected}, got {tuple(u.shape)}")
+        x_next, measured, cost, failed = self._advance(obs, u)
         return self._transition(
-            tensordict, observation=measured, cost=self.plant.cost(obs, u), true_next=x_next,
+            tensordict, observation=measured, cost=cost, true_next=x_next, failed=failed,
             true_state=x_next.detach().clone(),
         )  # fmt: skip
+
+    @torch.no_grad()
+    def advance(self, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One control period under the command ``u (*B, m)``, computed from the latest measurement (the
+        ``"observation"`` the last step or reset returned), without TorchRL's bookkeeping: no step count,
+        truncation, done flags or TensorDicts. Returns the true next state and its measurement, each
+        ``(*B, n)``. For long frozen rollouts (:func:`~torchrl_kdhp.training.evaluate.frozen_steps`); a
+        learner steps the env through :meth:`step`."""
+        expected = (*self.batch_size, self.plant.action_dim)
+        if u.shape != expected:
+            raise ValueError(f"action must have shape {expected}, got {tuple(u.shape)}")
+        x_next, measured, _, _ = self._advance(self._obs, u)
+        return x_next, measured
+
+    def replica(self, batch_size: Sequence[int], *, max_steps: int | None = None) -> RealPendulumEnv:
+        """A fresh rig of the same plants, imperfections and limits with ``batch_size`` elements (unseeded:
+        call :meth:`seed_elements`), sharing this rig's compiled step (:meth:`_dynamics` reads only those
+        constants, so it computes the same for any rig they define; a new batch size compiles once more)."""
+        rig = RealPendulumEnv(
+            self.plant, imperfections=self.imperfections, batch_size=batch_size, action_bound=self.action_bound,
+            theta_limit=self.theta_limit, x_limit=self.x_limit, max_steps=self.max_steps if max_steps is None else max_steps,
+            dtype=self.dtype, device=self.device,
+        )  # fmt: skip
+        rig._compiled_dynamics = self._compiled_dynamics
+        return rig
 
 
 def _load_presets() -> dict[str, Imperfections]:

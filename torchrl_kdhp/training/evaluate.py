@@ -6,10 +6,8 @@ from collections.abc import Callable
 
 import torch
 from tensordict import TensorDict
-from torchrl.envs.utils import step_mdp
 
 from torchrl_kdhp.envs import PendulumEnv
-from torchrl_kdhp.envs.real import RealPendulumEnv
 
 Policy = Callable[[torch.Tensor], torch.Tensor]
 
@@ -35,8 +33,10 @@ def frozen_steps(env: PendulumEnv, policy: Policy, x0: torch.Tensor, *, steps: i
 
     ``x`` and ``x_next`` are the (true) states before and after the step, ``u`` the clipped action, each
     ``(S, *B, ·)``. On a nominal env the loop integrates ``env.plant`` directly. On an emulated real plant
-    (an env with a ``true_plant``, :class:`~torchrl_kdhp.envs.real.RealPendulumEnv`) it runs a fresh copy of
-    that rig, one element per start state and run: the policy sees the measured state, the
+    (an env with a ``true_plant``, :class:`~torchrl_kdhp.envs.real.RealPendulumEnv`) it runs a fresh replica of
+    that rig (:meth:`~torchrl_kdhp.envs.real.RealPendulumEnv.replica`, compiled when the env's dynamics are),
+    one element per start state and run, stepped by its tensors alone
+    (:meth:`~torchrl_kdhp.envs.real.RealPendulumEnv.advance`): the policy sees the measured state, the
     yielded states are the hidden true ones. A caller may stop early (``break``).
 
     On a rig, start state ``s`` (``x0[s]``) runs with the noise stream seeded ``seed + s`` for every run
@@ -53,18 +53,16 @@ def frozen_steps(env: PendulumEnv, policy: Policy, x0: torch.Tensor, *, steps: i
             x = x_next
         return
     N = shape.numel()
-    rig = RealPendulumEnv(
-        env.plant, imperfections=env.imperfections, batch_size=[N], action_bound=env.action_bound,
-        theta_limit=env.theta_limit, x_limit=env.x_limit, max_steps=steps + 1, dtype=env.dtype, device=env.device,
-    )  # fmt: skip
+    rig = env.replica([N], max_steps=steps + 1)
     per_state = N // shape[0] if len(shape) else 1  # elements (runs) per start state: x0's flat order is (S, *B)
     rig.seed_elements([seed + i // per_state for i in range(N)])
     td = rig.reset(TensorDict(observation=x0.reshape(N, n), batch_size=[N]), set_state=True)
+    x, obs = td["true_state"], td["observation"]
     for _ in range(steps):
-        x = td["true_state"]
-        u = policy(td["observation"].reshape(*shape, n)).reshape(N, -1).clamp(-env.action_bound, env.action_bound)
-        td = step_mdp(rig.step(td.set("action", u)))
-        yield x.reshape(*shape, n), u.reshape(*shape, -1), td["true_state"].reshape(*shape, n)
+        u = policy(obs.reshape(*shape, n)).reshape(N, -1).clamp(-env.action_bound, env.action_bound)
+        x_next, obs = rig.advance(u)
+        yield x.reshape(*shape, n), u.reshape(*shape, -1), x_next.reshape(*shape, n)
+        x = x_next
 
 
 @torch.no_grad()
