@@ -108,3 +108,79 @@ def test_an_exported_policy_runs_without_the_package_and_acts_as_the_module(tmp_
                          check=True, cwd=tmp_path)  # fmt: skip
     actor, _ = load_agent(run_dir, run=0)
     assert torch.equal(torch.tensor(json.loads(out.stdout), dtype=torch.float64), actor.act(x).detach())  # JSON round-trips float64
+
+
+@pytest.mark.parametrize("algo", ["kdhp", pytest.param("dhp", marks=pytest.mark.slow)])  # dhp: 20 s more, one mechanism
+def test_an_exported_learner_step_learns_what_the_learner_learns(tmp_path, algo):
+    """export_learner_step: the program, loaded by torch alone, takes the learner's steps on the same
+    transitions (through the ends of trials) and returns the updated actor's next action. The kernel critic's
+    program works on the whole capacity, the learner on its filled block: the same sums in other blocking,
+    so equal to rounding (measured: actions and weights within 1e-15 of their scale over these 60 steps;
+    K^-1 of the near-singular Gram matrix within 2e-9 of its largest entry, its conditioning times
+    rounding; a wrong sign or a missed update moves them by far more)."""
+    import json
+    import subprocess
+
+    from torchrl_kdhp.algorithms import build_agent
+    from torchrl_kdhp.training import build_env
+    from torchrl_kdhp.training.export import export_learner_step, load_state_names
+
+    cfg = realtime_config(["env=cartpole", f"algo={algo}", "runs=1", "seed=5", *SMALL, "env.max_steps=25"])
+    env = build_env(cfg, [5])
+    agent = build_agent(cfg, env, [5])
+    path = export_learner_step(agent.learner, tmp_path / "learner.pt2")
+    step = torch.export.load(path).module()
+    td, mask, failures = env.reset(), torch.ones(1, dtype=torch.bool), 0
+    for k in range(60):
+        with torch.no_grad():
+            td = agent.policy(td)
+        td, td_next = env.step_and_maybe_reset(td)
+        x, u, x_next, done = td["observation"], td["action"], td["next", "observation"], td["next", "done"].reshape(1)
+        if k == 0 and algo == "kdhp":  # a process with torch alone runs the same program on the same first transition
+            code = ("import json, sys, torch; m = torch.export.load(sys.argv[1]).module(); "
+                    "a = [torch.tensor(v, dtype=torch.float64) for v in json.loads(sys.argv[2])]; "
+                    "u = m(*a, torch.tensor([True]), torch.tensor([False])); "
+                    "assert 'torchrl_kdhp' not in sys.modules; print(json.dumps(u.tolist()))")  # fmt: skip
+            args = json.dumps([x.tolist(), u.tolist(), x_next.tolist()])
+            out = subprocess.run([sys.executable, "-c", code, str(path), args], capture_output=True, text=True, check=True,
+                                 cwd=tmp_path)  # fmt: skip
+            alone = torch.tensor(json.loads(out.stdout), dtype=torch.float64)
+        agent.learner.learn_tensors(x, u, x_next, done=done)
+        u_next = step(x, u, x_next, mask, done)
+        if k == 0 and algo == "kdhp":
+            assert torch.equal(alone, u_next)
+        scale = float(agent.actor.act(x_next).abs().max())
+        torch.testing.assert_close(u_next, agent.actor.act(x_next), rtol=0, atol=1e-12 * max(scale, 1.0))
+        failures += int(done)
+        td = td_next
+    assert failures >= 2  # trials ended (25 steps balanced, or failed) and the traces were cleared
+    ours = dict(agent.learner.loss.named_parameters()) | dict(agent.learner.loss.named_buffers())
+    exported = step.state_dict()
+    for i, name in enumerate(load_state_names(path)):
+        a, b = exported[f"state_{i}"], ours[name.removeprefix("loss.")].detach()
+        if not a.is_floating_point():
+            assert torch.equal(a, b), name
+            continue
+        tol = (1e-6 if name.endswith("Kinv") else 1e-12) * float(b.abs().max().clamp_min(1e-300))
+        torch.testing.assert_close(a, b, rtol=0, atol=tol, msg=name)
+
+
+def test_export_learner_step_refuses_what_it_cannot_export(tmp_path):
+    from torchrl_kdhp.algorithms import build_agent
+    from torchrl_kdhp.training import build_env
+    from torchrl_kdhp.training.export import export_learner_step
+
+    cfg = realtime_config(["env=cartpole", "runs=1", *SMALL])
+    env = build_env(cfg, [0])
+    agent = build_agent(cfg, env, [0])
+    adam = OnlineLearner(agent.learner.loss, torch.optim.Adam(agent.actor.parameters(), lr=0.1))
+    with pytest.raises(ValueError, match="plain SGD steps, got the optimizer Adam"):
+        export_learner_step(adam, tmp_path / "a.pt2")
+    momentum = OnlineLearner(agent.learner.loss, torch.optim.SGD(agent.actor.parameters(), lr=0.1, momentum=0.9))
+    with pytest.raises(ValueError, match=r"no momentum.*got \{'momentum': 0.9\}"):
+        export_learner_step(momentum, tmp_path / "m.pt2")
+    cfg = realtime_config(["env=cartpole", "runs=1", "model=learned", *SMALL])
+    learned = build_agent(cfg, env, [0])
+    with pytest.raises(ValueError, match="a learned model's update is not in the fused step"):
+        export_learner_step(learned.learner, tmp_path / "l.pt2")
+    assert not any(tmp_path.iterdir())  # refused before any work

@@ -295,9 +295,9 @@ class DualHeuristicLoss(LossModule):
         terms = TransitionTerms(u=actor.surrogate_value(u), D=D, G=G, grad_cost=grad_cost, dcost_du=dcdu)
         return terms, lambda cot: {f"actor_network.{k}": g for k, g in pullback(cot)[0].items()}
 
-    def fused_width(self) -> int:
+    def fused_width(self, full: bool = False) -> int:
         """The ``width`` argument of this loss's ``fused_step``, read before each call (a host sync): 0 here;
-        :class:`KDHPLoss` gives its kernel critic's working block."""
+        :class:`KDHPLoss` gives its kernel critic's working block (``full``: one for any fill)."""
         return 0
 
     def fused_actor_gradient(

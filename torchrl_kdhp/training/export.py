@@ -1,0 +1,161 @@
+"""The online learner's step as a ``torch.export`` program that a process with torch alone loads and runs.
+
+    from torchrl_kdhp.training.export import export_learner_step
+    export_learner_step(agent.learner, "learner.pt2")
+
+Then, without this package::
+
+    step = torch.export.load("learner.pt2").module()
+    u_next = step(x, u, x_next, mask, done)   # learns on (x, u, x_next), returns the next action
+
+The program holds the learner's whole state (the actor's weights, the critic's weights, dictionary, inverse
+Gram matrix, RLS matrix and traces) as buffers and updates them in place on each call: the critic's step and
+the actor's gradient of the loss's ``fused_step`` (the step ``compile=true`` runs), the actor's gradient bound
+if the learner has one, then plain SGD at the optimizer's rates; it returns the updated actor's action at
+``x_next`` (``MLPActor.act``: the next control, before any exploration noise). ``step.state_dict()`` reads
+the state: buffer ``state_i`` is the learner's tensor named ``load_state_names(path)[i]``
+(``loss.actor_network.net.W1``, ...).
+
+Why not ``torch.export`` of the step directly: torch 2.13's export (strict or not) fails inside
+``torch.func.vjp``, which the plant's Jacobians and the actor's pullback use. ``make_fx`` traces through
+``torch.func`` to plain ATen operations first; that graph exports.
+
+Speed: the loaded program runs its ATen operations one by one, as the eager fused step does, and takes about
+as long (docs/benchmarks.md); ``compile=true``'s generated step is an order of magnitude faster. An
+AOTInductor package of the program would be compiled too, but in torch 2.13 it does not carry the buffers'
+updates from one call to the next (its actions left the learner's within 50 steps), so this exports the
+program only.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from torch.fx.experimental.proxy_tensor import make_fx
+
+from torchrl_kdhp.training.protocol import OnlineLearner
+
+__all__ = ["export_learner_step", "load_state_names"]
+
+
+class _Step(torch.nn.Module):
+    """The loss's ``fused_step`` as a module's forward, for ``torch.func.functional_call``."""
+
+    def __init__(self, loss: torch.nn.Module, width: int) -> None:
+        super().__init__()
+        self.loss, self.width = loss, width
+
+    def forward(self, x, u, x_next, mask, done):
+        return self.loss.fused_step(x, u, x_next, mask, self.width, done, None)
+
+
+class _Act(torch.nn.Module):
+    """The actor's ``act`` as a module's forward (its parameters under ``actor_network.``)."""
+
+    def __init__(self, actor: torch.nn.Module) -> None:
+        super().__init__()
+        self.actor_network = actor
+
+    def forward(self, x):
+        return self.actor_network.act(x)
+
+
+class _ExportedLearner(torch.nn.Module):
+    """The traced step ``graph`` with the learner's state as this module's buffers, updated in place."""
+
+    def __init__(self, graph: torch.fx.GraphModule, state: dict[str, torch.Tensor]) -> None:
+        super().__init__()
+        object.__setattr__(self, "graph", graph)  # not a submodule: its constants are the program's own
+        self.names = list(state)
+        for i, t in enumerate(state.values()):
+            self.register_buffer(f"state_{i}", t.detach().clone())
+
+    def forward(self, x, u, x_next, mask, done):
+        state = [getattr(self, f"state_{i}") for i in range(len(self.names))]
+        *new, u_next = self.graph(*state, x, u, x_next, mask, done)
+        for t, value in zip(state, new):
+            t.copy_(value)
+        return u_next
+
+
+def _rates(learner: OnlineLearner) -> dict[int, float]:
+    """Each optimized parameter's SGD rate, by ``id``; a ValueError unless the optimizer is plain SGD."""
+    opt = learner.optimizer
+    if type(opt) is not torch.optim.SGD:
+        raise ValueError(f"export_learner_step exports plain SGD steps, got the optimizer {type(opt).__name__}")
+    rates = {}
+    for group in opt.param_groups:
+        extra = {k: group[k] for k in ("momentum", "weight_decay", "dampening") if group[k]}
+        if extra or group["nesterov"] or group["maximize"]:
+            raise ValueError(f"export_learner_step exports plain SGD steps (no momentum, weight decay, dampening, "
+                             f"nesterov or maximize), got {extra or {k: group[k] for k in ('nesterov', 'maximize')}}")
+        rates.update((id(p), float(group["lr"])) for p in group["params"])
+    return rates
+
+
+def export_learner_step(learner: OnlineLearner, path: str | Path) -> Path:
+    """Save ``learner``'s step (its loss's ``fused_step``, then SGD) with its current state as a
+    ``torch.export`` program (the module docstring says how to run it). The runs are the learner's batch
+    (``B``, the actor's batch shape): the program takes ``x (*B, n)``, ``u (*B, m)`` (the applied action),
+    ``x_next (*B, n)``, ``mask`` and ``done`` (bool ``(*B,)``: the runs that learn, the trajectories that end
+    here) and returns ``(*B, m)``. A kernel critic works on its whole capacity (its unfilled slots are inert:
+    the same numbers as the learner's filled block, to rounding), so one program serves any dictionary size.
+
+    Raises:
+        TypeError: the loss has no ``fused_step`` (KDHP's and DHP's have).
+        ValueError: a learned model (its update is not part of the fused step), or an optimizer other than
+            plain SGD.
+    """
+    loss = learner.loss
+    if getattr(loss, "fused_step", None) is None:
+        raise TypeError(f"export_learner_step needs a loss with a fused_step (KDHPLoss, DHPLoss), got {type(loss).__name__}")
+    if learner.model is not None:
+        raise ValueError("export_learner_step exports a learner on a fixed model; a learned model's update is not in the fused step")
+    rates = _rates(learner)
+    step = _Step(loss, loss.fused_width(full=True))
+    params = dict(step.named_parameters())
+    state = params | dict(step.named_buffers())
+    names = list(state)
+    actor = loss.actor_network
+    act, nb = _Act(actor), len(actor.batch_shape)
+
+    def traced(*flat):
+        values = {n: t.clone() for n, t in zip(names, flat)}  # the step updates them in place
+        x, u, x_next, mask, done = flat[len(names):]
+        grads, _ = torch.func.functional_call(step, values, (x, u, x_next, mask, done))
+        grads = {f"loss.{k}": g for k, g in grads.items()}
+        if learner.actor_max_grad_norm is not None:
+            own = [g for k, g in grads.items() if k.startswith("loss.actor_network.")]
+            learner._clip_actor(own, sum(g.pow(2).flatten(nb).sum(-1) for g in own).sqrt())
+        for n, p in params.items():
+            if n in grads and id(p) in rates:
+                values[n] = values[n] - rates[id(p)] * grads[n]
+        acting = {k.removeprefix("loss."): v for k, v in values.items() if k.startswith("loss.actor_network.")}
+        u_next = torch.func.functional_call(act, acting, (x_next,))
+        return (*[values[n] for n in names], u_next)
+
+    B = tuple(actor.batch_shape)
+    plant = loss.plant
+    ref = next(iter(state.values()))
+    x = torch.zeros(*B, plant.state_dim, dtype=ref.dtype, device=ref.device)
+    example = (x, torch.zeros(*B, plant.action_dim, dtype=ref.dtype, device=ref.device), x.clone(),
+               torch.ones(B, dtype=torch.bool, device=ref.device), torch.zeros(B, dtype=torch.bool, device=ref.device))
+    flat = [t.detach() for t in state.values()]
+    with torch.no_grad():
+        graph = make_fx(traced)(*flat, *example)
+    module = _ExportedLearner(graph, {n: t for n, t in zip(names, flat)})
+    program = torch.export.export(module, example, strict=False)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.export.save(program, path, extra_files={"state_names.json": json.dumps(names)})
+    return path
+
+
+def load_state_names(path: str | Path) -> list[str]:
+    """The learner's names of an exported step's buffers ``state_0``, ``state_1``, ... (saved beside the
+    program, so that a process with torch alone reads them too: ``torch.export.load(path, extra_files=
+    {"state_names.json": ""})``)."""
+    files = {"state_names.json": ""}
+    torch.export.load(path, extra_files=files)
+    return json.loads(files["state_names.json"])
