@@ -6,6 +6,7 @@
     python scripts/bench.py learner step      # one complete online learning step, one run, d = 25/100/400
     python scripts/bench.py learner throughput  # learner-steps/s for R = 1, 10, 100, 1000 batched runs, memory
     python scripts/bench.py learner bound     # flops per step, this CPU's flop rate, our ratio to the bound
+    python scripts/bench.py learner aoti      # the learning step compiled ahead of time (AOTInductor) vs compile=true
     python scripts/bench.py rig               # the emulated rig's control period: TorchRL step, advance, compiled
     python scripts/bench.py --quick           # a short step + throughput, compile=true and false; last line: JSON
 
@@ -448,6 +449,65 @@ def bench_bound(args: argparse.Namespace) -> str:
     return body
 
 
+# ------------------------------------------------- ahead-of-time compiled step
+def bench_aoti(args: argparse.Namespace) -> str:
+    """The real-time path's learning step compiled ahead of time (``compile_learner_step``) beside the
+    ``compile=true`` one, one run at d = 100, the dictionary full (the rows "real-time" of "Complete learning step")."""
+    import tempfile
+
+    from torchrl_kdhp.training.export import compile_learner_step
+
+    host, d, steps = machine(), 100, args.steps
+    env, agent = build_learner(1, capacity=d, compiled=True)
+    time_realtime(env, agent, 30)  # warm-up and compilation
+    compiled = time_realtime(env, agent, steps) * 1e3
+    start = time.perf_counter()
+    path, state_path = compile_learner_step(agent.learner, Path(tempfile.mkdtemp()) / "learner.pt2")
+    build_s = time.perf_counter() - start
+    step = torch._inductor.aoti_load_package(str(path))
+    state = torch.load(state_path)["state"]
+    x = env.reset()["observation"]
+    mask, dts = torch.ones(1, dtype=torch.bool), []
+    with torch.no_grad():
+        u = agent.actor.act(x)
+        for k in range(steps + 30):
+            x_next = env.plant(x, u)  # the plant: not timed
+            done = env.failed(x_next)
+            begin = time.perf_counter()
+            *state, u = step(*state, x, u, x_next, mask, done)
+            if k >= 30:
+                dts.append(time.perf_counter() - begin)
+            x = torch.where(done.unsqueeze(-1), env.plant.sample_initial_state((1,)).to(x), x_next)
+            if bool(done.any()):
+                u = agent.actor.act(x)  # a reset: the next action is the frozen start's (rare)
+    aoti = np.asarray(dts) * 1e3
+    header = "| learning step | p10 (ms) | median (ms) | p99 (ms) | steps |\n| --- | ---: | ---: | ---: | ---: |"
+    rows = []
+    for label, dt in (("compile=true (`learn_tensors` after the actor, real-time path)", compiled),
+                      ("AOTInductor (`compile_learner_step`: the step and the next action)", aoti)):
+        p10, med, p99 = (float(v) for v in np.percentile(dt, [10, 50, 99]))
+        rows.append(f"| {label} | {p10:.3f} | {med:.3f} | {p99:.3f} | {len(dt)} |")
+    body = "\n".join([
+        f"One KDHP run (`algo={KDHP}`, as \"Complete learning step\"), dictionary prefilled to its capacity d = {d}, "
+        "one torch thread. compile=true: the real-time path's controller part (the actor, then "
+        "`OnlineLearner.learn_tensors`, the fused step through `torch.compile`, SGD eager). AOTInductor: the package "
+        "`torchrl_kdhp.training.export.compile_learner_step` writes, called with the learner's state and the "
+        "transition, returning the new state and the updated actor's next action (so the actor is inside). "
+        f"Building the package took {build_s:.0f} s.",
+        "",
+        f"- command: `python scripts/bench.py learner aoti --steps {steps}`",
+        f"- date: {datetime.date.today().isoformat()}",
+        f"- machine: {host}; load average at the end {os.getloadavg()[0]:.2f}",
+        "",
+        header,
+        *rows,
+    ])
+    print(body, flush=True)
+    if args.write:
+        write_section("Learning step compiled ahead of time", body)
+    return body
+
+
 # ------------------------------------------------------------ emulated rig
 def time_rig(name: str, states: int, runs: int, steps: int, path: str) -> float:
     """Mean seconds per control period of rig ``name`` with ``states x runs`` elements under LQR on the
@@ -522,7 +582,7 @@ def bench_rig(args: argparse.Namespace) -> str:
     return body
 
 
-SECTIONS = {"step": bench_step, "throughput": bench_throughput, "bound": bench_bound}
+SECTIONS = {"step": bench_step, "throughput": bench_throughput, "bound": bench_bound, "aoti": bench_aoti}
 
 # ---------------------------------------------------------------------- cli
 def main(argv: list[str] | None = None) -> None:
@@ -563,7 +623,7 @@ def main(argv: list[str] | None = None) -> None:
         unknown = [p for p in args.parts if p not in SECTIONS]
         if unknown:
             parser.error(f"unknown learner part(s) {unknown}; choose from {list(SECTIONS)}")
-        args.parts = args.parts or list(SECTIONS)
+        args.parts = args.parts or [p for p in SECTIONS if p != "aoti"]  # aoti: a minute to build, asked by name
     for part in args.parts:
         SECTIONS[part](args)
     if args.quick:

@@ -184,3 +184,41 @@ def test_export_learner_step_refuses_what_it_cannot_export(tmp_path):
     with pytest.raises(ValueError, match="a learned model's update is not in the fused step"):
         export_learner_step(learned.learner, tmp_path / "l.pt2")
     assert not any(tmp_path.iterdir())  # refused before any work
+
+
+@pytest.mark.slow  # AOTInductor builds the package for about a minute
+def test_a_learner_step_compiled_ahead_of_time_learns_what_the_learner_learns(tmp_path):
+    """compile_learner_step: the package, a function of the saved state and the transition, takes the
+    learner's steps (through the ends of trials) and returns the updated actor's next action, to rounding
+    (generated kernels sum in their own order; measured within 1e-13 of the actions' scale over 60 steps)."""
+    from torchrl_kdhp.algorithms import build_agent
+    from torchrl_kdhp.training import build_env
+    from torchrl_kdhp.training.export import compile_learner_step
+
+    cfg = realtime_config(["env=cartpole", "runs=1", "seed=5", *SMALL, "env.max_steps=25", "algo.critic.capacity=60"])
+    env = build_env(cfg, [5])
+    agent = build_agent(cfg, env, [5])
+    path, state_path = compile_learner_step(agent.learner, tmp_path / "learner.pt2")
+    step = torch._inductor.aoti_load_package(str(path))
+    saved = torch.load(state_path)
+    state, mask, ends = saved["state"], torch.ones(1, dtype=torch.bool), 0
+    td = env.reset()
+    for _ in range(60):
+        with torch.no_grad():
+            td = agent.policy(td)
+        td, td_next = env.step_and_maybe_reset(td)
+        x, u, x_next, done = td["observation"], td["action"], td["next", "observation"], td["next", "done"].reshape(1)
+        agent.learner.learn_tensors(x, u, x_next, done=done)
+        *state, u_next = step(*state, x, u, x_next, mask, done)
+        torch.testing.assert_close(u_next, agent.actor.act(x_next), rtol=0, atol=1e-12)
+        ends += int(done)
+        td = td_next
+    assert ends >= 2
+    ours = dict(agent.learner.loss.named_parameters()) | dict(agent.learner.loss.named_buffers())
+    for name, value in zip(saved["names"], state):
+        b = ours[name.removeprefix("loss.")].detach()
+        if value.is_floating_point():
+            tol = (1e-6 if name.endswith("Kinv") else 1e-12) * float(b.abs().max().clamp_min(1e-300))
+            torch.testing.assert_close(value, b, rtol=0, atol=tol, msg=name)
+        else:
+            assert torch.equal(value, b), name

@@ -21,10 +21,9 @@ Why not ``torch.export`` of the step directly: torch 2.13's export (strict or no
 ``torch.func`` to plain ATen operations first; that graph exports.
 
 Speed: the loaded program runs its ATen operations one by one, as the eager fused step does, and takes about
-as long (docs/benchmarks.md); ``compile=true``'s generated step is an order of magnitude faster. An
-AOTInductor package of the program would be compiled too, but in torch 2.13 it does not carry the buffers'
-updates from one call to the next (its actions left the learner's within 50 steps), so this exports the
-program only.
+as long (docs/benchmarks.md). :func:`compile_learner_step` compiles the same graph ahead of time with
+AOTInductor, as a function of the state (in torch 2.13 an AOTInductor package of the stateful program does not
+carry its buffers' updates from one call to the next: its actions left the learner's within 50 steps).
 """
 from __future__ import annotations
 
@@ -36,7 +35,7 @@ from torch.fx.experimental.proxy_tensor import make_fx
 
 from torchrl_kdhp.training.protocol import OnlineLearner
 
-__all__ = ["export_learner_step", "load_state_names"]
+__all__ = ["compile_learner_step", "export_learner_step", "load_state_names"]
 
 
 class _Step(torch.nn.Module):
@@ -94,24 +93,14 @@ def _rates(learner: OnlineLearner) -> dict[int, float]:
     return rates
 
 
-def export_learner_step(learner: OnlineLearner, path: str | Path) -> Path:
-    """Save ``learner``'s step (its loss's ``fused_step``, then SGD) with its current state as a
-    ``torch.export`` program (the module docstring says how to run it). The runs are the learner's batch
-    (``B``, the actor's batch shape): the program takes ``x (*B, n)``, ``u (*B, m)`` (the applied action),
-    ``x_next (*B, n)``, ``mask`` and ``done`` (bool ``(*B,)``: the runs that learn, the trajectories that end
-    here) and returns ``(*B, m)``. A kernel critic works on its whole capacity (its unfilled slots are inert:
-    the same numbers as the learner's filled block, to rounding), so one program serves any dictionary size.
-
-    Raises:
-        TypeError: the loss has no ``fused_step`` (KDHP's and DHP's have).
-        ValueError: a learned model (its update is not part of the fused step), or an optimizer other than
-            plain SGD.
-    """
+def _trace(learner: OnlineLearner) -> tuple[torch.fx.GraphModule, dict[str, torch.Tensor], tuple[torch.Tensor, ...]]:
+    """``learner``'s step as a graph of ATen operations, ``graph(*state, x, u, x_next, mask, done) -> (*new
+    state, u_next)``; its state (name -> tensor, in the graph's order) and example inputs."""
     loss = learner.loss
     if getattr(loss, "fused_step", None) is None:
-        raise TypeError(f"export_learner_step needs a loss with a fused_step (KDHPLoss, DHPLoss), got {type(loss).__name__}")
+        raise TypeError(f"exporting a learner step needs a loss with a fused_step (KDHPLoss, DHPLoss), got {type(loss).__name__}")
     if learner.model is not None:
-        raise ValueError("export_learner_step exports a learner on a fixed model; a learned model's update is not in the fused step")
+        raise ValueError("exporting a learner step needs a fixed model; a learned model's update is not in the fused step")
     rates = _rates(learner)
     step = _Step(loss, loss.fused_width(full=True))
     params = dict(step.named_parameters())
@@ -135,21 +124,63 @@ def export_learner_step(learner: OnlineLearner, path: str | Path) -> Path:
         u_next = torch.func.functional_call(act, acting, (x_next,))
         return (*[values[n] for n in names], u_next)
 
-    B = tuple(actor.batch_shape)
-    plant = loss.plant
+    B, plant = tuple(actor.batch_shape), loss.plant
     ref = next(iter(state.values()))
     x = torch.zeros(*B, plant.state_dim, dtype=ref.dtype, device=ref.device)
     example = (x, torch.zeros(*B, plant.action_dim, dtype=ref.dtype, device=ref.device), x.clone(),
                torch.ones(B, dtype=torch.bool, device=ref.device), torch.zeros(B, dtype=torch.bool, device=ref.device))
-    flat = [t.detach() for t in state.values()]
+    state = {n: t.detach().clone() for n, t in state.items()}
     with torch.no_grad():
-        graph = make_fx(traced)(*flat, *example)
-    module = _ExportedLearner(graph, {n: t for n, t in zip(names, flat)})
-    program = torch.export.export(module, example, strict=False)
+        graph = make_fx(traced)(*state.values(), *example)
+    return graph, state, example
+
+
+def _output(path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.export.save(program, path, extra_files={"state_names.json": json.dumps(names)})
     return path
+
+
+def export_learner_step(learner: OnlineLearner, path: str | Path) -> Path:
+    """Save ``learner``'s step (its loss's ``fused_step``, then SGD) with its current state as a
+    ``torch.export`` program (the module docstring says how to run it). The runs are the learner's batch
+    (``B``, the actor's batch shape): the program takes ``x (*B, n)``, ``u (*B, m)`` (the applied action),
+    ``x_next (*B, n)``, ``mask`` and ``done`` (bool ``(*B,)``: the runs that learn, the trajectories that end
+    here) and returns ``(*B, m)``. A kernel critic works on its whole capacity (its unfilled slots are inert:
+    the same numbers as the learner's filled block, to rounding), so one program serves any dictionary size.
+
+    Raises:
+        TypeError: the loss has no ``fused_step`` (KDHP's and DHP's have).
+        ValueError: a learned model (its update is not part of the fused step), or an optimizer other than
+            plain SGD.
+    """
+    graph, state, example = _trace(learner)
+    program = torch.export.export(_ExportedLearner(graph, state), example, strict=False)
+    path = _output(path)
+    torch.export.save(program, path, extra_files={"state_names.json": json.dumps(list(state))})
+    return path
+
+
+def compile_learner_step(learner: OnlineLearner, path: str | Path) -> tuple[Path, Path]:
+    """The same step compiled ahead of time by AOTInductor: a package at ``path`` and the learner's current
+    state beside it (``<path stem>.state.pt``). The package is a function, not a module: the caller keeps
+    the state and passes it in::
+
+        step = torch._inductor.aoti_load_package("learner.pt2")
+        saved = torch.load("learner.state.pt")          # {"names": [...], "state": [tensors]}
+        state = saved["state"]
+        *state, u_next = step(*state, x, u, x_next, mask, done)
+
+    The generated code runs the step without Python between its operations (docs/benchmarks.md: a fraction
+    of ``compile=true``'s step). Compiling takes about a minute. Raises as :func:`export_learner_step`.
+    """
+    graph, state, example = _trace(learner)
+    program = torch.export.export(graph, (*state.values(), *example), strict=False)
+    path = _output(path)
+    torch._inductor.aoti_compile_and_package(program, package_path=str(path))
+    state_path = path.with_name(f"{path.stem}.state.pt")
+    torch.save({"names": list(state), "state": list(state.values())}, state_path)
+    return path, state_path
 
 
 def load_state_names(path: str | Path) -> list[str]:
