@@ -12,11 +12,15 @@ learns for hours needs, docs/results/soak.md).
 Reported, in milliseconds: the action latency and the learning step (p50 / p99 / max), the controller's
 compute per period (both), the wake-up jitter (actual start minus scheduled start), and the deadline
 misses: periods whose work (action, the rig's emulation and the learning step) ended after the next
-period's scheduled start. Written to ``--out`` as JSON (the summary, with the machine's load average at the
+period's scheduled start. With ``--ahead-of-time`` the learning step is the package of
+``torchrl_kdhp.training.export.compile_learner_step``, called at each period's start on the last transition
+and returning the action: the action latency then holds the learning step, and "learning step" only the
+trials' last transitions (learned at once). Written to ``--out`` as JSON (the summary, with the machine's load average at the
 start and the end) beside ``<out>.npz`` (every period's timings).
 
     python scripts/realtime.py --periods 100000                       # about 33 minutes
     python scripts/realtime.py --periods 3000 --no-compile            # eager, a minute
+    python scripts/realtime.py --periods 100000 --ahead-of-time       # the step compiled by AOTInductor
     python scripts/realtime.py --periods 5000 env=cartpole algo.lr_actor=10   # overrides as kdhp-train takes them
 """
 from __future__ import annotations
@@ -96,6 +100,69 @@ def run(env, agent, periods: int, dt: float, warmup: int) -> dict[str, np.ndarra
             "failures": failures}  # fmt: skip
 
 
+class AheadOfTimeLearner:
+    """The learner's step compiled ahead of time (:func:`~torchrl_kdhp.training.export.compile_learner_step`,
+    an AOTInductor package written into ``directory``): the learner's state is kept here and passed to the
+    package, which learns on a transition and returns the updated actor's action at its next state."""
+
+    def __init__(self, agent, directory: Path) -> None:
+        from torchrl_kdhp.training.export import compile_learner_step
+
+        path, state_path = compile_learner_step(agent.learner, directory / "learner.pt2")
+        self.step = torch._inductor.aoti_load_package(str(path))
+        saved = torch.load(state_path)
+        self.names, self.state = saved["names"], saved["state"]
+
+    def __call__(self, x, u, x_next, learn, done) -> torch.Tensor:
+        *self.state, u_next = self.step(*self.state, x, u, x_next, learn, done)
+        return u_next
+
+    def critic_size(self) -> torch.Tensor | None:
+        """The kernel critic's dictionary size in the state (None for another critic)."""
+        name = "loss.critic_network.count"
+        return self.state[self.names.index(name)] if name in self.names else None
+
+
+def run_ahead_of_time(env, learner: AheadOfTimeLearner, periods: int, dt: float, warmup: int) -> dict[str, np.ndarray]:
+    """:func:`run` with the package: each period starts by learning on the last period's transition and
+    acting on the new measurement in one call (so the action latency holds the learning step); a trial's
+    last transition is learned at once, and the reset's first action is the package's with learning masked
+    off (which leaves the state as it is). The same learning steps on the same transitions as :func:`run`."""
+    td = env.reset()
+    yes, no = torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool)
+    t = np.zeros((periods, 5))
+    failures, t0, pending = 0, None, None  # pending: the transition to learn on at the next period's start
+    for k in range(-warmup, periods):
+        if k == 0:
+            t0 = time.perf_counter() + dt
+        if k >= 0:
+            wait_until(t0 + k * dt)
+        start = time.perf_counter()
+        x = td["observation"]
+        if pending is None:  # a trial's first period: act only
+            u = learner(x, env.action_spec.zero(), x, no, no)
+        else:  # learn on the last transition (its next state is x), then act on x
+            u = learner(*pending, yes, no)
+        acted = time.perf_counter()
+        td.set("action", u)
+        td, td_next = env.step_and_maybe_reset(td)
+        moved = time.perf_counter()
+        pending = (x, td["action"], td["next", "observation"])
+        done = td["next", "done"].reshape(1)
+        if bool(done.any()):  # the trial ended: its last transition now, the next state is the reset's
+            learner(*pending, yes, done)
+            pending = None
+        learned = time.perf_counter()
+        if k >= 0:
+            t[k] = (t0 + k * dt, start, acted, moved, learned)
+            failures += int(td["next", "terminated"].sum())
+        td = td_next
+    if pending is not None:  # the last period's transition (after the timed periods)
+        learner(*pending, yes, no)
+    return {"scheduled": t[:, 0], "start": t[:, 1], "acted": t[:, 2], "moved": t[:, 3], "learned": t[:, 4],
+            "failures": failures}  # fmt: skip
+
+
 def stats(ms: np.ndarray) -> dict:
     return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max()),
             "mean": float(ms.mean())}  # fmt: skip
@@ -124,6 +191,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--no-compile", dest="compile", action="store_false", help="the eager learning step")
+    parser.add_argument("--ahead-of-time", action="store_true",
+                        help="the learning step compiled by AOTInductor (compile_learner_step, about a minute first): "
+                             "learning and acting in one call at each period's start")
     parser.add_argument("--out", type=Path, default=Path("outputs/realtime/realtime.json"))
     parser.add_argument("overrides", nargs="*", help="kdhp-train overrides (default: env=cartpole_real algo=kdhp)")
     args = parser.parse_args()
@@ -133,11 +203,17 @@ def main() -> None:
     cfg, env, agent = make(args.overrides, args.compile, args.seed)
     dt = float(env.plant.dt)
     load_start = os.getloadavg()
-    t = run(env, agent, args.periods, dt, args.warmup)
+    if args.ahead_of_time:
+        learner = AheadOfTimeLearner(agent, args.out.parent)
+        t = run_ahead_of_time(env, learner, args.periods, dt, args.warmup)
+        size = learner.critic_size()
+    else:
+        t = run(env, agent, args.periods, dt, args.warmup)
+        size = getattr(agent.critic, "size", None)
     summary = {
         "command": " ".join(["python", "scripts/realtime.py", *sys.argv[1:]]),
         "commit": code_commit(), "env": cfg.env.name, "algo": cfg.algo.name, "compile": args.compile,
-        "period_ms": 1e3 * dt, "dictionary": int(agent.critic.size.max()) if hasattr(agent.critic, "size") else None,
+        "ahead_of_time": args.ahead_of_time, "period_ms": 1e3 * dt, "dictionary": None if size is None else int(size.max()),
         "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
         "load_average_start": load_start, "load_average_end": os.getloadavg(),
         **summarize(t, dt),

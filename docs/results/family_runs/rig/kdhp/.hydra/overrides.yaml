@@ -1,7 +1,0 @@
-- threads=1
-- progress=false
-- algo=kdhp
-- env=cartpole_real
-- runs=100
-- seed=5000
-- compile=true
