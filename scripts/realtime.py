@@ -68,10 +68,9 @@ def wait_until(t: float) -> None:
         pass
 
 
-def run(env, agent, periods: int, dt: float, warmup: int) -> dict[str, np.ndarray]:
-    """Drive the rig for ``warmup`` periods as fast as it goes (compiling, untimed), then ``periods`` at ``dt``."""
-    actor, learner = agent.actor, agent.learner
-    shape = actor.batch_shape
+def drive(env, periods: int, dt: float, warmup: int, act, learn) -> dict[str, np.ndarray]:
+    """Drive the rig for ``warmup`` periods as fast as it goes (compiling, untimed), then ``periods`` at
+    ``dt``: each period ``u = act(x)`` on the measurement, the rig's move, then ``learn(x, u, x_next, done)``."""
     td = env.reset()
     t = np.zeros((periods, 5))  # scheduled start, actual start, action ready, rig moved, learned (perf_counter s)
     failures = 0
@@ -83,14 +82,12 @@ def run(env, agent, periods: int, dt: float, warmup: int) -> dict[str, np.ndarra
             wait_until(t0 + k * dt)
         start = time.perf_counter()
         x = td["observation"]
-        with torch.no_grad():
-            u = actor.act(x)
+        u = act(x)
         acted = time.perf_counter()
         td.set("action", u)
         td, td_next = env.step_and_maybe_reset(td)
         moved = time.perf_counter()
-        done = td["next", "done"].reshape(shape)
-        learner.learn_tensors(x, td["action"], td["next", "observation"], done=done)
+        learn(x, td["action"], td["next", "observation"], td["next", "done"].reshape(env.batch_size))
         learned = time.perf_counter()
         if k >= 0:
             t[k] = (t0 + k * dt, start, acted, moved, learned)
@@ -100,10 +97,27 @@ def run(env, agent, periods: int, dt: float, warmup: int) -> dict[str, np.ndarra
             "failures": failures}  # fmt: skip
 
 
+def run(env, agent, periods: int, dt: float, warmup: int) -> dict[str, np.ndarray]:
+    """:func:`drive` with the actor acting, then ``OnlineLearner.learn_tensors`` on the transition."""
+    actor, learner = agent.actor, agent.learner
+
+    @torch.no_grad()
+    def act(x):
+        return actor.act(x)
+
+    return drive(env, periods, dt, warmup, act, lambda x, u, x_next, done: learner.learn_tensors(x, u, x_next, done=done))
+
+
 class AheadOfTimeLearner:
     """The learner's step compiled ahead of time (:func:`~torchrl_kdhp.training.export.compile_learner_step`,
     an AOTInductor package written into ``directory``): the learner's state is kept here and passed to the
-    package, which learns on a transition and returns the updated actor's action at its next state."""
+    package, which learns on a transition and returns the updated actor's action at its next state.
+
+    In :func:`drive`: :meth:`act` learns on the last period's transition and acts on the new measurement
+    in one call (so the action latency holds the learning step); :meth:`learn` keeps the transition for
+    that, except a trial's last one, learned at once (the next measurement is the reset's, whose first action
+    is the package's with learning masked off, which leaves the state as it is); :meth:`flush` learns the
+    last period's. The same learning steps on the same transitions as :func:`run`."""
 
     def __init__(self, agent, directory: Path) -> None:
         from torchrl_kdhp.training.export import compile_learner_step
@@ -112,10 +126,29 @@ class AheadOfTimeLearner:
         self.step = torch._inductor.aoti_load_package(str(path))
         saved = torch.load(state_path)
         self.names, self.state = saved["names"], saved["state"]
+        self.pending = None  # the transition to learn on at the next period's start
+        B, weight = agent.actor.batch_shape, next(agent.actor.parameters())
+        self.zero = torch.zeros(*B, agent.actor.net.out_dim, dtype=weight.dtype)  # no action to learn from
+        self.yes, self.no = torch.ones(B, dtype=torch.bool), torch.zeros(B, dtype=torch.bool)
 
     def __call__(self, x, u, x_next, learn, done) -> torch.Tensor:
         *self.state, u_next = self.step(*self.state, x, u, x_next, learn, done)
         return u_next
+
+    def act(self, x: torch.Tensor) -> torch.Tensor:
+        if self.pending is None:  # a trial's first period: act only
+            return self(x, self.zero, x, self.no, self.no)
+        return self(*self.pending, self.yes, self.no)  # its next state is x
+
+    def learn(self, x, u, x_next, done) -> None:
+        self.pending = (x, u, x_next)
+        if bool(done.any()):
+            self.flush(done)
+
+    def flush(self, done: torch.Tensor | None = None) -> None:
+        if self.pending is not None:
+            self(*self.pending, self.yes, self.no if done is None else done)
+            self.pending = None
 
     def critic_size(self) -> torch.Tensor | None:
         """The kernel critic's dictionary size in the state (None for another critic)."""
@@ -124,43 +157,11 @@ class AheadOfTimeLearner:
 
 
 def run_ahead_of_time(env, learner: AheadOfTimeLearner, periods: int, dt: float, warmup: int) -> dict[str, np.ndarray]:
-    """:func:`run` with the package: each period starts by learning on the last period's transition and
-    acting on the new measurement in one call (so the action latency holds the learning step); a trial's
-    last transition is learned at once, and the reset's first action is the package's with learning masked
-    off (which leaves the state as it is). The same learning steps on the same transitions as :func:`run`."""
-    td = env.reset()
-    yes, no = torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool)
-    t = np.zeros((periods, 5))
-    failures, t0, pending = 0, None, None  # pending: the transition to learn on at the next period's start
-    for k in range(-warmup, periods):
-        if k == 0:
-            t0 = time.perf_counter() + dt
-        if k >= 0:
-            wait_until(t0 + k * dt)
-        start = time.perf_counter()
-        x = td["observation"]
-        if pending is None:  # a trial's first period: act only
-            u = learner(x, env.action_spec.zero(), x, no, no)
-        else:  # learn on the last transition (its next state is x), then act on x
-            u = learner(*pending, yes, no)
-        acted = time.perf_counter()
-        td.set("action", u)
-        td, td_next = env.step_and_maybe_reset(td)
-        moved = time.perf_counter()
-        pending = (x, td["action"], td["next", "observation"])
-        done = td["next", "done"].reshape(1)
-        if bool(done.any()):  # the trial ended: its last transition now, the next state is the reset's
-            learner(*pending, yes, done)
-            pending = None
-        learned = time.perf_counter()
-        if k >= 0:
-            t[k] = (t0 + k * dt, start, acted, moved, learned)
-            failures += int(td["next", "terminated"].sum())
-        td = td_next
-    if pending is not None:  # the last period's transition (after the timed periods)
-        learner(*pending, yes, no)
-    return {"scheduled": t[:, 0], "start": t[:, 1], "acted": t[:, 2], "moved": t[:, 3], "learned": t[:, 4],
-            "failures": failures}  # fmt: skip
+    """:func:`drive` with the package (:class:`AheadOfTimeLearner`); its last transition learned after the
+    timed periods."""
+    t = drive(env, periods, dt, warmup, learner.act, learner.learn)
+    learner.flush()
+    return t
 
 
 def stats(ms: np.ndarray) -> dict:
