@@ -1,0 +1,8 @@
+- threads=1
+- progress=false
+- algo=kdhp
+- env=cartpole_real
+- runs=100
+- seed=5000
+- compile=true
+- eval.check_every=100
