@@ -5,3 +5,4 @@
 - runs=100
 - seed=5000
 - compile=true
+- eval.check_every=1000
