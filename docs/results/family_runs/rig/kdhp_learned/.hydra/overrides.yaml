@@ -1,7 +1,9 @@
 - threads=1
 - progress=false
+- algo=kdhp
 - env=cartpole_real
 - model=learned
 - runs=100
 - seed=5000
 - compile=true
+- eval.check_every=100
