@@ -478,8 +478,8 @@ def bench_aoti(args: argparse.Namespace) -> str:
             if k >= 30:
                 dts.append(time.perf_counter() - begin)
             x = torch.where(done.unsqueeze(-1), env.plant.sample_initial_state((1,)).to(x), x_next)
-            if bool(done.any()):
-                u = agent.actor.act(x)  # a reset: the next action is the frozen start's (rare)
+            if bool(done.any()):  # a reset: the current weights' action at the new state, learning masked off
+                *state, u = step(*state, x, torch.zeros_like(u), x, ~mask, ~mask)
     aoti = np.asarray(dts) * 1e3
     header = "| learning step | p10 (ms) | median (ms) | p99 (ms) | steps |\n| --- | ---: | ---: | ---: | ---: |"
     rows = []
