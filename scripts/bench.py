@@ -455,17 +455,13 @@ def bench_aoti(args: argparse.Namespace) -> str:
     ``compile=true`` one, one run at d = 100, the dictionary full (the rows "real-time" of "Complete learning step")."""
     import tempfile
 
-    from torchrl_kdhp.training.export import compile_learner_step
-
     host, d, steps = machine(), 100, args.steps
     env, agent = build_learner(1, capacity=d, compiled=True)
     time_realtime(env, agent, 30)  # warm-up and compilation
     compiled = time_realtime(env, agent, steps) * 1e3
     start = time.perf_counter()
-    path, state_path = compile_learner_step(agent.learner, Path(tempfile.mkdtemp()) / "learner.pt2")
+    step = realtime.AheadOfTimeLearner(agent, Path(tempfile.mkdtemp()))  # the package and the state it keeps
     build_s = time.perf_counter() - start
-    step = torch._inductor.aoti_load_package(str(path))
-    state = torch.load(state_path)["state"]
     x = env.reset()["observation"]
     mask, dts = torch.ones(1, dtype=torch.bool), []
     with torch.no_grad():
@@ -474,12 +470,12 @@ def bench_aoti(args: argparse.Namespace) -> str:
             x_next = env.plant(x, u)  # the plant: not timed
             done = env.failed(x_next)
             begin = time.perf_counter()
-            *state, u = step(*state, x, u, x_next, mask, done)
+            u = step(x, u, x_next, mask, done)
             if k >= 30:
                 dts.append(time.perf_counter() - begin)
             x = torch.where(done.unsqueeze(-1), env.plant.sample_initial_state((1,)).to(x), x_next)
             if bool(done.any()):  # a reset: the current weights' action at the new state, learning masked off
-                *state, u = step(*state, x, torch.zeros_like(u), x, ~mask, ~mask)
+                u = step(x, torch.zeros_like(u), x, ~mask, ~mask)
     aoti = np.asarray(dts) * 1e3
     header = "| learning step | p10 (ms) | median (ms) | p99 (ms) | steps |\n| --- | ---: | ---: | ---: | ---: |"
     rows = []
