@@ -21,6 +21,7 @@ start and the end) beside ``<out>.npz`` (every period's timings).
     python scripts/realtime.py --periods 100000                       # about 33 minutes
     python scripts/realtime.py --periods 3000 --no-compile            # eager, a minute
     python scripts/realtime.py --periods 100000 --ahead-of-time       # the step compiled by AOTInductor
+    chrt -f 50 python scripts/realtime.py --periods 100000 --ahead-of-time   # as a real-time process (SCHED_FIFO 50)
     python scripts/realtime.py --periods 5000 env=cartpole algo.lr_actor=10   # overrides as kdhp-train takes them
 """
 from __future__ import annotations
@@ -216,13 +217,25 @@ def main() -> None:
         "commit": code_commit(), "env": cfg.env.name, "algo": cfg.algo.name, "compile": args.compile,
         "ahead_of_time": args.ahead_of_time, "period_ms": 1e3 * dt, "dictionary": None if size is None else int(size.max()),
         "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
-        "load_average_start": load_start, "load_average_end": os.getloadavg(),
+        "load_average_start": load_start, "load_average_end": os.getloadavg(), "scheduler": scheduler(),
         **summarize(t, dt),
     }  # fmt: skip
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(summary, indent=1) + "\n")
     np.savez_compressed(args.out.with_suffix(".npz"), **{k: v for k, v in t.items() if k != "failures"})
     print(json.dumps(summary, indent=1))
+
+
+def scheduler() -> str:
+    """This process's scheduling policy and priority as Linux names them (``chrt -f 50 python ...`` runs the loop
+    as SCHED_FIFO 50: it preempts ordinary processes as soon as its period starts), or "unknown" elsewhere."""
+    try:
+        policy = os.sched_getscheduler(0)
+    except (AttributeError, OSError):
+        return "unknown"
+    names = {getattr(os, k): k.removeprefix("SCHED_") for k in ("SCHED_OTHER", "SCHED_FIFO", "SCHED_RR", "SCHED_BATCH", "SCHED_IDLE")
+             if hasattr(os, k)}  # fmt: skip
+    return f"SCHED_{names.get(policy, policy)} {os.sched_getparam(0).sched_priority}"
 
 
 if __name__ == "__main__":
