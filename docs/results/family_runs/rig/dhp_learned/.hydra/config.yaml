@@ -90,7 +90,7 @@ eval:
   batch_runs: 10
   max_wait_s: 60.0
   deploy: null
-  check_every: null
+  check_every: 1000
   validate_impulses:
     rate: 0.5
     std: 0.05

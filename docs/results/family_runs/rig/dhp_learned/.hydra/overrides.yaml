@@ -6,3 +6,4 @@
 - runs=100
 - seed=5000
 - compile=true
+- eval.check_every=1000
