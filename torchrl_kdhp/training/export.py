@@ -66,12 +66,12 @@ class _ExportedLearner(torch.nn.Module):
     def __init__(self, graph: torch.fx.GraphModule, state: dict[str, torch.Tensor]) -> None:
         super().__init__()
         object.__setattr__(self, "graph", graph)  # not a submodule: its constants are the program's own
-        self.names = list(state)
+        self.size = len(state)  # the names are saved beside the program (load_state_names)
         for i, t in enumerate(state.values()):
             self.register_buffer(f"state_{i}", t.detach().clone())
 
     def forward(self, x, u, x_next, mask, done):
-        state = [getattr(self, f"state_{i}") for i in range(len(self.names))]
+        state = [getattr(self, f"state_{i}") for i in range(self.size)]
         *new, u_next = self.graph(*state, x, u, x_next, mask, done)
         for t, value in zip(state, new):
             t.copy_(value)
@@ -107,7 +107,7 @@ def _trace(learner: OnlineLearner) -> tuple[torch.fx.GraphModule, dict[str, torc
     state = params | dict(step.named_buffers())
     names = list(state)
     actor = loss.actor_network
-    act, nb = _Act(actor), len(actor.batch_shape)
+    act = _Act(actor)
 
     def traced(*flat):
         values = {n: t.clone() for n, t in zip(names, flat)}  # the step updates them in place
@@ -115,8 +115,7 @@ def _trace(learner: OnlineLearner) -> tuple[torch.fx.GraphModule, dict[str, torc
         grads, _ = torch.func.functional_call(step, values, (x, u, x_next, mask, done))
         grads = {f"loss.{k}": g for k, g in grads.items()}
         if learner.actor_max_grad_norm is not None:
-            own = [g for k, g in grads.items() if k.startswith("loss.actor_network.")]
-            learner._clip_actor(own, sum(g.pow(2).flatten(nb).sum(-1) for g in own).sqrt())
+            learner.clip_actor_grads([g for k, g in grads.items() if k.startswith("loss.actor_network.")])
         for n, p in params.items():
             if n in grads and id(p) in rates:
                 values[n] = values[n] - rates[id(p)] * grads[n]

@@ -77,25 +77,24 @@ class OnlineLearner:
         total = sum(v for k, v in out.items() if k.startswith("loss_"))
         self.optimizer.zero_grad(set_to_none=False)
         total.backward()
-        actor = self.loss.actor_network
-        nb = len(actor.batch_shape)
-        sq = sum(p.grad.pow(2).flatten(nb).sum(-1) for p in actor.parameters())
-        self._clip_actor([p.grad for p in actor.parameters()], sq.sqrt())
+        norm = self.clip_actor_grads([p.grad for p in self.loss.actor_network.parameters()])
         self.optimizer.step()
         metrics.update((k, v.detach()) for k, v in out.items())
         mask = self.loss.learn_mask(self.loss.samples_first(tensordict))
-        metrics["actor_grad_norm"] = self.loss.masked_mean(sq.sqrt(), mask)
+        metrics["actor_grad_norm"] = self.loss.masked_mean(norm, mask)
         return metrics
 
-    def _clip_actor(self, grads: list[torch.Tensor | None], norm: torch.Tensor) -> None:
-        """With ``actor_max_grad_norm``: scale each run's actor gradient (in place) to at most that norm; ``norm
-        (*B,)`` is each run's norm over the actor's parameters. Per run, so runs stay independent."""
-        if self.actor_max_grad_norm is None:
-            return
-        scale = (self.actor_max_grad_norm / norm.clamp_min(torch.finfo(norm.dtype).tiny)).clamp(max=1.0)
-        for g in grads:
-            if g is not None:
+    def clip_actor_grads(self, grads: list[torch.Tensor]) -> torch.Tensor:
+        """Each run's norm over the actor's gradients ``grads`` (one per actor parameter, run dims first), ``(*B,)``;
+        with ``actor_max_grad_norm``, each run's gradients are first scaled (in place) to at most that norm (the
+        norm returned is the one before). Per run, so runs stay independent."""
+        nb = len(self.loss.actor_network.batch_shape)
+        norm = sum(g.pow(2).flatten(nb).sum(-1) for g in grads).sqrt()
+        if self.actor_max_grad_norm is not None:
+            scale = (self.actor_max_grad_norm / norm.clamp_min(torch.finfo(norm.dtype).tiny)).clamp(max=1.0)
+            for g in grads:
                 g.mul_(scale.view(*scale.shape, *(1,) * (g.ndim - scale.ndim)))
+        return norm
 
     def _learn_fused(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor] | None:
         loss, keys = self.loss, self.loss.tensor_keys
@@ -160,9 +159,7 @@ class OnlineLearner:
             return None
         grads, metrics = out
         if self.actor_max_grad_norm is not None:
-            actor = {k: g for k, g in grads.items() if k.startswith("actor_network.")}
-            nb = len(loss.actor_network.batch_shape)
-            self._clip_actor(list(actor.values()), sum(g.pow(2).flatten(nb).sum(-1) for g in actor.values()).sqrt())
+            self.clip_actor_grads([g for k, g in grads.items() if k.startswith("actor_network.")])
         for name, p in loss.named_parameters():
             p.grad = grads.get(name)  # a trainable kernel critic's alpha: learned in closed form, no gradient
         self.optimizer.step()
