@@ -462,25 +462,36 @@ def bench_aoti(args: argparse.Namespace) -> str:
     start = time.perf_counter()
     step = realtime.AheadOfTimeLearner(agent, Path(tempfile.mkdtemp()))  # the package and the state it keeps
     build_s = time.perf_counter() - start
-    x = env.reset()["observation"]
-    mask, dts = torch.ones(1, dtype=torch.bool), []
-    with torch.no_grad():
-        u = agent.actor.act(x)
-        for k in range(steps + 30):
-            x_next = env.plant(x, u)  # the plant: not timed
-            done = env.failed(x_next)
-            begin = time.perf_counter()
-            u = step(x, u, x_next, mask, done)
-            if k >= 30:
-                dts.append(time.perf_counter() - begin)
-            x = torch.where(done.unsqueeze(-1), env.plant.sample_initial_state((1,)).to(x), x_next)
-            if bool(done.any()):  # a reset: the current weights' action at the new state, learning masked off
-                u = step(x, torch.zeros_like(u), x, ~mask, ~mask)
-    aoti = np.asarray(dts) * 1e3
+    pause_s = 0.018  # the 50 Hz loop's idle time between two calls (a period of 20 ms less the work)
+
+    def steps_of_package(pause: float) -> np.ndarray:
+        """Milliseconds per call of the package over ``steps`` learning steps (30 untimed first), each call
+        ``pause`` seconds after the last one returned."""
+        x = env.reset()["observation"]
+        mask, dts = torch.ones(1, dtype=torch.bool), []
+        with torch.no_grad():
+            u = agent.actor.act(x)
+            for k in range(steps + 30):
+                x_next = env.plant(x, u)  # the plant: not timed
+                done = env.failed(x_next)
+                if pause:
+                    time.sleep(pause)
+                begin = time.perf_counter()
+                u = step(x, u, x_next, mask, done)
+                if k >= 30:
+                    dts.append(time.perf_counter() - begin)
+                x = torch.where(done.unsqueeze(-1), env.plant.sample_initial_state((1,)).to(x), x_next)
+                if bool(done.any()):  # a reset: the current weights' action at the new state, learning masked off
+                    u = step(x, torch.zeros_like(u), x, ~mask, ~mask)
+        return np.asarray(dts) * 1e3
+
+    aoti, paused = steps_of_package(0.0), steps_of_package(pause_s)
     header = "| learning step | p10 (ms) | median (ms) | p99 (ms) | steps |\n| --- | ---: | ---: | ---: | ---: |"
     rows = []
     for label, dt in (("compile=true (`learn_tensors` after the actor, real-time path)", compiled),
-                      ("AOTInductor (`compile_learner_step`: the step and the next action)", aoti)):
+                      ("AOTInductor (`compile_learner_step`: the step and the next action)", aoti),
+                      (f"AOTInductor, each call {1e3 * pause_s:.0f} ms after the last (sleeping, as between two periods at 50 Hz)",
+                       paused)):
         p10, med, p99 = (float(v) for v in np.percentile(dt, [10, 50, 99]))
         rows.append(f"| {label} | {p10:.3f} | {med:.3f} | {p99:.3f} | {len(dt)} |")
     body = "\n".join([
@@ -489,11 +500,13 @@ def bench_aoti(args: argparse.Namespace) -> str:
         "`OnlineLearner.learn_tensors`, the fused step through `torch.compile`, SGD eager). AOTInductor: the package "
         "`torchrl_kdhp.training.export.compile_learner_step` writes, called with the learner's state and the "
         "transition, returning the new state and the updated actor's next action (so the actor is inside). "
-        f"Building the package took {build_s:.0f} s.",
+        f"Building the package took {build_s:.0f} s. The last row sleeps before each call, as the 50 Hz loop "
+        "does between periods: what the call costs when other processes have run in between (caches, the core's "
+        "wake-up), which `scripts/realtime.py`'s action latency includes.",
         "",
         f"- command: `python scripts/bench.py learner aoti --steps {steps}`",
         f"- date: {datetime.date.today().isoformat()}",
-        f"- machine: {host}; load average at the end {os.getloadavg()[0]:.2f}",
+        f"- machine: {host}; load average at the end {os.getloadavg()[0]:.2f}; scheduler {realtime.scheduler()}",
         "",
         header,
         *rows,

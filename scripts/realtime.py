@@ -22,6 +22,7 @@ start and the end) beside ``<out>.npz`` (every period's timings).
     python scripts/realtime.py --periods 3000 --no-compile            # eager, a minute
     python scripts/realtime.py --periods 100000 --ahead-of-time       # the step compiled by AOTInductor
     chrt -f 50 python scripts/realtime.py --periods 100000 --ahead-of-time   # as a real-time process (SCHED_FIFO 50)
+    chrt -f 50 python scripts/realtime.py --periods 100000 --ahead-of-time --prewarm   # and a masked call before each period
     python scripts/realtime.py --periods 5000 env=cartpole algo.lr_actor=10   # overrides as kdhp-train takes them
 """
 from __future__ import annotations
@@ -44,6 +45,7 @@ from torchrl_kdhp.training import build_env
 
 DEFAULTS = ["env=cartpole_real", "algo=kdhp", "algo.critic.bounded_forgetting=true"]
 SPIN_S = 5e-4  # the last half millisecond before a period's start is waited by spinning, not sleeping
+PREWARM_S = 3e-3  # with --prewarm: the masked call this long before a period's start
 
 
 def make(overrides: list[str], compile: bool, seed: int):
@@ -69,9 +71,10 @@ def wait_until(t: float) -> None:
         pass
 
 
-def drive(env, periods: int, dt: float, warmup: int, act, learn) -> dict[str, np.ndarray]:
+def drive(env, periods: int, dt: float, warmup: int, act, learn, prewarm=None) -> dict[str, np.ndarray]:
     """Drive the rig for ``warmup`` periods as fast as it goes (compiling, untimed), then ``periods`` at
-    ``dt``: each period ``u = act(x)`` on the measurement, the rig's move, then ``learn(x, u, x_next, done)``."""
+    ``dt``: each period ``u = act(x)`` on the measurement, the rig's move, then ``learn(x, u, x_next, done)``.
+    ``prewarm()``, if given, is called ``PREWARM_S`` before each timed period's start (untimed)."""
     td = env.reset()
     t = np.zeros((periods, 5))  # scheduled start, actual start, action ready, rig moved, learned (perf_counter s)
     failures = 0
@@ -80,6 +83,9 @@ def drive(env, periods: int, dt: float, warmup: int, act, learn) -> dict[str, np
         if k == 0:
             t0 = time.perf_counter() + dt
         if k >= 0:
+            if prewarm is not None:
+                wait_until(t0 + k * dt - PREWARM_S)
+                prewarm()
             wait_until(t0 + k * dt)
         start = time.perf_counter()
         x = td["observation"]
@@ -141,6 +147,15 @@ class AheadOfTimeLearner:
             return self(x, self.zero, x, self.no, self.no)
         return self(*self.pending, self.yes, self.no)  # its next state is x
 
+    def prewarm(self) -> None:
+        """A call with learning masked off, its results dropped: the state is left as it is (a masked step
+        changes nothing, bitwise), but the package's code and the state are back in the caches, which the
+        processes that ran while this one slept have evicted (the period's call is then about twice as fast
+        here: docs/benchmarks.md)."""
+        x = self.pending[2] if self.pending is not None else None
+        if x is not None:
+            self.step(*self.state, x, self.zero, x, self.no, self.no)
+
     def learn(self, x, u, x_next, done) -> None:
         self.pending = (x, u, x_next)
         if bool(done.any()):
@@ -157,10 +172,12 @@ class AheadOfTimeLearner:
         return self.state[self.names.index(name)] if name in self.names else None
 
 
-def run_ahead_of_time(env, learner: AheadOfTimeLearner, periods: int, dt: float, warmup: int) -> dict[str, np.ndarray]:
-    """:func:`drive` with the package (:class:`AheadOfTimeLearner`); its last transition learned after the
-    timed periods."""
-    t = drive(env, periods, dt, warmup, learner.act, learner.learn)
+def run_ahead_of_time(
+    env, learner: AheadOfTimeLearner, periods: int, dt: float, warmup: int, prewarm: bool = False
+) -> dict[str, np.ndarray]:
+    """:func:`drive` with the package (:class:`AheadOfTimeLearner`), with ``prewarm`` its masked call before
+    each period; its last transition learned after the timed periods."""
+    t = drive(env, periods, dt, warmup, learner.act, learner.learn, learner.prewarm if prewarm else None)
     learner.flush()
     return t
 
@@ -196,18 +213,23 @@ def main() -> None:
     parser.add_argument("--ahead-of-time", action="store_true",
                         help="the learning step compiled by AOTInductor (compile_learner_step, about a minute first): "
                              "learning and acting in one call at each period's start")
+    parser.add_argument("--prewarm", action="store_true",
+                        help="with --ahead-of-time: a masked call of the package 3 ms before each period's start "
+                             "(untimed; it changes nothing), so that the period's call finds it in the caches")
     parser.add_argument("--out", type=Path, default=Path("outputs/realtime/realtime.json"))
     parser.add_argument("overrides", nargs="*", help="kdhp-train overrides (default: env=cartpole_real algo=kdhp)")
     args = parser.parse_args()
     if args.periods < 1 or args.warmup < 0 or args.threads < 1:
         raise ValueError(f"--periods and --threads must be >= 1 and --warmup >= 0, got {args.periods}, {args.threads}, {args.warmup}")
+    if args.prewarm and not args.ahead_of_time:
+        raise ValueError("--prewarm needs --ahead-of-time (it warms the package's call)")
     torch.set_num_threads(args.threads)
     cfg, env, agent = make(args.overrides, args.compile, args.seed)
     dt = float(env.plant.dt)
     load_start = os.getloadavg()
     if args.ahead_of_time:
         learner = AheadOfTimeLearner(agent, args.out.parent)
-        t = run_ahead_of_time(env, learner, args.periods, dt, args.warmup)
+        t = run_ahead_of_time(env, learner, args.periods, dt, args.warmup, prewarm=args.prewarm)
         size = learner.critic_size()
     else:
         t = run(env, agent, args.periods, dt, args.warmup)
@@ -215,7 +237,7 @@ def main() -> None:
     summary = {
         "command": " ".join(["python", "scripts/realtime.py", *sys.argv[1:]]),
         "commit": code_commit(), "env": cfg.env.name, "algo": cfg.algo.name, "compile": args.compile,
-        "ahead_of_time": args.ahead_of_time, "period_ms": 1e3 * dt, "dictionary": None if size is None else int(size.max()),
+        "ahead_of_time": args.ahead_of_time, "prewarm": args.prewarm, "period_ms": 1e3 * dt, "dictionary": None if size is None else int(size.max()),
         "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
         "load_average_start": load_start, "load_average_end": os.getloadavg(), "scheduler": scheduler(),
         **summarize(t, dt),

@@ -225,18 +225,20 @@ def test_a_learner_step_compiled_ahead_of_time_learns_what_the_learner_learns(tm
 
 
 @pytest.mark.slow  # AOTInductor builds the package for about a minute
-def test_the_ahead_of_time_loop_learns_what_the_real_time_loop_learns(tmp_path):
+@pytest.mark.parametrize("prewarm", [False, True])
+def test_the_ahead_of_time_loop_learns_what_the_real_time_loop_learns(tmp_path, prewarm):
     """scripts/realtime.py --ahead-of-time: learning at each period's start on the last transition, then
     acting, takes the same learning steps on the same transitions as the loop that acts and then learns,
-    through the trials' ends: the same weights to rounding (generated kernels). On the nominal plant: on
-    the rig an encoder count that a last bit flips changes the measured velocity by a count over dt, and
-    the two runs' trajectories part."""
+    through the trials' ends: the same weights to rounding (generated kernels); with ``--prewarm``'s masked
+    call before each period too (it changes nothing). On the nominal plant: on the rig an encoder count
+    that a last bit flips changes the measured velocity by a count over dt, and the two runs' trajectories
+    part."""
     steps, small = 100, ["env=cartpole", *SMALL, "env.max_steps=30"]
     _, env, agent = realtime.make(small, compile=False, seed=3)
     realtime.run(env, agent, periods=steps - 20, dt=1e-4, warmup=20)
     _, env2, agent2 = realtime.make(small, compile=False, seed=3)
     learner = realtime.AheadOfTimeLearner(agent2, tmp_path)
-    realtime.run_ahead_of_time(env2, learner, periods=steps - 20, dt=1e-4, warmup=20)
+    realtime.run_ahead_of_time(env2, learner, periods=steps - 20, dt=1e-4, warmup=20, prewarm=prewarm)
     ours = dict(zip(learner.names, learner.state))
     assert agent.critic.size.item() > 3  # the dictionary grew: it learned
     for name, p in agent.learner.loss.named_parameters():
