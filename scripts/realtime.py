@@ -74,7 +74,8 @@ def wait_until(t: float) -> None:
 def drive(env, periods: int, dt: float, warmup: int, act, learn, prewarm=None) -> dict[str, np.ndarray]:
     """Drive the rig for ``warmup`` periods as fast as it goes (compiling, untimed), then ``periods`` at
     ``dt``: each period ``u = act(x)`` on the measurement, the rig's move, then ``learn(x, u, x_next, done)``.
-    ``prewarm()``, if given, is called ``PREWARM_S`` before each timed period's start (untimed)."""
+    ``prewarm()``, if given, is called ``PREWARM_S`` before each timed period's start (untimed), and in each
+    warm-up period."""
     td = env.reset()
     t = np.zeros((periods, 5))  # scheduled start, actual start, action ready, rig moved, learned (perf_counter s)
     failures = 0
@@ -87,6 +88,8 @@ def drive(env, periods: int, dt: float, warmup: int, act, learn, prewarm=None) -
                 wait_until(t0 + k * dt - PREWARM_S)
                 prewarm()
             wait_until(t0 + k * dt)
+        elif prewarm is not None:  # its first calls in the untimed warm-up too (the first one ever was slow: 31 ms)
+            prewarm()
         start = time.perf_counter()
         x = td["observation"]
         u = act(x)
