@@ -88,7 +88,7 @@ def drive(env, periods: int, dt: float, warmup: int, act, learn, prewarm=None) -
                 wait_until(t0 + k * dt - PREWARM_S)
                 prewarm()
             wait_until(t0 + k * dt)
-        elif prewarm is not None:  # its first calls in the untimed warm-up too (the first one ever was slow: 31 ms)
+        elif prewarm is not None:  # its first calls untimed too (a first timed period waited 31.6 ms for the first one)
             prewarm()
         start = time.perf_counter()
         x = td["observation"]
@@ -153,8 +153,8 @@ class AheadOfTimeLearner:
     def prewarm(self) -> None:
         """A call with learning masked off, its results dropped: the state is left as it is (a masked step
         changes nothing, bitwise), but the package's code and the state are back in the caches, which the
-        processes that ran while this one slept have evicted (the period's call is then about twice as fast
-        here: docs/benchmarks.md)."""
+        processes that ran while this one slept have evicted (the period's call then took 0.68 ms instead of
+        0.86, medians over 10^5 periods: docs/benchmarks.md)."""
         x = self.pending[2] if self.pending is not None else None
         if x is not None:
             self.step(*self.state, x, self.zero, x, self.no, self.no)
