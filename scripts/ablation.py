@@ -56,6 +56,9 @@ CRITIC = {
     **{f"kdhp_trace_{lam}_forgetting_0.999": (f"our default (algo=kdhp) with RLS-TD({lam}), forgetting 0.999",
                                               ["algo=kdhp", f"algo.critic.trace_decay={lam}", "algo.critic.forgetting=0.999"])
        for lam in (0.8,)},
+    "kdhp_trace_0.8_forgetting_0.999_bounded": ("our default (algo=kdhp) with RLS-TD(0.8), forgetting 0.999, bounded",
+                                                ["algo=kdhp", "algo.critic.trace_decay=0.8", "algo.critic.forgetting=0.999",
+                                                 "algo.critic.bounded_forgetting=true"]),
     **{f"kdhp_actor_lr_{a}": (f"our default (algo=kdhp) with actor rate {a}", ["algo=kdhp", f"algo.actor_lr={a}"]) for a in (10, 20, 45)},
     **{f"kdhp_exploration_{e}": (f"our default (algo=kdhp) with exploration noise {e} m/s^2 while learning",
                                  ["algo=kdhp", f"algo.actor.exploration_std={e}"]) for e in (0.2, 0.5)},
