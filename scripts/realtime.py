@@ -155,8 +155,8 @@ class AheadOfTimeLearner:
         changes nothing, bitwise), but the package's code and the state are back in the caches, which the
         processes that ran while this one slept have evicted (the period's call then took 0.68 ms instead of
         0.86, medians over 10^5 periods: docs/benchmarks.md)."""
-        x = self.pending[2] if self.pending is not None else None
-        if x is not None:
+        if self.pending is not None:  # a trial's first period has no transition yet: nothing to warm with
+            x = self.pending[2]
             self.step(*self.state, x, self.zero, x, self.no, self.no)
 
     def learn(self, x, u, x_next, done) -> None:
