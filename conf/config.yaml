@@ -12,6 +12,7 @@ runs: 10                 # independent runs; run i is seeded seed + i
 seed: 0                     # run i is seeded seed + i (the tables use 5000, tuning used others)
 max_trials: 200          # trials per run (Sec. IV)
 max_total_steps: null    # optional cap on control periods for the whole batch
+shrink: 0.5              # finished runs leave the learner's batch when the runs still learning are at most this fraction of it (the others learn exactly as before; null: never)
 gamma: 0.95              # discount (Sec. IV-A)
 dtype: float64              # float64 | float32 (float32 measured: docs/results/float32.md)
 threads: null            # torch.set_num_threads; null: torch's default, at most the CPUs this process may use
@@ -46,4 +47,4 @@ hydra:
     chdir: false
     config:
       override_dirname:  # the keys that do not change a run's results (training.config.NEUTRAL_KEYS) name no directory
-        exclude_keys: [runs, threads, progress, resume, log_every, logger, checkpoint, compile, eval.check_every, algo, env]
+        exclude_keys: [runs, threads, progress, resume, log_every, logger, checkpoint, compile, eval.check_every, shrink, algo, env]

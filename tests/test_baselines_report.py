@@ -211,8 +211,9 @@ def test_frozen_criterion_of_kdhp_runs_agrees_with_their_frozen_test(tmp_path):
     # own: the check still lists it once, from that newest checkpoint
     lines = (tmp_path / "kdhp" / "results.jsonl").read_text().splitlines()
     (tmp_path / "kdhp" / "results.jsonl").write_text("".join(l + "\n" for l in lines if json.loads(l)["run"] != 2))
+    groups = len(list((tmp_path / "kdhp" / "checkpoints").iterdir()))  # one per batch of runs tested together
     run_experiment(cfg, tmp_path / "kdhp")
-    assert len(list((tmp_path / "kdhp" / "checkpoints").iterdir())) == 2
+    assert len(list((tmp_path / "kdhp" / "checkpoints").iterdir())) == groups + 1
     assert criterion.check(tmp_path / "kdhp") == checked  # the rerun is the same run: the same seed, the same policy
     (tmp_path / "lqr" / ".hydra").mkdir(parents=True)
     OmegaConf.save(lqr, tmp_path / "lqr" / ".hydra" / "config.yaml")

@@ -103,6 +103,36 @@ def test_each_run_learns_from_its_own_transitions_and_a_masked_run_not_at_all(ne
     assert one.batch_shape == () and one.jacobians(z[0][0], z[1][0])[1].shape == (4, 1)
 
 
+@pytest.mark.parametrize("network", ["linear", "mlp"])
+def test_a_model_narrowed_to_some_runs_learns_on_as_those_runs_of_the_whole_batch(network):
+    # keep_runs_ (finished runs leaving the batch): the runs kept take their weights, RLS P or Adam moments
+    # with them, so they learn on as in the whole batch; Adam's moments reset or taken from another run would
+    # move the weights at O(lr) at once, far past the rounding of a narrower batch's BLAS blocking
+    plant = make_plant("cartpole")
+    scale = [0.2, 0.2, 0.1, 0.5, 10.0]
+
+    def build():
+        if network == "linear":
+            return RLSModel(plant, input_scale=scale, batch_shape=(3,), degree=2)
+        return MLPModel(plant, input_scale=scale, batch_shape=(3,), generator=[torch.Generator().manual_seed(s) for s in range(3)])
+
+    whole, narrowed = build(), build()
+    x, u = _data(40, 3)
+    for model in (whole, narrowed):
+        model.update(x[:20], u[:20], plant(x[:20], u[:20]))
+    keep = torch.tensor([0, 2])
+    narrowed.keep_runs_(keep)
+    assert narrowed.batch_shape == (2,) and narrowed.updates.tolist() == [20, 20]
+    whole.update(x[20:], u[20:], plant(x[20:], u[20:]))
+    narrowed.update(x[20:, keep], u[20:, keep], plant(x[20:, keep], u[20:, keep]))
+    expected = whole.select_runs(keep).state_dict()
+    for name, t in narrowed.state_dict().items():
+        if t.is_floating_point():
+            torch.testing.assert_close(t, expected[name], rtol=0, atol=1e-12 * max(float(expected[name].abs().max()), 1.0))
+        else:
+            assert torch.equal(t, expected[name]), name
+
+
 def test_bounded_forgetting_keeps_P_finite_and_bounded_without_excitation():
     # 6,000 transitions at one state and action (no excitation at all): with forgetting 0.95, P grows by 1/0.95
     # a step along the directions the data never visits (1e134 by the end); the constant-trace variant keeps it
@@ -207,8 +237,9 @@ def test_model_learned_runs_the_protocol_and_records_the_models_error(tmp_path, 
         assert r["model_error_G"] is not None and 0 <= r["model_error_G"]
     if network == "linear":  # a few hundred transitions identify the linear model's G to within 10%
         assert all(r["model_error_G"] < 0.1 for r in records)
-    (path, runs, _, _), = checkpoint_groups(tmp_path / "checkpoints")
-    assert "model" in json.loads((path / "manifest.json").read_text())["components"]
+    groups = checkpoint_groups(tmp_path / "checkpoints")  # one per batch of runs tested together
+    assert sorted(run for _, runs, _, _ in groups for run in runs) == [0, 1]
+    assert all("model" in json.loads((path / "manifest.json").read_text())["components"] for path, *_ in groups)
     assert "model" in (tmp_path / "summary.md").read_text()
 
 

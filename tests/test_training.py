@@ -86,6 +86,49 @@ def test_finished_runs_stop_learning():
         assert torch.equal(agent.critic.alpha[i], alpha)
 
 
+@pytest.mark.parametrize("overrides", [("algo=kdhp",), ("algo=dhp",), ("algo=adhdp",), ("algo=kdhp", "model=learned")])
+def test_finished_runs_leave_the_batch_and_the_others_learn_as_in_the_whole_batch(overrides):
+    # shrink: the learner and the policy keep only the runs still learning; each run's learned tensors when it
+    # finishes, its trials and steps must be those of the same batch learned without shrinking (the policy's
+    # exploration noise, a learned model's P, go with their runs; Adam's moments: tests/test_models.py).
+    # Batched BLAS may block a narrower batch differently (test_batched_runs_equal_sequential_runs), and
+    # learning amplifies that: measured here up to 5e-10 of a tensor's scale (a run learned alone differs from
+    # itself in the batch by 8e-10), so the tensors are compared to 1e-6 of their scale, the trials exactly;
+    # a run given another's tensors, or noise, differs at O(1)
+    cfg = config(*overrides, "env.max_steps=100")
+    seeds = [0, 1, 2, 3, 4]
+
+    def learn(shrink):
+        env = build_env(cfg, seeds)
+        agent = build_agent(cfg, env, seeds)
+        modules = [m for m in (agent.actor, agent.critic, agent.model) if m is not None]
+        snapshots, batches = {}, []
+
+        def on_finished(idx, state):
+            pos = state.positions(idx)
+            for i, j in zip(idx.tolist(), pos.tolist()):
+                snapshots[i] = [t.detach().clone() for m in modules for t in m.select_runs(torch.tensor([j])).state_dict().values()
+                                if torch.is_tensor(t)]  # fmt: skip
+
+        state = run_protocol(env, agent.policy, agent.learner, max_trials=200, max_total_steps=2000, shrink=shrink,
+                             on_finished=on_finished, on_shrink=lambda state: batches.append(state.rows))  # fmt: skip
+        return state, snapshots, batches, agent.actor.batch_shape[0]
+
+    whole, expected, none, width = learn(None)
+    narrowed, got, batches, last = learn(0.5)
+    assert not none and width == len(seeds)
+    assert batches and last < len(seeds)  # it did shrink
+    assert narrowed.trial_lengths == whole.trial_lengths and torch.equal(narrowed.steps, whole.steps)
+    assert torch.equal(narrowed.success, whole.success) and sorted(got) == sorted(expected) == list(range(len(seeds)))
+    for i in expected:
+        assert len(got[i]) == len(expected[i])
+        for a, b in zip(got[i], expected[i]):
+            if b.is_floating_point():
+                torch.testing.assert_close(a, b, rtol=0, atol=1e-6 * max(float(b.abs().max()), 1.0))
+            else:  # counts, masks
+                assert torch.equal(a, b)
+
+
 def test_interrupted_experiment_keeps_finished_runs_and_resumes(tmp_path, monkeypatch):
     cfg = config("runs=4", "env.max_steps=100", "eval.balance_steps=300", "eval.states=3")
     real = online.run_protocol

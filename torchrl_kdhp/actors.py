@@ -262,6 +262,13 @@ class GaussianExploration(TensorDictModuleBase):
         self._at += 1
         return self._noise[self._at - 1]
 
+    def keep_runs_(self, index: torch.Tensor) -> None:
+        """Keep only the runs ``index`` (a 1-D LongTensor): their generators and the rest of their current block,
+        so each goes on drawing what it would have drawn in the whole batch."""
+        self.generators = [self.generators[i] for i in index.tolist()]
+        if self._noise is not None:
+            self._noise = self._noise[:, index]
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         key = self.in_keys[0]
         u = tensordict.get(key)

@@ -23,7 +23,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from torchrl_kdhp.nets import ACTIVATIONS, BatchedMLP, in_order
+from torchrl_kdhp.nets import ACTIVATIONS, BatchedMLP, adopt_runs_, in_order, keep_optimizer_runs_
 from torchrl_kdhp.plants import PlantModel
 from torchrl_kdhp.validation import BOOL, POSITIVE, batch_shape_of, check, integer, number, positive, positive_int, sequence
 
@@ -108,8 +108,7 @@ class LearnedModel(PlantModel):
 
     def select_runs(self, index: torch.Tensor | int) -> LearnedModel:
         """A copy holding the runs ``index`` (a LongTensor of runs of a 1-D ``batch_shape``; an int for one run)."""
-        if len(self.batch_shape) != 1:
-            raise ValueError(f"select_runs needs a 1-D batch_shape, got {tuple(self.batch_shape)}")
+        self._runs()
         new = copy.deepcopy(self)
         for name, t in list(self._per_run_tensors()):
             owner, leaf = new._owner(name)
@@ -122,9 +121,23 @@ class LearnedModel(PlantModel):
         new._after_select()
         return new
 
+    def keep_runs_(self, index: torch.Tensor) -> None:
+        """Keep only the runs ``index`` (a 1-D LongTensor), in place, with their optimizer state (Adam's moments):
+        the model goes on learning as if the other runs had never been in its batch."""
+        runs = self._runs()
+        for optimizer in [v for v in vars(self).values() if isinstance(v, torch.optim.Optimizer)]:
+            keep_optimizer_runs_(optimizer, index, runs)
+        per_run = {name for name, _ in self._per_run_tensors()}  # not the nominal plant's, which others may share
+        adopt_runs_(self, self.select_runs(index), only=per_run)
+
     def __getitem__(self, run: int) -> LearnedModel:
         """Run ``run``'s model alone (``batch_shape == ()``), a copy."""
         return self.select_runs(check("run", run, integer()))
+
+    def _runs(self) -> int:
+        if len(self.batch_shape) != 1:
+            raise ValueError(f"selecting runs needs a 1-D batch_shape, got {tuple(self.batch_shape)}")
+        return self.batch_shape[0]
 
     def learned_tensors(self) -> list[torch.Tensor]:
         """The per-run tensors learning writes (the weights and, for RLS, ``P``), runs' batch dims first."""

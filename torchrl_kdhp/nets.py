@@ -16,7 +16,7 @@ from torch import nn
 
 from torchrl_kdhp.validation import batch_shape_of, check, integer, positive, positive_int
 
-__all__ = ["BatchedMLP", "ACTIVATIONS"]
+__all__ = ["BatchedMLP", "ACTIVATIONS", "keep_runs_"]
 
 ACTIVATIONS = {"sigmoid": torch.sigmoid, "tanh": torch.tanh}
 
@@ -60,6 +60,54 @@ def any_part(parts: dict[str, torch.Tensor], batch_shape: Sequence[int]) -> torc
     for bad in parts.values():
         out = bad if out is None else out | bad
     return torch.zeros(tuple(batch_shape), dtype=torch.bool) if out is None else out
+
+
+def adopt_runs_(module: nn.Module, selected: nn.Module, only: set[str] | None = None) -> None:
+    """Make ``module`` hold the tensors of ``selected``, a ``select_runs`` copy of it (the same submodules, each
+    with the chosen runs' tensors), in place: each parameter keeps its identity (an optimizer over it stays
+    valid) with the selected data, the buffers and every submodule's ``batch_shape`` are the selected ones.
+    ``only`` (qualified names, as ``named_parameters`` gives them) limits the tensors adopted to those."""
+    pairs = zip(module.named_modules(remove_duplicate=False), selected.named_modules(remove_duplicate=False))
+    for (prefix, mine), (_, theirs) in pairs:
+        if mine is theirs:
+            continue
+        wanted = lambda name: only is None or (f"{prefix}.{name}" if prefix else name) in only  # noqa: E731
+        for name, p in mine._parameters.items():
+            if p is not None and wanted(name):
+                p.data, p.grad = theirs._parameters[name].data, None  # a gradient of the old batch's shape goes
+        mine._buffers.update({k: b for k, b in theirs._buffers.items() if wanted(k)})
+        if "batch_shape" in vars(theirs):
+            mine.batch_shape = theirs.batch_shape
+
+
+def keep_optimizer_runs_(optimizer: torch.optim.Optimizer, index: torch.Tensor, runs: int) -> None:
+    """Index the per-run entries of ``optimizer``'s state (a momentum, Adam's moments: the tensors whose leading
+    dim is ``runs``) to the runs ``index``, before :func:`keep_runs_` narrows the parameters themselves."""
+    for state in optimizer.state.values():
+        for key, value in list(state.items()):
+            if torch.is_tensor(value) and value.ndim >= 1 and value.shape[0] == runs:
+                state[key] = value[index]
+
+
+def keep_runs_(modules: Sequence[nn.Module], index: torch.Tensor) -> None:
+    """Narrow every per-run module inside ``modules`` (those with a ``keep_runs_`` method: batched nets, and so
+    the actors and MLP critics built on them, kernel critics, learned models, exploration noise) to the runs ``index`` (a 1-D LongTensor of their leading
+    batch dim), in place, each once, so that every holder of them (a loss, a policy, an agent) sees the narrower
+    batch: what :func:`~torchrl_kdhp.training.run_protocol` does when finished runs leave the batch."""
+    seen: set[int] = set()
+
+    def visit(m: nn.Module) -> None:
+        if id(m) in seen:
+            return
+        seen.add(id(m))
+        if callable(getattr(m, "keep_runs_", None)):
+            m.keep_runs_(index)
+            return
+        for child in m.children():
+            visit(child)
+
+    for m in modules:
+        visit(m)
 
 
 def in_order(samples: torch.Size, step, *tensors: torch.Tensor | None) -> torch.Tensor:
@@ -191,6 +239,10 @@ class BatchedMLP(nn.Module):
         new._buffers = dict(self._buffers)
         new.batch_shape = torch.Size([]) if one else torch.Size([len(index)])
         return new
+
+    def keep_runs_(self, index: torch.Tensor) -> None:
+        """Keep only the runs ``index`` (a 1-D LongTensor), in place (the parameters keep their identity)."""
+        adopt_runs_(self, self.select_runs(index))
 
     def __getitem__(self, run: int) -> BatchedMLP:
         """Run ``run``'s net alone (``batch_shape == ()``), a copy."""

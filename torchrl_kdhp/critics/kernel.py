@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from torchrl_kdhp.kernels import Kernel
-from torchrl_kdhp.nets import in_order
+from torchrl_kdhp.nets import adopt_runs_, in_order
 from torchrl_kdhp.validation import (
     BOOL, NON_NEGATIVE, batch_shape_of, check, integer, number, one_of, positive, positive_int,
 )
@@ -682,6 +682,12 @@ class KernelCritic(nn.Module):
         new._non_persistent_buffers_set = set(self._non_persistent_buffers_set)
         new.batch_shape = torch.Size([]) if isinstance(index, int) else torch.Size([len(index)])
         return new
+
+    def keep_runs_(self, index: torch.Tensor) -> None:
+        """Keep only the runs ``index`` (a 1-D LongTensor), in place: their dictionaries, weights, P, K^-1 and
+        traces (the parameters keep their identity)."""
+        adopt_runs_(self, self.select_runs(index))
+        self.batch_shape = torch.Size([len(index)])
 
     def _runs(self) -> int:
         if len(self.batch_shape) != 1:

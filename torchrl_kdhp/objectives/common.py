@@ -362,6 +362,11 @@ class DualHeuristicLoss(LossModule):
         batch dims first: the networks' parameters."""
         return {"actor": [*self.actor_network.parameters()], "critic": [*self.critic_network.parameters()]}
 
+    def drop_caches(self) -> None:
+        """Forget the model derivatives and actions cached for the last transition (e.g. after the batch of runs
+        has changed: :meth:`~torchrl_kdhp.training.OnlineLearner.keep_runs_`)."""
+        self._derivative_cache = self._actor_cache = None
+
     @torch.no_grad()
     def diverged_parts(self) -> dict[str, torch.Tensor]:
         """For each part of :meth:`learned_tensors`, whether each run's tensors have diverged, bool ``(*B,)``: an

@@ -47,7 +47,7 @@ DTYPES = ("float64", "float32")
 # ignore them; a dotted key is a nested one (eval.check_every: the frozen check while learning, whose
 # records say their own interval)
 NEUTRAL_KEYS = ("runs", "threads", "progress", "resume", "log_every", "logger", "checkpoint", "experiment", "compile",
-                "eval.check_every")  # fmt: skip
+                "eval.check_every", "shrink")  # fmt: skip
 
 
 # settings added after runs were recorded, with the default that does what the code did before them: left out of
@@ -141,6 +141,7 @@ class ExperimentConfig:
     seed: int = setting(rule=NON_NEGATIVE_INT)
     max_trials: int = setting(rule=POSITIVE_INT)
     max_total_steps: Any = setting(None, rule=NULL | POSITIVE_INT)
+    shrink: Any = setting(None, rule=NULL | number(0, 1, low_open=True, high_open=True))
     # the frozen test's cost is discounted: 1 is excluded (its sum has no horizon)
     gamma: float = setting(rule=number(0, 1, low_open=True, high_open=True))
     dtype: str = setting(rule=one_of(DTYPES))

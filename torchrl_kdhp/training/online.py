@@ -44,13 +44,18 @@ class OnlineExperiment:
         every = cfg.eval.get("check_every")
         self.check = None if every is None else FrozenCheck(self.test, every=every, runs=len(self.seeds))
         self.bar = None
+        self.state: ProtocolState | None = None  # the protocol's, once it runs: where each run sits in the batch
+
+    def positions(self, idx: torch.Tensor) -> torch.Tensor:
+        """Where the runs ``idx`` sit in the agent's batch (``idx`` itself until finished runs leave it)."""
+        return idx if self.state is None else self.state.positions(idx)
 
     def policy_of(self, idx: torch.Tensor) -> tuple[torch.nn.Module, tuple[int, ...]]:
         """The current policy of the runs ``idx`` (a copy) and its batch shape (``()``: a fixed controller's,
         one policy for every run)."""
         if self.agent.learner is None:
             return self.agent.actor, ()
-        return self.agent.actor.select_runs(idx), (len(idx),)
+        return self.agent.actor.select_runs(self.positions(idx)), (len(idx),)
 
     def check_frozen(self, idx: torch.Tensor, steps: torch.Tensor) -> None:
         """The baselines' check of those of the runs ``idx`` (after ``steps`` interaction steps each) that
@@ -61,13 +66,14 @@ class OnlineExperiment:
 
     def costate(self) -> dict | None:
         """The learned costate against the exact one of each run's linearized closed loop, on the test states
-        (None without a critic, or with one test state: a slope needs two)."""
+        (None without a critic, or with one test state: a slope needs two), for the runs in the agent's batch
+        (index by :meth:`positions`)."""
         if self.agent.critic is None or len(self.test.states) < 2:
             return None
         loss = getattr(self.agent.learner, "loss", None)
         costate = getattr(loss, "costate", self.agent.critic)  # a value critic's costate is its gradient
         return costate_accuracy(costate, self.agent.actor, self.env.plant, self.test.states,
-                                gamma=self.cfg.gamma, batch_shape=(len(self.seeds),))  # fmt: skip
+                                gamma=self.cfg.gamma, batch_shape=tuple(self.agent.actor.batch_shape))  # fmt: skip
 
     def model_error(self, idx: torch.Tensor) -> tuple[list, list] | None:
         """With a learned model: each of the runs ``idx``' relative errors of ``F`` and ``G`` at the origin against the
@@ -77,24 +83,25 @@ class OnlineExperiment:
             return None
         truth = getattr(self.env, "true_plant", self.env.plant)
         A, B = (T.double() for T in truth.linearize())
-        zeros = torch.zeros(len(self.seeds), truth.state_dim + truth.action_dim, dtype=model.input_scale.dtype)
+        zeros = torch.zeros(*model.batch_shape, truth.state_dim + truth.action_dim, dtype=model.input_scale.dtype)
         F, G = model.jacobians(zeros[:, : truth.state_dim], zeros[:, truth.state_dim :])
-        errors = [((L.double() - T).flatten(1).norm(dim=-1) / T.norm())[idx] for L, T in ((F, A), (G, B))]
+        pos = self.positions(idx)
+        errors = [((L.double() - T).flatten(1).norm(dim=-1) / T.norm())[pos] for L, T in ((F, A), (G, B))]
         return tuple([v if math.isfinite(v) else None for v in e.tolist()] for e in errors)
 
     def record_finished(self, idx: torch.Tensor, state: ProtocolState) -> None:
         """Test the finished runs ``idx`` frozen and append their records."""
-        agent = self.agent
+        agent, self.state = self.agent, state
+        pos = self.positions(idx)
         frozen, shape = self.policy_of(idx)  # a fixed controller: every run's frozen policy is the same
         measured = self.test.measure(frozen, shape, len(idx), state.success[idx])
         if self.check is not None:  # the final policy, at the run's last step (unless it met the check before)
             self.check_frozen(idx, state.steps)
-        sizes = agent.critic.size[idx] if isinstance(agent.critic, KernelCritic) else None
+        sizes = agent.critic.size[pos] if isinstance(agent.critic, KernelCritic) else None
         acc = self.costate()
-        nonfinite = {} if agent.learner is None else {
-            name: ~finite_runs(m, len(self.seeds)) for name, m in (("actor", agent.actor), ("critic", agent.critic),
-                                                                   ("model", agent.model))
-            if m is not None
+        nonfinite = {} if agent.learner is None else {  # over the runs in the agent's batch now
+            name: ~finite_runs(m, agent.actor.batch_shape.numel())
+            for name, m in (("actor", agent.actor), ("critic", agent.critic), ("model", agent.model)) if m is not None
         }  # fmt: skip
         model_error = self.model_error(idx)
         records = []
@@ -109,10 +116,10 @@ class OnlineExperiment:
                 act_ms=1e3 * float(state.act_s[i]) / max(int(state.steps[i]), 1),
                 dict_size=None if sizes is None else int(sizes[j]),
                 trial_lengths=state.trial_lengths[i],
-                costate_slope=None if acc is None else _finite_or_none(acc["slope"][i]),
-                costate_corr=None if acc is None else _finite_or_none(acc["corr"][i]),
+                costate_slope=None if acc is None else _finite_or_none(acc["slope"][pos[j]]),
+                costate_corr=None if acc is None else _finite_or_none(acc["corr"][pos[j]]),
                 # a learner whose weights are inf or NaN now (nonfinite), and which part diverged first, when
-                nonfinite=[name for name, bad in nonfinite.items() if bool(bad[i])],
+                nonfinite=[name for name, bad in nonfinite.items() if bool(bad[pos[j]])],
                 diverged=state.divergence(i),
                 frozen_check_every=None if self.check is None else self.check.every,
                 steps_to_frozen_success=None if self.check is None else self.check.steps_to_success(i),
@@ -136,17 +143,17 @@ class OnlineExperiment:
         so that a run whose record is written has its checkpoint, whatever stops the experiment. (A run whose
         checkpoint was written but not its record runs again on resume; the newer checkpoint is the one
         :func:`~torchrl_kdhp.load_agent` reads.)"""
-        agent = self.agent
+        agent, pos = self.agent, self.positions(idx)
         runs = [self.todo[i] for i in idx.tolist()]
         components = {"runs": runs, "seeds": [self.seeds[i] for i in idx.tolist()]}
         if agent.learner is None:  # a fixed controller: one policy for every run
             components["actor"] = agent.actor
         else:
-            components["actor"] = agent.actor.select_runs(idx)
+            components["actor"] = agent.actor.select_runs(pos)
             if agent.critic is not None:
-                components["critic"] = agent.critic.select_runs(idx)
+                components["critic"] = agent.critic.select_runs(pos)
             if agent.model is not None:  # model=learned: the model the run identified
-                components["model"] = agent.model.select_runs(idx)
+                components["model"] = agent.model.select_runs(pos)
         directory = self.out_dir / "checkpoints"
         count = sum(1 for _ in directory.iterdir()) if directory.is_dir() else 0
         save_checkpoint(directory / f"group_{count:03d}_runs_{min(runs)}-{max(runs)}", **components)
@@ -154,6 +161,7 @@ class OnlineExperiment:
     def log(self, t: int, metrics: dict, state: ProtocolState) -> None:
         """Test the waiting runs if it is time; check the learning runs every ``eval.check_every`` steps; every
         ``cfg.log_every`` steps, one row of the CSV log."""
+        self.state = state
         self.queue.poll()
         if self.check is not None and (t + 1) % self.check.every == 0:  # the learning runs have t + 1 steps each
             self.check_frozen((~state.finished).nonzero().flatten(), state.steps)
@@ -168,7 +176,7 @@ class OnlineExperiment:
             row.update(frozen_success=float((self.check.met_at >= 0).double().mean()), frozen_check_s=self.check.seconds)
         acc = self.costate()
         if acc is not None:  # means over the learning runs whose closed loop has a costate
-            learning = ~state.finished
+            learning = ~state.finished if state.rows is None else ~state.finished[state.rows]  # the batch's runs
             row["costate_available"] = float(acc["available"][learning].double().mean())
             for key in ("slope", "corr"):
                 values = acc[key][learning & acc["available"]].mean(0)  # (n,); NaN where no run has one
@@ -185,7 +193,8 @@ class OnlineExperiment:
         try:
             run_protocol(
                 self.env, agent.policy, agent.learner, max_trials=cfg.max_trials, max_total_steps=cfg.max_total_steps,
-                on_finished=self.queue.add, on_step=self.log,
+                on_finished=self.queue.add, on_step=self.log, shrink=cfg.get("shrink"),
+                on_shrink=lambda state: self.queue.flush(),  # their tests need their policies, still in the batch
             )  # fmt: skip
         finally:  # also when the protocol stopped early: the runs that finished keep their records and checkpoints
             self.queue.flush()

@@ -13,7 +13,7 @@ from torchrl_kdhp._compile import call_compiled, compile_step
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.objectives import DualHeuristicLoss
 from torchrl_kdhp.models import LearnedModel
-from torchrl_kdhp.nets import any_part, diverged
+from torchrl_kdhp.nets import any_part, diverged, keep_optimizer_runs_, keep_runs_
 from torchrl_kdhp.validation import positive
 
 
@@ -95,6 +95,20 @@ class OnlineLearner:
             for g in grads:
                 g.mul_(scale.view(*scale.shape, *(1,) * (g.ndim - scale.ndim)))
         return norm
+
+    def keep_runs_(self, index: torch.Tensor, also: tuple[torch.nn.Module, ...] = ()) -> None:
+        """Keep only the runs ``index`` (a 1-D LongTensor of the actor's runs), in place: the loss's per-run
+        modules (actor, critic, learned model), the optimizer's per-run state and the per-run modules of
+        ``also`` (the acting policy, which shares the actor), each narrowed once. The remaining runs learn on as
+        they would have in the whole batch; a compiled step compiles again for the new batch size."""
+        shape = self.loss.actor_network.batch_shape
+        if len(shape) != 1:
+            raise ValueError(f"keep_runs_ needs a 1-D batch of runs, got the actor's batch shape {tuple(shape)}")
+        keep_optimizer_runs_(self.optimizer, index, shape[0])
+        keep_runs_([self.loss, *([] if self.model is None else [self.model]), *also], index)
+        drop = getattr(self.loss, "drop_caches", None)
+        if drop is not None:
+            drop()
 
     def _learn_fused(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor] | None:
         loss, keys = self.loss, self.loss.tensor_keys
@@ -183,6 +197,19 @@ class ProtocolState:
     act_s: torch.Tensor
     trial_lengths: list[list[int]] = field(default_factory=list)
     diverged_parts: list[list[str]] = field(default_factory=list)
+    rows: torch.Tensor | None = None
+
+    def positions(self, idx: torch.Tensor) -> torch.Tensor:
+        """Where the runs ``idx`` (indices of the ``R`` runs) sit in the learner's and the policy's batch now:
+        ``idx`` itself until the batch shrinks (``rows``, the runs still in it in their order, is None until then)."""
+        if self.rows is None:
+            return idx
+        where = torch.full((len(self.steps),), -1, dtype=torch.long, device=self.rows.device)
+        where[self.rows] = torch.arange(len(self.rows), device=self.rows.device)
+        pos = where[idx.to(where.device)]
+        if bool((pos < 0).any()):
+            raise IndexError(f"runs {idx[pos < 0].tolist()} have left the batch (only the runs in `rows` are in it)")
+        return pos
 
     def divergence(self, i: int) -> str | None:
         """Why run ``i`` stopped early, or None: which part's learned tensors diverged first (inf, NaN, or past
@@ -205,6 +232,8 @@ def run_protocol(
     max_total_steps: int | None = None,
     on_finished: Callable[[torch.Tensor, ProtocolState], None] | None = None,
     on_step: Callable[[int, dict[str, torch.Tensor], ProtocolState], None] | None = None,
+    shrink: float | None = None,
+    on_shrink: Callable[[ProtocolState], None] | None = None,
 ) -> ProtocolState:
     """Learn online on all ``R = env.batch_size[0]`` runs at once until every run has finished.
 
@@ -226,6 +255,15 @@ def run_protocol(
         on_finished: called with the indices of the runs that just finished (and the state), as they
             finish: the place to evaluate, record and checkpoint them.
         on_step: called after every step with the step index, the learner's metrics and the state.
+        shrink: with an :class:`OnlineLearner` (and a 1-D batch), finished runs leave the batch: when the runs
+            still learning are at most this fraction of the learner's batch, the learner and the policy keep
+            only them (:meth:`OnlineLearner.keep_runs_`), so the last runs of an experiment no longer pay for
+            the whole batch. The env keeps every run (a finished run's is stepped with zero actions and no
+            longer read); ``state.rows`` lists the runs still in the learner's batch and
+            ``state.positions(idx)`` where runs sit in it (the callbacks index the learner's modules by it).
+            The runs that stay learn exactly as in the whole batch (tests/test_training.py). None: never.
+        on_shrink: called with the state just before the batch shrinks, while the finished runs' modules
+            are still in it (e.g. to test the runs waiting for their frozen test).
 
     Returns:
         The final :class:`ProtocolState`.
@@ -234,7 +272,11 @@ def run_protocol(
         raise ValueError(f"env.batch_size must be (R,), got {tuple(env.batch_size)}")
     if max_trials < 1:
         raise ValueError(f"max_trials must be >= 1, got {max_trials}")
+    if shrink is not None and not 0 < shrink < 1:
+        raise ValueError(f"shrink must be None or a fraction in (0, 1), got {shrink}")
     R, dev = env.batch_size[0], env.device
+    if not isinstance(learner, OnlineLearner) or tuple(learner.loss.actor_network.batch_shape) != (R,):
+        shrink = None  # a fixed controller, or a learner whose modules do not hold one run per env element
     zeros = lambda dtype: torch.zeros(R, dtype=dtype, device=dev)
     state = ProtocolState(
         trials=zeros(torch.int64),
@@ -257,19 +299,31 @@ def run_protocol(
         if max_total_steps is not None and t >= max_total_steps:
             break
         active = ~state.finished
+        rows = state.rows
+        if shrink is not None and int(active.sum()) <= shrink * (R if rows is None else len(rows)):
+            if on_shrink is not None:
+                on_shrink(state)
+            keep = active.nonzero().flatten() if rows is None else active[rows].nonzero().flatten()
+            learner.keep_runs_(keep, also=(policy,))
+            rows = state.rows = keep if rows is None else rows[keep]
         acting = time.perf_counter()
         with torch.no_grad():
-            td = policy(td)
+            td = policy(td) if rows is None else _act_on(policy, td, rows)
         state.act_s += active * (time.perf_counter() - acting)
         td.set("learn_mask", active)
         td, td_next = env.step_and_maybe_reset(td)
-        metrics = learner.learn(td) if learner is not None else {}
+        if learner is None:
+            metrics = {}
+        else:
+            metrics = learner.learn(td if rows is None else td[rows])
         terminated = td.get(("next", "terminated")).reshape(R)
         truncated = td.get(("next", "truncated")).reshape(R)
         state.steps += active
         state.trial_length += active
         if diverged_parts is not None:  # a run whose learned tensors diverged stops here, unsuccessful
             parts = diverged_parts()
+            if rows is not None:  # the learner's runs are `rows`: the others have not diverged (they have left)
+                parts = {name: _scatter(bad, rows, R) for name, bad in parts.items()}
             diverged = active & any_part(parts, (R,)).to(dev)
             if bool(diverged.any()):
                 for i in diverged.nonzero().flatten().tolist():
@@ -305,3 +359,23 @@ def run_protocol(
         if on_finished is not None:
             on_finished(left.nonzero().flatten(), state)
     return state
+
+
+def _act_on(policy: TensorDictModuleBase, td: TensorDictBase, rows: torch.Tensor) -> TensorDictBase:
+    """``policy`` acting for the runs ``rows`` of ``td`` (the runs left in its batch), its outputs written into
+    ``td`` for those runs and zeros for the others (finished runs, whose steps are no longer read)."""
+    sub = policy(td[rows])
+    for key in policy.out_keys:
+        if key in sub.keys(include_nested=True):
+            value = sub.get(key)
+            full = value.new_zeros((td.batch_size[0], *value.shape[1:]))
+            full[rows] = value
+            td.set(key, full)
+    return td
+
+
+def _scatter(values: torch.Tensor, rows: torch.Tensor, runs: int) -> torch.Tensor:
+    """``values`` of the runs ``rows`` as a ``(runs,)`` tensor, False (zero) for the other runs."""
+    full = values.new_zeros((runs, *values.shape[1:]))
+    full[rows.to(values.device)] = values
+    return full
