@@ -180,6 +180,36 @@ def test_finished_runs_tested_together_get_the_records_of_runs_tested_alone(tmp_
             assert a[key] == pytest.approx(b[key], rel=1e-12, abs=1e-15), key
 
 
+def test_an_experiment_whose_batch_shrinks_writes_the_records_and_checkpoints_of_one_that_does_not(tmp_path, monkeypatch):
+    # the experiment's callbacks (frozen tests, the baselines' check, checkpoints, the costate in the log)
+    # index the agent's modules by where each run sits in the narrowed batch: a wrong position would give a
+    # run another run's record or checkpoint
+    from torchrl_kdhp.experiment import load_agent
+
+    common = ("runs=5", "env.max_steps=100", "eval.balance_steps=300", "eval.states=3", "eval.check_every=50", "log_every=20")
+    from torchrl_kdhp.training import OnlineLearner
+
+    kept, keep_runs_ = [], OnlineLearner.keep_runs_
+    monkeypatch.setattr(OnlineLearner, "keep_runs_", lambda self, index, also=(): (kept.append(len(index)), keep_runs_(self, index, also)))
+    records, actors = {}, {}
+    for shrink in ("null", "0.5"):
+        out = tmp_path / shrink
+        run_experiment(config(*common, f"shrink={shrink}"), out)
+        records[shrink] = sorted(ResultsFile(out / "results.jsonl").read(), key=lambda r: r["run"])
+        actors[shrink] = [load_agent(out, run)[0] for run in range(5)]
+    for a, b in zip(records["null"], records["0.5"], strict=True):
+        for key in ("run", "seed", "success", "trials", "steps", "dict_size", "trial_lengths", "balanced", "steps_to_frozen_success"):
+            assert a[key] == b[key], key
+        for key in ("J", "J_theta", "drift"):
+            assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-15), key
+        for key in ("costate_slope", "costate_corr"):
+            assert (a[key] is None) == (b[key] is None) and (a[key] is None or a[key] == pytest.approx(b[key], rel=1e-6, abs=1e-9))
+    assert kept and max(kept) < 5  # the batch shrank (only with shrink=0.5)
+    for x, y in zip(actors["null"], actors["0.5"]):
+        for p, q in zip(x.parameters(), y.parameters()):
+            torch.testing.assert_close(p, q, rtol=0, atol=1e-6 * max(float(q.abs().max()), 1.0))
+
+
 @pytest.mark.parametrize(
     "override, key",
     [
