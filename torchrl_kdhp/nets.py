@@ -91,9 +91,10 @@ def keep_optimizer_runs_(optimizer: torch.optim.Optimizer, index: torch.Tensor, 
 
 def keep_runs_(modules: Sequence[nn.Module], index: torch.Tensor) -> None:
     """Narrow every per-run module inside ``modules`` (those with a ``keep_runs_`` method: batched nets, and so
-    the actors and MLP critics built on them, kernel critics, learned models, exploration noise) to the runs ``index`` (a 1-D LongTensor of their leading
-    batch dim), in place, each once, so that every holder of them (a loss, a policy, an agent) sees the narrower
-    batch: what :func:`~torchrl_kdhp.training.run_protocol` does when finished runs leave the batch."""
+    the actors and MLP critics built on them, kernel critics, learned models, exploration noise) to the runs
+    ``index`` (a 1-D LongTensor of their leading batch dim), in place, each once, so that every holder of them
+    (a loss, a policy, an agent) sees the narrower batch: what :func:`~torchrl_kdhp.training.run_protocol` does
+    when finished runs leave the batch."""
     seen: set[int] = set()
 
     def visit(m: nn.Module) -> None:

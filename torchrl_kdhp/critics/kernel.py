@@ -687,7 +687,6 @@ class KernelCritic(nn.Module):
         """Keep only the runs ``index`` (a 1-D LongTensor), in place: their dictionaries, weights, P, K^-1 and
         traces (the parameters keep their identity)."""
         adopt_runs_(self, self.select_runs(index))
-        self.batch_shape = torch.Size([len(index)])
 
     def _runs(self) -> int:
         if len(self.batch_shape) != 1:
