@@ -367,15 +367,12 @@ def _act_on(policy: TensorDictModuleBase, td: TensorDictBase, rows: torch.Tensor
     sub = policy(td[rows])
     for key in policy.out_keys:
         if key in sub.keys(include_nested=True):
-            value = sub.get(key)
-            full = value.new_zeros((td.batch_size[0], *value.shape[1:]))
-            full[rows] = value
-            td.set(key, full)
+            td.set(key, _scatter(sub.get(key), rows, td.batch_size[0]))
     return td
 
 
 def _scatter(values: torch.Tensor, rows: torch.Tensor, runs: int) -> torch.Tensor:
-    """``values`` of the runs ``rows`` as a ``(runs,)`` tensor, False (zero) for the other runs."""
+    """``values`` of the runs ``rows`` as a ``(runs, ...)`` tensor, zero (False) for the other runs."""
     full = values.new_zeros((runs, *values.shape[1:]))
     full[rows.to(values.device)] = values
     return full
