@@ -316,8 +316,7 @@ def test_load_mismatched_checkpoint_fails_clearly(other, match):
         (dict(bounded_forgetting=1), r"critic\.bounded_forgetting must be true or false, got 1 \(int\)"),
         (dict(bounded_trace="yes"), r"critic\.bounded_trace must be true or false"),
         (dict(growth="engel"), r"critic\.growth must be one of"),
-        (dict(growth="krls", td_mode="lstd"), r"growth='krls' is implemented for td_mode='bootstrap' only"),
-        (dict(growth="krls", trace_decay=0.6), r"growth='krls' needs trace_decay = 0, got 0\.6"),
+        (dict(growth="krls", trace_decay=0.6), r"growth='krls' with trace_decay = 0\.6 needs td_mode='lstd'"),
         (dict(in_dim=0), r"critic\.in_dim must be an integer >= 1"),
         (dict(kernel=GaussianKernel(scale=[1.0, 1.0, 1.0])), r"kernel\.scale must have length in_dim = 2"),
     ],
@@ -394,14 +393,16 @@ def _engel_krls(kernel, X, Y, nu):
     return dic, alpha
 
 
-def test_krls_growth_is_engels_kernel_rls():
-    # a smooth 4-D regression with two outputs (one shared P, as the bootstrap critic's), 400 samples
+@pytest.mark.parametrize("mode", MODES)
+def test_krls_growth_is_engels_kernel_rls(mode):
+    # a smooth 4-D regression with two outputs, 400 samples ("bootstrap": one P shared by the outputs;
+    # "lstd": its (d n)^2 P, which regression alone keeps P kron I_n)
     kernel = GaussianKernel(sigma=1.0)
     X = torch.rand(400, 4, generator=_gen(11), dtype=F64) * 2 - 1
     Y = torch.stack([torch.sin(2 * X[:, 0]) * X[:, 1], torch.cos(X.sum(-1)) + X[:, 2] ** 2], -1)
     dic, alpha = _engel_krls(kernel, X, Y, nu=1e-2)
     critic = KernelCritic(kernel=kernel, in_dim=4, out_dim=2, capacity=400, ald_threshold=1e-2, ridge=0.0,
-                          growth="krls")
+                          growth="krls", td_mode=mode)
     for x, y in zip(X, Y, strict=True):
         critic.add_to_dictionary(x)
         critic.rls_update(x, y)
@@ -413,7 +414,7 @@ def test_krls_growth_is_engels_kernel_rls():
     # and it fits far better than zero growth with p0 = 1 (each new element at alpha = 0, a fresh prior)
     Xt = torch.rand(200, 4, generator=_gen(12), dtype=F64) * 2 - 1
     Yt = torch.stack([torch.sin(2 * Xt[:, 0]) * Xt[:, 1], torch.cos(Xt.sum(-1)) + Xt[:, 2] ** 2], -1)
-    zero = KernelCritic(kernel=kernel, in_dim=4, out_dim=2, capacity=400, ald_threshold=1e-2)
+    zero = KernelCritic(kernel=kernel, in_dim=4, out_dim=2, capacity=400, ald_threshold=1e-2, td_mode=mode)
     for x, y in zip(X, Y, strict=True):
         zero.add_to_dictionary(x)
         zero.rls_update(x, y)
@@ -421,12 +422,13 @@ def test_krls_growth_is_engels_kernel_rls():
     assert rmse(critic) < 0.5 * rmse(zero)
 
 
-def test_krls_growth_batched_and_masked():
+@pytest.mark.parametrize("mode,lam", [("bootstrap", 0.0), ("lstd", 0.0), ("lstd", 0.6)])
+def test_krls_growth_batched_and_masked(mode, lam):
     # the same stream batched over learners equals each learner alone, and a masked learner is unchanged
     kernel = GaussianKernel(sigma=1.0)
     s = _stream(3, 60, 2, seed=13)
     make = lambda R: KernelCritic(kernel=kernel, in_dim=2, out_dim=2, capacity=30, ald_threshold=1e-2,  # noqa: E731
-                                  growth="krls", batch_shape=(R,) if R else ())
+                                  growth="krls", td_mode=mode, trace_decay=lam, batch_shape=(R,) if R else ())
     batched = make(3)
     margins = []
     _drive(batched, s, margins=margins)
@@ -444,6 +446,84 @@ def test_krls_growth_batched_and_masked():
             ref = getattr(alone, name)
             torch.testing.assert_close(getattr(batched, name)[r : r + 1], ref, rtol=0,
                                        atol=1e-9 * float(ref.abs().max()))
+
+
+def _krls_lstd_batch(kernel, X, Xn, Gc, D, done, gamma, lam, nu, mu):
+    """From scratch (numpy): the dictionary by Engel's ALD test (no ridge), each sample's projection onto the
+    dictionary of its step (the sample that entered is its own, e_new) and its successor's on the same one,
+    zero-padded as the dictionary grows; then the LSTD(lambda) solution with forgetting mu and no prior:
+    M theta = b with M = sum_t mu^(T-1-t) z_t V_t^T, b = sum_t mu^(T-1-t) z_t g_t, z_t = gamma lam z_{t-1}
+    D_{t-1}^T + Phi_t^T, Phi_t = a_t^T kron I_n, V_t^T = Phi_t - gamma D_t^T (a'_t^T kron I_n). Returns the
+    dictionary's indices, alpha = K^-1 theta (d, n) and M^-1."""
+    k = lambda A, B: kernel(torch.as_tensor(A)[None], torch.as_tensor(B)[None])[0].numpy()  # noqa: E731
+    X, Xn, Gc, D, done = X.numpy(), Xn.numpy(), Gc.numpy(), D.numpy(), done.numpy()
+    n = X.shape[1]
+    dic, Kinv, proj = [], np.zeros((0, 0)), []
+    for t in range(len(X)):
+        kt = k(X[t : t + 1], X[dic])[0] if dic else np.zeros(0)
+        a = Kinv @ kt
+        delta = k(X[t : t + 1], X[t : t + 1])[0, 0] - kt @ a
+        if not dic or delta > nu:
+            Kinv = np.block([[delta * Kinv + np.outer(a, a), -a[:, None]], [-a[None], np.ones((1, 1))]]) / delta
+            dic.append(t)
+            a = np.eye(len(dic))[-1]
+        proj.append((a, Kinv @ k(Xn[t : t + 1], X[dic])[0]))
+    d, eye = len(dic), np.eye(n)
+    pad = lambda v: np.concatenate([v, np.zeros(d - len(v))])[None]  # noqa: E731
+    M, b, z = np.zeros((d * n, d * n)), np.zeros(d * n), np.zeros((d * n, n))
+    for t, (a, a_next) in enumerate(proj):
+        Phi = np.kron(pad(a), eye)
+        z = z + Phi.T
+        M = mu * M + z @ (Phi - gamma * D[t].T @ np.kron(pad(a_next), eye))
+        b = mu * b + z @ Gc[t]
+        z = np.zeros_like(z) if done[t] else gamma * lam * z @ D[t].T
+    return dic, Kinv @ np.linalg.solve(M, b).reshape(d, n), np.linalg.inv(M)
+
+
+@pytest.mark.parametrize("lam,mu", [(0.0, 1.0), (0.6, 1.0), (0.6, 0.99)])
+def test_krls_growth_in_lstd_mode_is_the_lstd_solution_over_the_projections(lam, mu):
+    # online growth of the LSTD(lambda) critic (its P and weights extended at each new element, in closed
+    # form) against the batch solution over the samples' projections, solved once at the end
+    kernel, n, gamma = GaussianKernel(sigma=1.5), 2, 0.9
+    s = _td_stream(300, n, seed=14)
+    dic, alpha, Minv = _krls_lstd_batch(kernel, s["X"], s["Xn"], s["Gc"], s["D"], s["done"], gamma, lam, 0.05, mu)
+    critic = KernelCritic(kernel=kernel, in_dim=n, out_dim=n, capacity=100, ald_threshold=0.05, ridge=0.0,
+                          td_mode="lstd", growth="krls", trace_decay=lam, forgetting=mu)
+    for t in range(300):
+        critic.add_to_dictionary(s["X"][t])
+        critic.td_update(s["X"][t], s["Xn"][t], s["Gc"][t], D=s["D"][t], gamma=gamma, done=s["done"][t])
+    d = len(dic)
+    assert d > 10 and torch.equal(critic.dictionary, s["X"][dic])  # the dictionary grew all along
+    # within 1e-8 of each quantity's largest entry (a recursion against one solve: measured 2e-12 for alpha
+    # and 3e-13 for P, at 1 and 2 threads)
+    assert np.abs(critic.alpha[:d].numpy() - alpha).max() <= 1e-8 * np.abs(alpha).max()
+    assert np.abs(critic.P[: d * n, : d * n].numpy() - Minv).max() <= 1e-8 * np.abs(Minv).max()
+
+
+@pytest.mark.parametrize("mode,lam", [("bootstrap", 0.0), ("lstd", 0.0), ("lstd", 0.6)])
+def test_krls_growth_in_the_tensor_only_calls_equals_the_checked_ones(mode, lam):
+    # ald_step and td_step over one slot past the fill (a compiled learning step's calls) against
+    # add_to_dictionary and td_update, batched and masked, the trajectories' ends clearing the traces
+    kernel, n, R = GaussianKernel(sigma=1.5), 2, 3
+    g = _gen(19)
+    X = torch.randn(120, R, n, generator=g, dtype=F64)
+    Xn = 0.9 * X + 0.1 * torch.randn(120, R, n, generator=g, dtype=F64)
+    Gc, D = torch.randn(120, R, n, generator=g, dtype=F64), 0.9 * torch.eye(n, dtype=F64).expand(120, R, n, n)
+    mask, done = torch.rand(120, R, generator=g) < 0.9, torch.rand(120, R, generator=g) < 0.1
+    make = lambda: KernelCritic(kernel=kernel, in_dim=n, out_dim=n, capacity=40, ald_threshold=0.05,  # noqa: E731
+                                td_mode=mode, growth="krls", trace_decay=lam, batch_shape=(R,))
+    checked, tensor_only = make(), make()
+    for t in range(120):
+        checked.add_to_dictionary(X[t], mask=mask[t])
+        checked.td_update(X[t], Xn[t], Gc[t], D=D[t], gamma=0.9, mask=mask[t], done=done[t])
+        w = tensor_only.width(extra=1)
+        tensor_only.ald_step(X[t], w, mask[t])
+        tensor_only.td_step(X[t], Xn[t], Gc[t], D[t], 0.9, mask[t], w, done[t])
+    assert int(checked.size.min()) > 5 and torch.equal(checked.count, tensor_only.count)
+    for name in ("points", "Kinv", "alpha", "P"):
+        # the same arithmetic over a wider block: measured at most 3.6e-14 of each buffer's scale (1 and 2 threads)
+        ref = getattr(checked, name)
+        torch.testing.assert_close(getattr(tensor_only, name), ref, rtol=0, atol=1e-10 * float(ref.abs().max()))
 
 
 # ------------------------------------------------------------- RLS-TD(lambda)

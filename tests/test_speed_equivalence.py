@@ -92,6 +92,8 @@ def test_compiled_learning_matches_the_reference_implementation(algo):
 def test_fused_step_equals_the_two_calls_with_every_critic_option():
     # RLS-TD(lambda) with its trace cleared at each trial's end (bounded or not), exact KRLS growth, the odd
     # linear + Gaussian kernel, bounded forgetting: the fused step runs the same critic arithmetic as update_critic
+    # (LSTD(lambda) with KRLS growth: its runs here are chaotic within 40 steps, so
+    # tests/test_kernel_critic.py compares its tensor-only calls with the checked ones on a stream instead)
     bounded = ("algo.critic.forgetting=0.995", "algo.critic.bounded_forgetting=true")
     for options in [("algo.critic.trace_decay=0.6", *bounded), ("algo.critic.growth=krls", *bounded),
                     ("kernel=linear_gaussian", "algo.critic.odd=true", "algo.critic.trace_decay=0.6",

@@ -13,7 +13,7 @@ critic:
   forgetting: 1.0           # the RLS forgetting factor mu, in (0, 1] (eqs. 15-17)
   bounded_forgetting: false # with forgetting < 1: trace(P) capped at p0 per dictionary element (no wind-up)
   trace_decay: 0.0          # lambda of RLS-TD(lambda) (the paper's Sec. IV-A: 0.6); 0 is eqs. (15)-(17)
-  growth: zero              # zero (a new element at alpha = 0, a fresh p0 block) | krls (Engel's exact growth; bootstrap)
+  growth: zero              # zero (a new element at alpha = 0, a fresh p0 block) | krls (Engel's exact growth; with trace_decay > 0: lstd)
   bounded_trace: false      # with trace_decay > 0: D may turn the trace but not grow it
   p0: 1.0                   # P0 = p0 I, the RLS prior (eqs. 15-17)
   td_mode: bootstrap        # bootstrap | lstd

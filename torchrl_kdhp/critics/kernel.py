@@ -76,12 +76,16 @@ class KernelCritic(nn.Module):
             prior's, ``p0`` per filled slot ("lstd": per slot and output), by scaling P down when it grows
             past it (constant-trace RLS). Exponential forgetting alone inflates P without bound in the
             directions the data does not excite (wind-up); this bounds every eigenvalue of P. Defaults to False.
-        growth (str): how the weights grow with the dictionary ("krls": "bootstrap" and no trace only). ``"zero"``: a
-            new element enters with alpha = 0 and a fresh ``p0`` block of P, the data already seen does not
-            inform it. ``"krls"``: exact online growth as Engel, Mannor & Meir's kernel RLS (2004, Table 1):
-            P is ``(A^T A)^-1`` over the samples' projections onto the dictionary (``p0`` unused), a new
-            element's coefficient takes the residual of the sample that entered, and every step regresses on
-            the projection ``K^-1 k(x_t)``. Defaults to ``"zero"``.
+        growth (str): how the weights grow with the dictionary. ``"zero"``: a new element enters with alpha = 0
+            and a fresh ``p0`` block of P, the data already seen does not inform it. ``"krls"``: exact online
+            growth as Engel, Mannor & Meir's kernel RLS (2004, Table 1): every step regresses on the projection
+            ``a_t = K^-1 k(x_t)`` of its sample onto the dictionary (a sample that has just entered is its own
+            projection), each sample keeps the projection it had when it was seen, and ``p0`` is unused. In
+            "bootstrap" mode P is ``(A^T A)^-1`` over those projections and a new element's coefficient takes
+            the residual of the sample that entered. In "lstd" mode P is the inverse of the LSTD(lambda) matrix
+            ``sum_s z_s (a_s - gamma D_s^T a'_s)^T`` (kron I_n) over the projections, with no prior: the weights
+            are exactly its solution (a new element's coefficient solves the TD equation at the sample that
+            entered, the others are unchanged). With ``trace_decay > 0``, "lstd" only. Defaults to ``"zero"``.
         bounded_trace (bool): with ``trace_decay > 0``, the trace's decay through ``D^T`` may turn it but not
             grow it: per learner its norm after the decay is at most ``gamma lambda`` times its norm before, so
             ``|E| <= max |U| / (1 - gamma lambda)``. Without it, a closed loop that has become unstable
@@ -147,12 +151,12 @@ class KernelCritic(nn.Module):
         self.bounded_forgetting = check("critic.bounded_forgetting", bounded_forgetting, BOOL)
         self.td_mode = check("critic.td_mode", td_mode, one_of(TD_MODES))
         check("critic.growth", growth, one_of(GROWTHS))
-        if growth == "krls" and td_mode != "bootstrap":
-            raise ValueError("critic.growth='krls' is implemented for td_mode='bootstrap' only, got td_mode='lstd'")
-        if growth == "krls" and trace_decay > 0:
-            # the step that adds an element gives it the whole error through K^-1's new column (gain 1 /
-            # delta); a trace would carry that gain on to later errors, and did diverge (NaN within 200 steps)
-            raise ValueError(f"critic.growth='krls' needs trace_decay = 0, got {trace_decay}")
+        if growth == "krls" and trace_decay > 0 and td_mode == "bootstrap":
+            # the bootstrap trace holds RLS gains: the step that adds an element gives it the whole error
+            # through K^-1's new column (gain 1 / delta), which a trace would carry on to later errors (it did
+            # diverge: NaN within 200 steps); "lstd"'s trace holds the samples' projections instead
+            raise ValueError(f"critic.growth='krls' with trace_decay = {trace_decay} needs td_mode='lstd' "
+                             f"(the bootstrap trace takes trace_decay = 0 with it), got td_mode='bootstrap'")
         self.growth = growth
         self.bounded_trace = check("critic.bounded_trace", bounded_trace, BOOL)
         self.batch_shape = batch_shape_of("critic.batch_shape", batch_shape)
@@ -335,9 +339,10 @@ class KernelCritic(nn.Module):
         write = (new_slot & added.unsqueeze(-1)).unsqueeze(-1)
         points = self.points[..., :w, :]
         points.copy_(torch.where(write, x.unsqueeze(-2), points))
-        if self.growth == "krls":  # Engel: the new element's own projection is e_new, P's new diagonal 1
-            Pdiag = self.P[..., :w, :w].diagonal(dim1=-2, dim2=-1)
-            Pdiag.copy_(torch.where(write.squeeze(-1), 1.0, Pdiag))
+        if self.growth == "krls":  # Engel: the new element's own projection is e_new
+            if self.td_mode == "bootstrap":  # P's new diagonal 1 ("lstd": its new block, at the next step)
+                Pdiag = self.P[..., :w, :w].diagonal(dim1=-2, dim2=-1)
+                Pdiag.copy_(torch.where(write.squeeze(-1), 1.0, Pdiag))
             self._just_added.copy_(added)
         self.count += added
         self._refresh_fill()
@@ -447,6 +452,15 @@ class KernelCritic(nn.Module):
         N, B = w * n, self.batch_shape
         block = self.P[..., :N, :N]
         P = block.contiguous()  # one copy in and one out: the matmuls below then run on dense blocks
+        krls = self.growth == "krls"
+        if krls:  # the step regresses on the projections onto the dictionary; the new element's is e_new
+            Kinv = self.Kinv[..., :w, :w]
+            new_slot = self._slots[:w] == (self.count - 1).unsqueeze(-1)  # (*B, w)
+            added = self._just_added.clone()
+            phi = torch.where(added.unsqueeze(-1), new_slot.to(phi.dtype), (Kinv @ phi.unsqueeze(-1)).squeeze(-1))
+            if phi_next is not None:
+                phi_next = (Kinv @ phi_next.unsqueeze(-1)).squeeze(-1)
+            self._just_added.zero_()
         # Phi^T[(i, j), l] = k_i(x) delta_jl; V^T[l, (i, j)] = k_i(x) delta_lj - gamma k_i(x') D[j, l]
         PhiT = (phi.unsqueeze(-1).unsqueeze(-1) * self._eye_n).reshape(*B, N, n)
         Vt = phi.unsqueeze(-2).unsqueeze(-1) * self._eye_n.unsqueeze(-2)  # (*B, n, w, n)
@@ -463,10 +477,43 @@ class KernelCritic(nn.Module):
             Gt = torch.where(mask.view(*B, 1, 1), Gt, 0.0)
             Vt = torch.where(mask.view(*B, 1, 1), Vt, 0.0)
             err = torch.where(mask.unsqueeze(-1), err, 0.0)
-        self.alpha[..., :w, :].add_((err.unsqueeze(-2) @ Gt).view(*B, w, n))  # eq. (16): theta += G err
         VtP = Vt @ P
+        if krls:
+            Gt, grown = self._krls_lstd_growth(P, PU, Vt, VtP, Gt, new_slot, added)
+        step = (err.unsqueeze(-2) @ Gt).view(*B, w, n)  # eq. (16): theta += G err
+        self.alpha[..., :w, :].add_(Kinv @ step if krls else step)  # "krls": theta holds K alpha
         P.view(-1, N, N).baddbmm_(Gt.mT.reshape(-1, N, n), VtP.reshape(-1, n, N), alpha=-1.0)  # eq. (17)
-        block.copy_(P)
+        block.copy_(torch.where(added.view(*B, 1, 1), grown, P) if krls else P)
+
+    def _krls_lstd_growth(
+        self, P: torch.Tensor, PU: torch.Tensor, Vt: torch.Tensor, VtP: torch.Tensor, Gt: torch.Tensor,
+        new_slot: torch.Tensor, added: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """"lstd" with "krls" growth: the gain ``G^T (n, N)`` and the new ``P`` of a learner whose sample has just
+        entered the dictionary (its other learners' gain unchanged; the caller picks their P), from the step's
+        products ``PU = P z``, ``V^T`` and ``V^T P`` over the leading ``w`` slots (the new slot's block of P the
+        prior's ``p0 I``, no cross terms).
+
+        With the new slot last, z its trace (``z_new = I_n``: the sample is its own projection and the slot
+        held nothing before), ``V^T = [V_o^T, C]``, ``C = I - gamma D^T a'_new``, the old matrix ``M = P^-1``
+        becomes ``M' = [[mu M + z_o V_o^T, z_o C], [V_o^T, C]] = [[I, z_o], [0, I]] [[mu M, 0], [V_o^T, C]]``, so
+        ``P' = [[P, -P z_o], [-C^-1 V_o^T P, C^-1 (V_o^T P z_o + mu I)]] / mu`` (the caller's forgetting step
+        divides by mu) and ``theta' = P' b'`` keeps the old weights and gives the new slot ``C^-1 err``."""
+        n, (*B, N, _) = self.out_dim, P.shape
+        w = N // n
+        e = new_slot.to(P.dtype)  # (*B, w)
+        old = 1.0 - e.repeat_interleave(n, dim=-1)  # (*B, N): 0 on the new slot's n rows
+        C = (Vt.view(*B, n, w, n) * e[..., None, :, None]).sum(-2)  # (*B, n, n): V^T's block at the new slot
+        Cinv = torch.linalg.inv(torch.where(added.view(*B, 1, 1), C, self._eye_n))  # the others' C unused
+        PU_o, VtP_o = PU * old.unsqueeze(-1), VtP * old.unsqueeze(-2)
+        corner = Cinv @ ((Vt * old.unsqueeze(-2)) @ PU_o + self.forgetting * self._eye_n)  # (*B, n, n)
+        rows, cols = e[..., :, None, None, None], e[..., None, None, :, None]  # the new slot as rows, as columns
+        grown = (P * old.unsqueeze(-1) * old.unsqueeze(-2)
+                 - (PU_o.view(*B, w, n, 1, n) * cols).reshape(*B, N, N)  # -P z_o in the new slot's columns
+                 - (rows * (Cinv @ VtP_o).view(*B, 1, n, w, n)).reshape(*B, N, N)  # -C^-1 V_o^T P in its rows
+                 + (rows * cols * corner.view(*B, 1, n, 1, n)).reshape(*B, N, N))
+        Gt_new = (Cinv.mT.unsqueeze(-2) * e[..., None, :, None]).reshape(*B, n, N)  # G = e_new kron C^-1
+        return torch.where(added.view(*B, 1, 1), Gt_new, Gt), grown
 
     @torch.no_grad()
     def rls_update(
