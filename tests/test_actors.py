@@ -4,12 +4,14 @@ from __future__ import annotations
 import pytest
 import torch
 from tensordict import TensorDict
+from torch._dynamo.utils import counters
 from torchrl.collectors import Collector
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_kdhp.actors import MLPActor, make_actor_policy
+from torchrl_kdhp.nets import keep_runs_
 
 F64 = torch.float64
 R, N = 4, 3
@@ -281,6 +283,25 @@ def test_act_gives_forward_values_without_the_autograd_function(bound_mode):
     # the surrogate is what the actor differentiates: its Jacobian is input_jacobian's
     jac = torch.func.vmap(torch.func.jacrev(lambda s: actor(s, surrogate=True)))(x)
     torch.testing.assert_close(actor.input_jacobian(x), jac, rtol=1e-12, atol=1e-12)
+
+
+def test_a_compiled_policy_compiles_once_more_for_any_smaller_batch_when_runs_leave_it():
+    # finished runs leave the batch (keep_runs_): the acting graph first compiled for 8 runs compiles once with
+    # the batch as a symbolic size for 4, 3 and 2 runs (dynamo gives 1 run a graph of its own), not once per size
+    actor = MLPActor(in_dim=N, batch_shape=(8,), odd=True, generator=_gen())
+    policy = make_actor_policy(actor, compile=True)
+    x = _x(8, N, scale=2.0)
+    graphs = []
+    counters.clear()
+    with torch.no_grad():
+        for keep in (None, [0, 2, 4, 6], [0, 1, 3], [0, 2], [1]):
+            if keep is not None:
+                keep_runs_([policy], torch.tensor(keep))
+                x = x[keep]
+            u = policy(TensorDict(observation=x, batch_size=[len(x)]))["action"]
+            torch.testing.assert_close(u, actor.act(x), rtol=1e-13, atol=1e-15)
+            graphs.append(counters["stats"]["unique_graphs"])
+    assert actor.batch_shape == (1,) and graphs == [1, 2, 2, 2, 3]
 
 
 def test_compiled_policy_acts_like_the_eager_one():

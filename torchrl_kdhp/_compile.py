@@ -36,13 +36,26 @@ def compile_step(fn: Callable) -> Callable:
     return torch.compile(own, options={"guard_filter_fn": _step_guards})
 
 
+# Parameters and buffers as dynamic as the other inputs: a step first compiled for one batch of runs compiles
+# once more, with the batch a symbolic size, when runs leave the batch (twice: dynamo gives size 1 a graph of
+# its own), instead of once per batch size. Set around a call whose batch differs from the last call's (the
+# calls that compile for a new batch), not for the process: dynamo's config costs about 20 us to set.
+_DYNAMIC_PARAMETERS = {"force_parameter_static_shapes": False, "force_nn_module_property_static_shapes": False}
+
+
 def call_compiled(owner: object, attr: str, eager: Callable, *args):
     """``getattr(owner, attr)(*args)``, or ``eager(*args)`` when that is None; if compiling fails (e.g. no
     C++ compiler) warn once, set the attribute to None and run ``eager``."""
     compiled = getattr(owner, attr)
     if compiled is not None:
         try:
-            return compiled(*args)
+            batch = args[0].shape[:1] if args and torch.is_tensor(args[0]) else None
+            if batch == getattr(owner, "_compiled_batch", None):
+                return compiled(*args)
+            with torch._dynamo.config.patch(_DYNAMIC_PARAMETERS):
+                out = compiled(*args)
+            owner._compiled_batch = batch
+            return out
         except torch._dynamo.exc.BackendCompilerFailed as err:
             warnings.warn(f"compiled {attr.strip('_')} failed, falling back to eager: {err}", stacklevel=3)
             setattr(owner, attr, None)

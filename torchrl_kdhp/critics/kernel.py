@@ -375,17 +375,18 @@ class KernelCritic(nn.Module):
             return
         reps = self.P.shape[-1] // self.capacity  # 1 ("bootstrap") or n ("lstd", theta index i n + j)
         P = self.P[..., : width * reps, : width * reps]
-        divisor = torch.full(self.batch_shape, self.forgetting, dtype=P.dtype, device=P.device)
+        B = self.count.shape  # the batch from a tensor: a compiled step stays dynamic in it
+        divisor = torch.full(B, self.forgetting, dtype=P.dtype, device=P.device)
         if mask is not None:
             divisor = torch.where(mask, divisor, 1.0)
-        new = P / divisor.view(*self.batch_shape, 1, 1)
+        new = P / divisor.view(*B, 1, 1)
         filled = self._fill[..., :width].repeat_interleave(reps, dim=-1)
         if self.bounded_forgetting:  # constant-trace RLS: trace(P) over the filled slots <= p0 per slot
             budget = self.p0 * filled.sum(-1)
             total = (new.diagonal(dim1=-2, dim2=-1) * filled).sum(-1)
             over = total > budget if mask is None else (total > budget) & mask
             shrink = torch.where(over, budget / total.clamp_min(torch.finfo(total.dtype).tiny), 1.0)
-            new = new * shrink.view(*self.batch_shape, 1, 1)
+            new = new * shrink.view(*B, 1, 1)
         P.copy_(torch.where(torch.diag_embed(filled == 0), self.p0, new))
 
     def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None) -> None:
@@ -449,7 +450,7 @@ class KernelCritic(nn.Module):
         so its rows and columns of P stay p0 I with no coupling and the update leaves them alone.
         """
         n, w = self.out_dim, phi.shape[-1]
-        N, B = w * n, self.batch_shape
+        N, B = w * n, self.count.shape  # the batch from a tensor: a compiled step stays dynamic in it
         block = self.P[..., :N, :N]
         P = block.contiguous()  # one copy in and one out: the matmuls below then run on dense blocks
         krls = self.growth == "krls"
@@ -688,7 +689,7 @@ class KernelCritic(nn.Module):
                      done: torch.Tensor | None, w: int) -> None:
         """``E <- gamma lambda E D_t^T`` for the next step (cleared where ``done``); learners not in ``mask``
         keep theirs."""
-        n, B = self.out_dim, self.batch_shape
+        n, B = self.out_dim, self.count.shape
         E = self.trace[..., : w * n, :]
         turned = E if D is None else E @ D.mT
         if self.bounded_trace and D is not None:  # |E D^T| <= |E|: D may turn the trace, not grow it

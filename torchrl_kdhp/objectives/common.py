@@ -353,7 +353,7 @@ class DualHeuristicLoss(LossModule):
     def run_sum(self, per_run: torch.Tensor) -> torch.Tensor:
         """A loss from per-transition values ``(*S, *B)``: the sum over the runs of the mean over the samples
         (so a run's gradient is its own, and does not grow with the batch)."""
-        samples = per_run.numel() // max(self.actor_network.batch_shape.numel(), 1)
+        samples = per_run.shape[: per_run.ndim - len(self.actor_network.batch_shape)].numel()  # S: static under compile
         total = per_run.sum()
         return total if samples == 1 else total / samples
 
