@@ -100,7 +100,8 @@ class OnlineLearner:
         """Keep only the runs ``index`` (a 1-D LongTensor of the actor's runs), in place: the loss's per-run
         modules (actor, critic, learned model), the optimizer's per-run state and the per-run modules of
         ``also`` (the acting policy, which shares the actor), each narrowed once. The remaining runs learn on as
-        they would have in the whole batch; a compiled step compiles again for the new batch size."""
+        they would have in the whole batch; a compiled step compiles once more, for any smaller batch (and once
+        for a single run)."""
         shape = self.loss.actor_network.batch_shape
         if len(shape) != 1:
             raise ValueError(f"keep_runs_ needs a 1-D batch of runs, got the actor's batch shape {tuple(shape)}")
