@@ -316,9 +316,11 @@ def bench_throughput(args: argparse.Namespace) -> str:
     algos = (KDHP,) if args.quick else (KDHP, "dhp")
     modes = (False, True) if args.compiled else (False,)
     steps = 200 if args.quick else args.steps
+    rate64, bandwidth = matmul_rate(torch.float64), memory_bandwidth()
     header = (
         "| algo | compile | R | ms per batched step (median) | learner-steps/s | mean dictionary "
-        "| learner state (MB) | steps |\n| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"
+        "| learner state (MB) | steps | bound: MFLOP / MB per batched step | bound learner-steps/s | measured / bound |"
+        "\n| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
     )
     rows, results = [], {}
     for algo in algos:
@@ -333,8 +335,14 @@ def bench_throughput(args: argparse.Namespace) -> str:
                 size = f"{float(agent.critic.size.double().mean()):.0f}" if algo == KDHP else "-"
                 if algo == KDHP and R == 100:
                     args.results["dict_R100"] = round(float(agent.critic.size.double().mean()), 1)
+                bound = "| - | - | - |"
+                if algo == KDHP:  # the arithmetic and the memory traffic at the mean dictionary, whichever is slower
+                    d = round(float(agent.critic.size.double().mean()))
+                    flops, moved = R * step_flops(d)["total"], R * step_bytes(d)
+                    best = R / max(flops / rate64, moved / bandwidth)
+                    bound = f"| {flops / 1e6:.2f} / {moved / 1e6:.2f} | {best:,.0f} | {best / rate:,.0f} |"
                 row = (f"| {algo} | {'true' if compiled else 'false'} | {R} | {med * 1e3:.3f} | {rate:,.0f} "
-                       f"| {size} | {state_bytes(env, agent) / 1e6:.2f} | {len(dts)} |")
+                       f"| {size} | {state_bytes(env, agent) / 1e6:.2f} | {len(dts)} {bound}")
                 print(row if rows else header + "\n" + row, flush=True)
                 rows.append(row)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
@@ -348,7 +356,12 @@ def bench_throughput(args: argparse.Namespace) -> str:
         "in \"Complete learning step\" (DHP: its plant derivatives, acting and env dynamics compiled). "
         "\"learner state\" counts the actor's "
         "parameters and gradients, the critic's parameters and buffers (the padded dictionary, K^-1, alpha, "
-        "P: capacity-sized) and the env state.",
+        "P: capacity-sized) and the env state. The bound (KDHP) is the batched step's arithmetic, R times "
+        "`step_flops` at the mean dictionary, over this CPU's float64 matmul rate "
+        f"({rate64 / 1e9:.1f} GFLOP/s, one thread), or its memory traffic, R times `step_bytes` (K^-1 read, P "
+        "read and written, the dictionary and alpha), over its copy bandwidth "
+        f"({bandwidth / 1e9:.1f} GB/s read plus written, one thread), whichever takes longer; \"measured / "
+        "bound\" is how many times slower the measured step is than that.",
         "",
         f"- command: `python scripts/bench.py learner throughput{' --compiled' if args.compiled else ''} --steps {steps}`",
         f"- date: {datetime.date.today().isoformat()}",
@@ -404,6 +417,27 @@ def matmul_rate(dtype: torch.dtype, size: int = 1024, repeats: int = 10) -> floa
         a @ b
         best = min(best, time.perf_counter() - t0)
     return 2 * size**3 / best
+
+
+def step_bytes(d: int, n: int = 4) -> int:
+    """Bytes one KDHP learning step of one run must move at least (bootstrap critic, float64, dictionary d):
+    K^-1 read for the ALD test, P read and written by the rank-1 update (eqs. 15, 17), the dictionary read for
+    the three feature rows and alpha read and written; the actor's and the plant's few hundred bytes aside.
+    The critic's d x d matrices dominate from d of about 10 on."""
+    return 8 * (d * d + 2 * d * d + 3 * d * n + 2 * d * n)
+
+
+def memory_bandwidth(megabytes: int = 256, repeats: int = 5) -> float:
+    """This CPU's copy bandwidth, bytes read plus written per second, one thread (best of ``repeats``)."""
+    src = torch.ones(megabytes * 2**20 // 8, dtype=torch.float64)
+    dst = torch.empty_like(src)
+    dst.copy_(src)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        dst.copy_(src)
+        best = min(best, time.perf_counter() - t0)
+    return 2 * src.numel() * 8 / best
 
 
 def bench_bound(args: argparse.Namespace) -> str:
