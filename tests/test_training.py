@@ -86,7 +86,8 @@ def test_finished_runs_stop_learning():
         assert torch.equal(agent.critic.alpha[i], alpha)
 
 
-@pytest.mark.parametrize("overrides", [("algo=kdhp",), ("algo=dhp",), ("algo=adhdp",), ("algo=kdhp", "model=learned")])
+@pytest.mark.parametrize("overrides", [("algo=kdhp",), ("algo=dhp",), ("algo=adhdp",), ("algo=kdhp", "model=learned"),
+                                       ("algo=kdhp", "compile=true")])
 def test_finished_runs_leave_the_batch_and_the_others_learn_as_in_the_whole_batch(overrides):
     # shrink: the learner and the policy keep only the runs still learning; each run's learned tensors when it
     # finishes, its trials and steps must be those of the same batch learned without shrinking (the policy's
@@ -94,7 +95,8 @@ def test_finished_runs_leave_the_batch_and_the_others_learn_as_in_the_whole_batc
     # Batched BLAS may block a narrower batch differently (test_batched_runs_equal_sequential_runs), and
     # learning amplifies that: measured here up to 5e-10 of a tensor's scale (a run learned alone differs from
     # itself in the batch by 8e-10), so the tensors are compared to 1e-6 of their scale, the trials exactly;
-    # a run given another's tensors, or noise, differs at O(1)
+    # a run given another's tensors, or noise, differs at O(1). compile=true: the compiled step and acting go on
+    # in graphs dynamic in the batch (tests/test_actors.py counts them) and must learn the same
     cfg = config(*overrides, "env.max_steps=100")
     seeds = [0, 1, 2, 3, 4]
 
