@@ -255,7 +255,7 @@ class BatchedMLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x (*S, *B, in_dim) -> (*S, *B, out_dim)``."""
-        nb = len(self.batch_shape)  # the runs compared with W1's, not the Python batch_shape: a compiled call stays dynamic in them
+        nb = len(self.batch_shape)  # runs checked against W1's (not the Python batch_shape): compiled calls stay dynamic
         if x.ndim < nb + 1 or x.shape[-1] != self.in_dim or x.shape[x.ndim - nb - 1 : -1] != self.W1.shape[:nb]:
             raise ValueError(
                 f"x must have shape (*S, {', '.join(map(str, (*self.batch_shape, self.in_dim)))}) "
