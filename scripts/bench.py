@@ -341,6 +341,8 @@ def bench_throughput(args: argparse.Namespace) -> str:
                     flops, moved = R * step_flops(d)["total"], R * step_bytes(d)
                     best = R / max(flops / rate64, moved / bandwidth)
                     bound = f"| {flops / 1e6:.2f} / {moved / 1e6:.2f} | {best:,.0f} | {best / rate:,.0f} |"
+                    if R == 100:
+                        args.results["bound_R100"] = round(best, 1)
                 row = (f"| {algo} | {'true' if compiled else 'false'} | {R} | {med * 1e3:.3f} | {rate:,.0f} "
                        f"| {size} | {state_bytes(env, agent) / 1e6:.2f} | {len(dts)} {bound}")
                 print(row if rows else header + "\n" + row, flush=True)
@@ -682,7 +684,8 @@ def main(argv: list[str] | None = None) -> None:
             }
         size = args.results.get("dict_R100")
         print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}; mean dictionary at R = 100: {size}")
-        print(json.dumps(out | {"mean_dict_R100": size, "load_average": round(os.getloadavg()[0], 2)}))
+        extra = {"bound_steps_per_s_R100": args.results.get("bound_R100"), "mean_dict_R100": size}
+        print(json.dumps(out | extra | {"load_average": round(os.getloadavg()[0], 2)}))
 
 
 if __name__ == "__main__":
