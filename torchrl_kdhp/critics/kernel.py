@@ -413,6 +413,10 @@ class KernelCritic(nn.Module):
             alpha.add_((E @ err.unsqueeze(-1)).view(*g.shape[:-1], w, n))
         P.addcmul_(v.unsqueeze(-1), v.unsqueeze(-2), value=-1.0)  # eq. (17), without a (w, w) temporary
 
+    def _newest_slot(self, w: int) -> torch.Tensor:
+        """bool ``(*B, w)``: the slot of each learner's newest dictionary element (its last filled one)."""
+        return self._slots[:w] == (self.count - 1).unsqueeze(-1)
+
     def _krls_gain(self, phi: torch.Tensor, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Engel's KRLS step (Engel, Mannor & Meir 2004, Table 1) on the leading ``w`` slots: the gain ``g``
         with ``alpha += g err^T`` and the ``v`` with ``P -= v v^T``.
@@ -431,7 +435,7 @@ class KernelCritic(nn.Module):
         denom = self.forgetting + (a * Pa).sum(-1)
         q = Pa / denom.unsqueeze(-1)
         v = Pa * denom.rsqrt().unsqueeze(-1)
-        new_column = (self._slots[:w] == (self.count - 1).unsqueeze(-1)).to(phi.dtype)
+        new_column = self._newest_slot(w).to(phi.dtype)
         added = self._just_added.unsqueeze(-1)
         g = (Kinv @ torch.where(added, new_column, q).unsqueeze(-1)).squeeze(-1)
         v = torch.where(added, 0.0, v)
@@ -456,7 +460,7 @@ class KernelCritic(nn.Module):
         krls = self.growth == "krls"
         if krls:  # the step regresses on the projections onto the dictionary; the new element's is e_new
             Kinv = self.Kinv[..., :w, :w]
-            new_slot = self._slots[:w] == (self.count - 1).unsqueeze(-1)  # (*B, w)
+            new_slot = self._newest_slot(w)
             added = self._just_added.clone()
             phi = torch.where(added.unsqueeze(-1), new_slot.to(phi.dtype), (Kinv @ phi.unsqueeze(-1)).squeeze(-1))
             if phi_next is not None:
