@@ -46,12 +46,13 @@ PATH = Path(__file__).parent / "data" / "speed_reference.json"
 
 
 def fingerprint(algo: str, *overrides: str, fused: bool = False, perturb: float = 0.0, steps: int = STEPS,
-                seeds: tuple[int, ...] = SEEDS, config: str | None = None) -> dict:
+                seeds: tuple[int, ...] = SEEDS, config: str | None = None, on_step=None) -> dict:
     """The state a learning run of ``steps`` protocol steps leaves behind, as plain lists (see above).
 
     ``config`` is the algo config to run (default ``CONFIGS[algo]``, the recorded settings under today's
     names); ``fused=True`` runs the one-function learning step of ``compile=true`` eagerly; ``perturb``
-    scales the initial actor weights by ``1 + perturb`` (the last two today's library only).
+    scales the initial actor weights by ``1 + perturb`` (the last two today's library only); ``on_step(agent)``
+    is called after every protocol step.
     """
     import torch
     from hydra import compose, initialize_config_module
@@ -71,7 +72,8 @@ def fingerprint(algo: str, *overrides: str, fused: bool = False, perturb: float 
         with torch.no_grad():
             for p in agent.actor.parameters():
                 p.mul_(1.0 + perturb)
-    state = run_protocol(env, agent.policy, agent.learner, max_total_steps=steps)
+    hook = None if on_step is None else lambda t, metrics, state: on_step(agent)
+    state = run_protocol(env, agent.policy, agent.learner, max_total_steps=steps, on_step=hook)
     per_run = lambda t: t.detach().reshape(len(seeds), -1).tolist()  # one list per run
     rec = {
         "trial_lengths": state.trial_lengths,
@@ -80,6 +82,8 @@ def fingerprint(algo: str, *overrides: str, fused: bool = False, perturb: float 
     }
     c = agent.critic
     if algo == "kdhp":
+        if hasattr(c, "reserve"):  # P as a critic holding its whole capacity has it (its padding p0 I)
+            c.reserve(c.capacity)
         rec["critic"] = {"count": c.count.tolist(), "alpha": per_run(c.alpha),
                          "P_diag": per_run(c.P.diagonal(dim1=-2, dim2=-1))}
     else:

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import copy
 import io
 
 import numpy as np
@@ -23,6 +24,14 @@ def _critic(**kw) -> KernelCritic:
     cfg = dict(kernel=GaussianKernel(sigma=1.0), in_dim=2, out_dim=2, capacity=12, ald_threshold=1e-2)
     cfg.update(kw)
     return KernelCritic(**cfg)
+
+
+def _whole(critic: KernelCritic) -> KernelCritic:
+    """A copy of ``critic`` whose K^-1 and P hold its whole capacity (the padding beyond its allocation): to
+    compare critics whose buffers grew to other sizes (a batch grows them for its largest dictionary)."""
+    critic = copy.deepcopy(critic)
+    critic.reserve(critic.capacity)
+    return critic
 
 
 def _naive_ald(kernel, samples, threshold, capacity, margins=None):
@@ -220,7 +229,7 @@ def test_batched_equals_one_by_one(mode):
                 single.td_update(x, s["xn"][t, r], s["gc"][t, r], D=s["D"][t, r], gamma=0.9)
                 single.rls_update(s["xn"][t, r], s["gc"][t, r])
         for name in BUFFERS:
-            torch.testing.assert_close(getattr(batched, name)[r], getattr(single, name), rtol=1e-9, atol=1e-11)
+            torch.testing.assert_close(getattr(_whole(batched), name)[r], getattr(_whole(single), name), rtol=1e-9, atol=1e-11)
 
 
 @pytest.mark.parametrize("mode", MODES)
@@ -232,7 +241,7 @@ def test_padding_stays_p0_identity_and_zero_alpha(mode):
         assert s < 30
         assert torch.count_nonzero(critic.alpha[r, s:]) == 0
         # unfilled theta indices: slots >= s (for every output in "lstd", slot-major: i n + j)
-        idx = torch.arange(critic.P.shape[-1]) // (critic.P.shape[-1] // 30) >= s
+        idx = torch.arange(critic.P.shape[-1]) // (critic.P.shape[-1] // critic.allocated) >= s
         assert torch.equal(critic.P[r][idx][:, idx], 2.0 * torch.eye(int(idx.sum()), dtype=F64))
         assert torch.count_nonzero(critic.P[r][idx][:, ~idx]) == 0
         assert torch.count_nonzero(critic.P[r][~idx][:, idx]) == 0
@@ -256,6 +265,127 @@ def test_masked_learners_unchanged_bitwise(mode):
     for k, v in before.items():
         assert torch.equal(getattr(critic, k)[1], v[1]), k
     assert not torch.equal(critic.alpha[0], before["alpha"][0])
+
+
+# ----------------------------------------------------------------- allocation
+GROWING = [  # td_mode, growth, trace_decay, forgetting, bounded_forgetting
+    ("bootstrap", "zero", 0.0, 1.0, False), ("bootstrap", "zero", 0.6, 0.98, True), ("bootstrap", "krls", 0.0, 1.0, False),
+    ("lstd", "zero", 0.6, 0.98, True), ("lstd", "krls", 0.6, 1.0, False),
+]
+
+
+def _growing_pair(mode, growth, lam, mu, bounded, monkeypatch, R=3):
+    """A critic whose K^-1 and P start at 8 slots and grow, and one that holds its whole capacity (60) from the
+    start, driven by the same stream (ALD, RLS-TD with trajectory ends); the stream's dictionaries pass 40."""
+    monkeypatch.setattr(KernelCritic, "_FIRST_ALLOCATION", 8)
+    make = lambda: _critic(batch_shape=(R,), capacity=60, ald_threshold=1e-3, td_mode=mode, growth=growth,  # noqa: E731
+                           trace_decay=lam, forgetting=mu, bounded_forgetting=bounded)
+    grown, whole = make(), make()
+    whole.reserve(60)
+    assert grown.allocated == 8 and whole.allocated == 60
+    g = _gen(31)
+    X = 2.0 * torch.randn(150, R, 2, generator=g, dtype=F64)
+    Xn, Gc = 0.9 * X + 0.2 * torch.randn(150, R, 2, generator=g, dtype=F64), torch.randn(150, R, 2, generator=g, dtype=F64)
+    D = 0.9 * torch.eye(2, dtype=F64) + 0.05 * torch.randn(150, R, 2, 2, generator=g, dtype=F64)
+    mask, done = torch.rand(150, R, generator=g) < 0.9, torch.rand(150, R, generator=g) < 0.05
+    allocations = []
+    for t in range(150):
+        for c in (grown, whole):
+            c.add_to_dictionary(X[t], mask=mask[t])
+            c.td_update(X[t], Xn[t], Gc[t], D=D[t], gamma=0.9, mask=mask[t], done=done[t])
+        allocations.append(grown.allocated)
+    return grown, whole, allocations
+
+
+@pytest.mark.parametrize("mode,growth,lam,mu,bounded", GROWING)
+def test_growing_buffers_learn_as_capacity_sized_ones(mode, growth, lam, mu, bounded, monkeypatch):
+    # K^-1 and P grown by half at a time (8, 16, 24, 40, 64 -> the capacity 60) against buffers of the whole
+    # capacity: the same dictionaries and, in the leading block, the same numbers (measured: bit for bit at 1
+    # and 2 threads on an AVX2 machine; other strides may let other BLAS kernels block the same sums otherwise)
+    grown, whole, allocations = _growing_pair(mode, growth, lam, mu, bounded, monkeypatch)
+    assert sorted(set(allocations)) == [8, 16, 24, 40, 60] and allocations == sorted(allocations)
+    assert int(grown.size.min()) > 40 and torch.equal(grown.count, whole.count)
+    for name in ("points", "alpha", "Kinv", "P"):
+        ref = getattr(whole, name)
+        ours = getattr(grown, name)
+        torch.testing.assert_close(ours, ref[..., : ours.shape[-2], : ours.shape[-1]], rtol=0, atol=1e-12 * float(ref.abs().max()))
+
+
+def test_growing_buffers_hold_the_padding_and_the_fill(monkeypatch):
+    # reserve: more than the width asked, by half at a time rounded up to 8 slots, at most the capacity; the new
+    # slots are padding (zero K^-1, p0 I in P) and the filled block is copied as it is
+    monkeypatch.setattr(KernelCritic, "_FIRST_ALLOCATION", 8)
+    for mode, reps in (("bootstrap", 1), ("lstd", 2)):
+        critic = _critic(batch_shape=(2,), capacity=50, td_mode=mode, p0=3.0)
+        critic.build_dictionary(2.0 * torch.randn(2, 6, 2, generator=_gen(5), dtype=F64))
+        st = _stream(2, 6, 2, seed=6)
+        for t in range(6):
+            critic.td_update(st["x"][t], st["xn"][t], st["gc"][t], D=st["D"][t], gamma=0.9, mask=st["mask"][t])
+        fill = int(critic.size.max())
+        assert critic.allocated == 8 and fill <= 8
+        Kinv, P = critic.Kinv.clone(), critic.P.clone()
+        for ask, expect in ((7, 8), (8, 16), (16, 24), (24, 40), (39, 40), (40, 50), (50, 50)):
+            critic.reserve(ask)
+            assert critic.allocated == expect, (ask, critic.allocated)
+        a = critic.allocated
+        assert critic.Kinv.shape == (2, a, a) and critic.P.shape == (2, a * reps, a * reps)
+        assert torch.equal(critic.Kinv[:, :8, :8], Kinv) and torch.count_nonzero(critic.Kinv[:, 8:]) == 0
+        assert torch.count_nonzero(critic.Kinv[:, :, 8:]) == 0
+        assert torch.equal(critic.P[:, : 8 * reps, : 8 * reps], P)
+        eye = 3.0 * torch.eye((a - 8) * reps, dtype=F64)
+        assert torch.equal(critic.P[:, 8 * reps :, 8 * reps :], eye.expand(2, -1, -1))
+        assert torch.count_nonzero(critic.P[:, : 8 * reps, 8 * reps :]) == 0
+        assert critic.width(extra=1) == fill + 1 and critic.allocated == a  # no shrinking
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_a_checkpoint_keeps_its_allocation_and_loads_into_any(mode, monkeypatch):
+    # a critic grown past its first allocation saves its K^-1 and P as they are; a fresh critic (another
+    # allocation) takes the checkpoint's, and so does one that holds the whole capacity (a checkpoint from
+    # before the buffers grew holds the capacity: it loads too) and both then learn as the original
+    monkeypatch.setattr(KernelCritic, "_FIRST_ALLOCATION", 8)
+    a = _critic(batch_shape=(2,), capacity=40, ald_threshold=1e-3, td_mode=mode)
+    a.build_dictionary(2.0 * torch.randn(2, 16, 2, generator=_gen(21), dtype=F64))
+    _drive(a, _stream(2, 5, 2, seed=22))
+    assert 8 < a.allocated < 40
+    buf = io.BytesIO()
+    torch.save(a.state_dict(), buf)
+    for capacity_sized in (False, True):
+        buf.seek(0)
+        b = _critic(batch_shape=(2,), capacity=40, ald_threshold=1e-3, td_mode=mode)
+        if capacity_sized:
+            b.reserve(40)
+        b.load_state_dict(torch.load(buf, weights_only=True))
+        assert b.allocated == a.allocated
+        for name in BUFFERS:
+            assert torch.equal(getattr(a, name), getattr(b, name)), name
+    old = {k: v for k, v in a.state_dict().items()}
+    whole = _critic(batch_shape=(2,), capacity=40, ald_threshold=1e-3, td_mode=mode)
+    whole.load_state_dict(old)
+    whole.reserve(40)
+    old = whole.state_dict()
+    c = _critic(batch_shape=(2,), capacity=40, ald_threshold=1e-3, td_mode=mode)
+    c.load_state_dict(old)
+    assert c.allocated == 40
+    s = _stream(2, 5, 2, seed=23)
+    _drive(a, s)
+    _drive(c, s)
+    x = torch.randn(2, 2, generator=_gen(24), dtype=F64)
+    torch.testing.assert_close(c(x), a(x), rtol=0, atol=1e-12 * float(a(x).abs().max()))
+
+
+@pytest.mark.parametrize("break_it,match", [("P", "Kinv .* and P"), ("fill", "fill 9")])
+def test_a_checkpoint_with_inconsistent_allocation_fails_clearly(break_it, match, monkeypatch):
+    monkeypatch.setattr(KernelCritic, "_FIRST_ALLOCATION", 8)
+    a = _critic(batch_shape=(2,), capacity=40)
+    a.build_dictionary(2.0 * torch.randn(2, 7, 2, generator=_gen(25), dtype=F64))
+    state = a.state_dict()
+    if break_it == "P":
+        state["P"] = torch.eye(9, dtype=F64).expand(2, 9, 9).clone()
+    else:
+        state["count"] = torch.tensor([3, 9])
+    with pytest.raises(ValueError, match=match):
+        _critic(batch_shape=(2,), capacity=40).load_state_dict(state)
 
 
 # ---------------------------------------------------------------- checkpoints
@@ -443,8 +573,8 @@ def test_krls_growth_batched_and_masked(mode, lam):
             # by the rounding of batched against one-learner kernels: measured at most 3.2e-11 of each buffer's
             # scale, at 1 and 2 threads and with MKL held to SSE4.2 or AVX2 and ATen to its default or AVX2
             # kernels, against the bound of 1e-9
-            ref = getattr(alone, name)
-            torch.testing.assert_close(getattr(batched, name)[r : r + 1], ref, rtol=0,
+            ref = getattr(_whole(alone), name)
+            torch.testing.assert_close(getattr(_whole(batched), name)[r : r + 1], ref, rtol=0,
                                        atol=1e-9 * float(ref.abs().max()))
 
 

@@ -20,11 +20,13 @@ import json
 import pytest
 import torch
 from hydra import compose, initialize_config_module
+from torch._dynamo.utils import counters
 from speed_reference import PATH, SEEDS, STEPS, fingerprint
 
 from torchrl_kdhp import make_plant
 from torchrl_kdhp._compile import compile_step
 from torchrl_kdhp.algorithms import build_agent
+from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.training import build_env
 from torchrl_kdhp.training.protocol import OnlineLearner, run_protocol
 
@@ -82,11 +84,22 @@ def test_fused_step_matches_the_reference_implementation(algo):
 
 
 @pytest.mark.parametrize("algo", ["kdhp", "dhp"])
-def test_compiled_learning_matches_the_reference_implementation(algo):
+def test_compiled_learning_matches_the_reference_implementation(algo, monkeypatch):
     # compile=true: the fused step, the acting policy and the env's dynamics through torch.compile; its
     # generated code rounds differently from eager kernels (about 1e-17 at the first step), and DHP's
-    # gradient-trained critic amplifies that more than KDHP's closed-form one, still far below RTOL here
-    assert_matches_reference(fingerprint(algo, "compile=true"), algo)
+    # gradient-trained critic amplifies that more than KDHP's closed-form one, still far below RTOL here.
+    # KDHP: the kernel critic's K^-1 and P start at 8 slots and grow with the dictionaries (19 to 32 elements
+    # here: to 16, 24 and 40 slots); the first growth compiles the step once more, with their size symbolic,
+    # and the later ones reuse that graph
+    seen = []
+    if algo == "kdhp":
+        monkeypatch.setattr(KernelCritic, "_FIRST_ALLOCATION", 8)
+    ours = fingerprint(algo, "compile=true", on_step=lambda agent: seen.append(
+        (getattr(agent.critic, "allocated", None), counters["stats"]["unique_graphs"])))
+    assert_matches_reference(ours, algo)
+    if algo == "kdhp":
+        assert [a for a, _ in seen] == sorted(a for a, _ in seen) and {a for a, _ in seen} == {8, 16, 24, 40}
+        assert len({g for a, g in seen if a >= 24}) == 1  # no graph after the first growth's
 
 
 def test_fused_step_equals_the_two_calls_with_every_critic_option():

@@ -38,18 +38,20 @@ def compile_step(fn: Callable) -> Callable:
 
 # Parameters and buffers as dynamic as the other inputs: a step first compiled for one batch of runs compiles
 # once more, with the batch a symbolic size, when runs leave the batch (twice: dynamo gives size 1 a graph of
-# its own), instead of once per batch size. Set around a call whose batch differs from the last call's (the
-# calls that compile for a new batch), not for the process: dynamo's config costs about 20 us to set.
+# its own), instead of once per batch size; so too when a buffer grows (a kernel critic's K^-1 and P). Set
+# around a call whose batch or ``key`` differs from the last call's (the calls that compile for new sizes), not
+# for the process: dynamo's config costs about 20 us to set.
 _DYNAMIC_PARAMETERS = {"force_parameter_static_shapes": False, "force_nn_module_property_static_shapes": False}
 
 
-def call_compiled(owner: object, attr: str, eager: Callable, *args):
+def call_compiled(owner: object, attr: str, eager: Callable, *args, key: object = None):
     """``getattr(owner, attr)(*args)``, or ``eager(*args)`` when that is None; if compiling fails (e.g. no
-    C++ compiler) warn once, set the attribute to None and run ``eager``."""
+    C++ compiler) warn once, set the attribute to None and run ``eager``. ``key``: what else sizes the
+    compiled graph's tensors (the sizes of buffers it reads), beside the batch of ``args[0]``."""
     compiled = getattr(owner, attr)
     if compiled is not None:
         try:
-            batch = args[0].shape[:1] if args and torch.is_tensor(args[0]) else None
+            batch = (args[0].shape[:1] if args and torch.is_tensor(args[0]) else None, key)
             if batch == getattr(owner, "_compiled_batch", None):
                 return compiled(*args)
             with torch._dynamo.config.patch(_DYNAMIC_PARAMETERS):

@@ -7,6 +7,9 @@ unfilled slots hold zeros in the dictionary, zero rows in ``alpha``, zero rows a
 columns in ``Kinv``, and a ``p0 * I`` block (zero cross terms) in ``P``. Features are
 exactly zero in unfilled slots, so the updates leave that padding untouched and a new
 element enters with alpha = 0 and P block p0 I (with ``growth="krls"``, Engel's exact growth instead).
+``Kinv`` and ``P``, the (slots x slots) matrices, hold only their leading ``allocated`` slots, grown by
+half as the dictionary fills (the same padding), so their blocks stay near-dense in memory: the
+learning step's mat-vecs and rank-1 updates run twice as fast as on capacity-padded buffers.
 Options beyond the paper's eqs.: RLS-TD(lambda) (``trace_decay``), forgetting with a bounded P.
 """
 from __future__ import annotations
@@ -42,8 +45,9 @@ class KernelCritic(nn.Module):
 
     Buffers (``B = batch_shape``, ``d = capacity``, ``m = in_dim``, ``n = out_dim``):
     ``points (*B, d, m)`` the dictionary, padded; ``count (*B,)`` its fill (long);
-    ``Kinv (*B, d, d)`` the inverse of ``K + ridge I`` over the filled slots;
-    ``alpha (*B, d, n)``; ``P (*B, d, d)`` ("bootstrap") or ``(*B, d n, d n)`` ("lstd").
+    ``Kinv (*B, a, a)`` the inverse of ``K + ridge I`` over the filled slots; ``alpha (*B, d, n)``;
+    ``P (*B, a, a)`` ("bootstrap") or ``(*B, a n, a n)`` ("lstd"), with ``a`` = :attr:`allocated` slots
+    (at least the fill, at most ``d``; :meth:`width` grows them; beyond the fill they are the padding).
 
     Args:
         kernel (Kernel): a kernel of :mod:`torchrl_kdhp.kernels`; moved to ``dtype``/``device``.
@@ -165,11 +169,12 @@ class KernelCritic(nn.Module):
         self.kernel = kernel.to(dtype=dtype, device=device)
 
         B, d, m, n = self.batch_shape, self.capacity, self.in_dim, self.out_dim
-        N = d if td_mode == "bootstrap" else d * n
+        a = min(d, self._FIRST_ALLOCATION)
+        N = a if td_mode == "bootstrap" else a * n
         fkw = {"dtype": dtype, "device": device}
         self.register_buffer("points", torch.zeros(*B, d, m, **fkw))
         self.register_buffer("count", torch.zeros(B, dtype=torch.long, device=device))
-        self.register_buffer("Kinv", torch.zeros(*B, d, d, **fkw))
+        self.register_buffer("Kinv", torch.zeros(*B, a, a, **fkw))
         self.trainable = check("critic.trainable", trainable, BOOL)
         alpha = torch.zeros(*B, d, n, **fkw)
         if self.trainable:  # the same name in state_dict either way
@@ -230,8 +235,40 @@ class KernelCritic(nn.Module):
 
     def width(self, extra: int = 0) -> int:
         """The slots any learner uses (plus ``extra``, at most capacity): the hot paths work on this
-        leading block of the padded buffers, so their cost follows the fill, not the capacity."""
-        return min(int(self.count.max()) + extra, self.capacity)
+        leading block of the padded buffers, so their cost follows the fill, not the capacity. Grows
+        ``Kinv`` and ``P`` to hold them (:meth:`reserve`)."""
+        w = min(int(self.count.max()) + extra, self.capacity)
+        self.reserve(w)
+        return w
+
+    _FIRST_ALLOCATION = 64  # slots of Kinv and P at the start (Table III's single-link dictionaries end near 54)
+
+    @property
+    def allocated(self) -> int:
+        """The slots ``Kinv`` and ``P`` hold now (their leading block of the ``capacity``)."""
+        return self.Kinv.shape[-1]
+
+    def reserve(self, width: int) -> None:
+        """Grow ``Kinv`` and ``P`` to hold more than ``width`` slots (or the capacity), by half at a time
+        (rounded up to 8 slots), so that few calls grow them: the new slots get the padding (zeros in
+        ``Kinv``, ``p0 I`` in ``P``), the filled block is copied. The tensor-only calls (:meth:`ald_step`,
+        :meth:`td_step`, :meth:`evaluate`) need ``width <= allocated``: :meth:`width` reserves its own. (A
+        block narrower than its buffer keeps a compiled step's graph for every width: a block as wide as the
+        buffer is a case of its own to dynamo, one more graph each time the fill reached the allocation.)"""
+        a = self.allocated
+        if width < a or a == self.capacity:
+            return
+        self._reallocate(min(self.capacity, max(int(width) + 1, -(-(a * 3 // 2) // 8) * 8)))
+
+    def _reallocate(self, a: int) -> None:
+        """``Kinv`` and ``P`` of ``a`` slots, their leading block kept (or cut to ``a``), padding elsewhere."""
+        B, reps, old = self.count.shape, self.P.shape[-1] // self.allocated, min(a, self.allocated)
+        Kinv = self.Kinv.new_zeros(*B, a, a)
+        Kinv[..., :old, :old] = self.Kinv[..., :old, :old]
+        eye = torch.eye(a * reps, dtype=self.P.dtype, device=self.P.device)
+        P = (self.p0 * eye).expand(*B, a * reps, a * reps).clone()
+        P[..., : old * reps, : old * reps] = self.P[..., : old * reps, : old * reps]
+        self._buffers["Kinv"], self._buffers["P"] = Kinv, P
 
     def features(self, x: torch.Tensor, width: int | None = None) -> torch.Tensor:
         """Kernel features k(x) = [k(x, x_1), ..., k(x, x_d)], exactly 0 in unfilled slots.
@@ -373,7 +410,7 @@ class KernelCritic(nn.Module):
         a compiled step copy all of P several times: 126 ms a step at 100 runs, measured)."""
         if self.forgetting == 1.0:
             return
-        reps = self.P.shape[-1] // self.capacity  # 1 ("bootstrap") or n ("lstd", theta index i n + j)
+        reps = self.P.shape[-1] // self.allocated  # 1 ("bootstrap") or n ("lstd", theta index i n + j)
         P = self.P[..., : width * reps, : width * reps]
         B = self.count.shape  # the batch from a tensor: a compiled step stays dynamic in it
         divisor = torch.full(B, self.forgetting, dtype=P.dtype, device=P.device)
@@ -774,10 +811,26 @@ class KernelCritic(nn.Module):
             diff = [f"{k}: checkpoint {theirs.get(k)!r}, this critic {v!r}" for k, v in ours.items() if theirs.get(k) != v]
             if diff:
                 raise ValueError("KernelCritic checkpoint does not match this critic's config; " + "; ".join(diff))
+        self._adopt_allocation(state_dict, prefix)
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
         )
         self._refresh_fill()
+
+    def _adopt_allocation(self, state_dict, prefix: str) -> None:
+        """Take the checkpoint's allocated slots (any from its fill to the capacity; a checkpoint from before
+        the buffers grew holds the capacity), so that its ``Kinv`` and ``P`` load as they are."""
+        Kinv, P, count = (state_dict.get(prefix + k) for k in ("Kinv", "P", "count"))
+        if not all(torch.is_tensor(t) for t in (Kinv, P, count)) or Kinv.ndim < 2:
+            return  # missing keys: load_state_dict reports them
+        a, reps = Kinv.shape[-1], self.P.shape[-1] // self.allocated
+        fill = int(count.max()) if count.numel() else 0
+        if Kinv.shape[-2] != a or P.shape[-2:] != (a * reps, a * reps) or not max(1, fill) <= a <= self.capacity:
+            raise ValueError(f"KernelCritic checkpoint: Kinv {tuple(Kinv.shape)} and P {tuple(P.shape)} must be "
+                             f"(*B, a, a) and (*B, {reps} a, {reps} a) with the fill {fill} <= a <= capacity "
+                             f"{self.capacity}")  # fmt: skip
+        if a != self.allocated:
+            self._reallocate(a)
 
     def extra_repr(self) -> str:
         return (

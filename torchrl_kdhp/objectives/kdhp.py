@@ -134,7 +134,11 @@ class KDHPLoss(DualHeuristicLoss):
     def fused_width(self, full: bool = False) -> int:
         """The critic's filled block plus the one slot the ALD test may fill (the ``width`` of :meth:`fused_step`);
         ``full``: its whole capacity, a width for any fill (the unfilled slots are inert)."""
-        return self.critic_network.capacity if full else self.critic_network.width(extra=1)
+        critic = self.critic_network
+        if full:
+            critic.reserve(critic.capacity)
+            return critic.capacity
+        return critic.width(extra=1)
 
     def fused_step(
         self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int,

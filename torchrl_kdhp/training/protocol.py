@@ -168,8 +168,8 @@ class OnlineLearner:
         """The fused step (compiled if asked; ``eager(*args)`` if compiling failed), then the optimizer's step."""
         loss = self.loss
         args = (x.detach(), u.detach(), x_next.detach(), mask, loss.fused_width(), done, terminal)
-        with torch.no_grad():
-            out = call_compiled(self, "_fused", eager, *args)
+        with torch.no_grad():  # a kernel critic's K^-1 and P grow with its dictionary: their size keys the graph
+            out = call_compiled(self, "_fused", eager, *args, key=getattr(loss.critic_network, "allocated", None))
         if out is None:
             return None
         grads, metrics = out
