@@ -312,8 +312,9 @@ def state_bytes(env, agent) -> int:
 
 def bench_throughput(args: argparse.Namespace) -> str:
     host = machine()
-    Rs = (1, 100) if args.quick else (1, 10, 100, 1000)
-    algos = (KDHP,) if args.quick else (KDHP, "dhp")
+    Rs = (1, 100) if args.quick else args.runs
+    kdhp = KDHP if args.quick else args.kdhp
+    algos = (kdhp,) if args.quick else (kdhp, "dhp")
     modes = (False, True) if args.compiled else (False,)
     steps = 200 if args.quick else args.steps
     rate64, bandwidth = matmul_rate(torch.float64), memory_bandwidth()
@@ -326,17 +327,17 @@ def bench_throughput(args: argparse.Namespace) -> str:
     for algo in algos:
         for compiled in modes:
             for R in Rs:
-                env, agent = build_learner(R, algo=algo, compiled=compiled, fill=TABLE3_DICT if algo == KDHP else None)
+                env, agent = build_learner(R, algo=algo, compiled=compiled, fill=TABLE3_DICT if algo == kdhp else None)
                 n = max(50, steps // max(1, R // 100))  # fewer steps for R = 1000
                 dts = time_protocol(env, agent, n + 100)[100:]  # skip 100 steps: warm-up, compilation
                 med = float(np.median(dts))
                 rate = R / med
                 results[(algo, compiled, R)] = rate
-                size = f"{float(agent.critic.size.double().mean()):.0f}" if algo == KDHP else "-"
-                if algo == KDHP and R == 100:
+                size = f"{float(agent.critic.size.double().mean()):.0f}" if algo == kdhp else "-"
+                if algo == kdhp and R == 100:
                     args.results["dict_R100"] = round(float(agent.critic.size.double().mean()), 1)
                 bound = "| - | - | - |"
-                if algo == KDHP:  # the arithmetic and the memory traffic at the mean dictionary, whichever is slower
+                if algo == kdhp:  # the arithmetic and the memory traffic at the mean dictionary, whichever is slower
                     d = round(float(agent.critic.size.double().mean()))
                     flops, moved = R * step_flops(d)["total"], R * step_bytes(d)
                     best = R / max(flops / rate64, moved / bandwidth)
@@ -351,7 +352,7 @@ def bench_throughput(args: argparse.Namespace) -> str:
     args.results["throughput"] = results
     body = "\n".join([
         "Learner-steps per second (runs x steps / s) of R runs batched in one learner (one env of batch size R, "
-        "one actor/critic of batch shape (R,)), default config, KDHP's dictionaries prefilled by ALD to "
+        f"one actor/critic of batch shape (R,)), default config with KDHP as `algo={kdhp}`, its dictionaries prefilled by ALD to "
         f"{TABLE3_DICT} elements (Table III's runs end at about that size) and growing online from there as in "
         f"`kdhp-train` (capacity 300); timed over steps 100 to 100 + n of a fresh learner (n = {steps}, "
         f"{max(50, steps // 10)} for R = 1000), median time per batched step; one torch thread; compile = true as "
@@ -366,7 +367,9 @@ def bench_throughput(args: argparse.Namespace) -> str:
         f"({bandwidth / 1e9:.1f} GB/s read plus written, one thread), whichever takes longer; \"measured / "
         "bound\" is how many times slower the measured step is than that.",
         "",
-        f"- command: `python scripts/bench.py learner throughput{' --compiled' if args.compiled else ''} --steps {steps}`",
+        f"- command: `python scripts/bench.py learner throughput{' --compiled' if args.compiled else ''} --steps {steps}"
+        f"{'' if args.quick or tuple(args.runs) == (1, 10, 100, 1000) else ' --runs ' + ','.join(map(str, args.runs))}"
+        f"{'' if kdhp == KDHP else ' --kdhp ' + kdhp}`",
         f"- date: {datetime.date.today().isoformat()}",
         f"- machine: {host}",
         f"- peak memory of the whole benchmark process (`ru_maxrss`, torch + hydra + torchrl imported, every "
@@ -631,6 +634,17 @@ def bench_rig(args: argparse.Namespace) -> str:
 SECTIONS = {"step": bench_step, "throughput": bench_throughput, "bound": bench_bound, "aoti": bench_aoti}
 
 # ---------------------------------------------------------------------- cli
+def positive_runs(value: str) -> list[int]:
+    """``--runs``: a comma list of batch sizes, each a positive integer."""
+    try:
+        runs = [int(v) for v in value.split(",")]
+    except ValueError:
+        runs = []
+    if not runs or min(runs) < 1:
+        raise argparse.ArgumentTypeError(f"--runs takes a comma list of positive integers, got {value!r}")
+    return runs
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true",
@@ -651,6 +665,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("parts", nargs="*", metavar="part", help=f"any of {list(SECTIONS)}; default: all")
     p.add_argument("--steps", type=int, default=1000, help="timed steps per configuration")
     p.add_argument("--compiled", action="store_true", help="also the rows with compile=true (the fused, compiled step)")
+    p.add_argument("--runs", type=lambda v: tuple(positive_runs(v)), default=(1, 10, 100, 1000),
+                   help="throughput: comma list of batch sizes R (default 1,10,100,1000)")
+    p.add_argument("--kdhp", default=KDHP, metavar="ALGO",
+                   help=f"throughput: the KDHP algo config (default {KDHP}, the settings these benchmarks have used; "
+                        "kdhp: the default, with the single link's RLS-TD(0.8) and forgetting)")
     p.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
     p.set_defaults(run=None)
     args = parser.parse_args(argv)

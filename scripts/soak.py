@@ -28,7 +28,7 @@ def check_critic(critic: KernelCritic, actor: torch.nn.Module) -> dict:
     """The soak's checks of one run's learner (the critic with ``batch_shape (1,)``): a dict of measures and
     ``ok``."""
     w = max(int(critic.size.max()), 1)
-    reps = critic.P.shape[-1] // critic.allocated
+    reps = critic.reps
     P = critic.P[0, : w * reps, : w * reps]
     scale = float(P.abs().max())
     asym = float((P - P.mT).abs().max()) / max(scale, torch.finfo(P.dtype).tiny)

@@ -241,7 +241,7 @@ def test_padding_stays_p0_identity_and_zero_alpha(mode):
         assert s < 30
         assert torch.count_nonzero(critic.alpha[r, s:]) == 0
         # unfilled theta indices: slots >= s (for every output in "lstd", slot-major: i n + j)
-        idx = torch.arange(critic.P.shape[-1]) // (critic.P.shape[-1] // critic.allocated) >= s
+        idx = torch.arange(critic.P.shape[-1]) // critic.reps >= s
         assert torch.equal(critic.P[r][idx][:, idx], 2.0 * torch.eye(int(idx.sum()), dtype=F64))
         assert torch.count_nonzero(critic.P[r][idx][:, ~idx]) == 0
         assert torch.count_nonzero(critic.P[r][~idx][:, idx]) == 0

@@ -248,6 +248,14 @@ class KernelCritic(nn.Module):
         """The slots ``Kinv`` and ``P`` hold now (their leading block of the ``capacity``)."""
         return self.Kinv.shape[-1]
 
+    @property
+    def reps(self) -> int:
+        """Rows of ``P`` per slot: 1 ("bootstrap": one P shared by the outputs) or ``out_dim`` ("lstd": theta
+        index ``i n + j``). A Python constant, not ``P.shape[-1] // allocated``: in a compiled step dynamic in
+        the allocation that quotient is symbolic, and its index arithmetic ran in every element of P's
+        update (the compiled step at 100 runs took 1.4 times as long, measured)."""
+        return 1 if self.td_mode == "bootstrap" else self.out_dim
+
     def reserve(self, width: int) -> None:
         """Grow ``Kinv`` and ``P`` to hold more than ``width`` slots (or the capacity), by half at a time
         (rounded up to 8 slots), so that few calls grow them: the new slots get the padding (zeros in
@@ -262,7 +270,7 @@ class KernelCritic(nn.Module):
 
     def _reallocate(self, a: int) -> None:
         """``Kinv`` and ``P`` of ``a`` slots, their leading block kept (or cut to ``a``), padding elsewhere."""
-        B, reps, old = self.count.shape, self.P.shape[-1] // self.allocated, min(a, self.allocated)
+        B, reps, old = self.count.shape, self.reps, min(a, self.allocated)
         Kinv = self.Kinv.new_zeros(*B, a, a)
         Kinv[..., :old, :old] = self.Kinv[..., :old, :old]
         eye = torch.eye(a * reps, dtype=self.P.dtype, device=self.P.device)
@@ -410,14 +418,16 @@ class KernelCritic(nn.Module):
         a compiled step copy all of P several times: 126 ms a step at 100 runs, measured)."""
         if self.forgetting == 1.0:
             return
-        reps = self.P.shape[-1] // self.allocated  # 1 ("bootstrap") or n ("lstd", theta index i n + j)
+        reps = self.reps
         P = self.P[..., : width * reps, : width * reps]
         B = self.count.shape  # the batch from a tensor: a compiled step stays dynamic in it
         divisor = torch.full(B, self.forgetting, dtype=P.dtype, device=P.device)
         if mask is not None:
             divisor = torch.where(mask, divisor, 1.0)
         new = P / divisor.view(*B, 1, 1)
-        filled = self._fill[..., :width].repeat_interleave(reps, dim=-1)
+        filled = self._fill[..., :width]
+        if reps > 1:
+            filled = filled.repeat_interleave(reps, dim=-1)
         if self.bounded_forgetting:  # constant-trace RLS: trace(P) over the filled slots <= p0 per slot
             budget = self.p0 * filled.sum(-1)
             total = (new.diagonal(dim1=-2, dim2=-1) * filled).sum(-1)
@@ -823,7 +833,7 @@ class KernelCritic(nn.Module):
         Kinv, P, count = (state_dict.get(prefix + k) for k in ("Kinv", "P", "count"))
         if not all(torch.is_tensor(t) for t in (Kinv, P, count)) or Kinv.ndim < 2:
             return  # missing keys: load_state_dict reports them
-        a, reps = Kinv.shape[-1], self.P.shape[-1] // self.allocated
+        a, reps = Kinv.shape[-1], self.reps
         fill = int(count.max()) if count.numel() else 0
         if Kinv.shape[-2] != a or P.shape[-2:] != (a * reps, a * reps) or not max(1, fill) <= a <= self.capacity:
             raise ValueError(f"KernelCritic checkpoint: Kinv {tuple(Kinv.shape)} and P {tuple(P.shape)} must be "
