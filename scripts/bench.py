@@ -204,13 +204,14 @@ TABLE3_DICT = 54  # the mean dictionary size at the end of Table III's KDHP runs
 
 
 def build_learner(R: int, *, algo: str = KDHP, dtype: str = "float64", capacity: int | None = None,
-                  fill: int | None = None, compiled: bool = False, seed: int = 0):
+                  fill: int | None = None, compiled: bool = False, seed: int = 0, extra: tuple[str, ...] = ()):
     """Env and agent of the default config for R runs; with ``capacity``, a dictionary of that capacity, prefilled
-    by ALD to ``fill`` elements (default: full); ``fill`` alone prefills the config's capacity that far."""
+    by ALD to ``fill`` elements (default: full); ``fill`` alone prefills the config's capacity that far. ``extra``:
+    more config overrides (``key=value``), last."""
     overrides = [f"algo={algo}", f"dtype={dtype}", f"compile={str(compiled).lower()}"]
     if capacity is not None:
         overrides.append(f"algo.critic.capacity={capacity}")
-    cfg = learner_config(*overrides)
+    cfg = learner_config(*overrides, *extra)
     seeds = list(range(seed, seed + R))
     env = build_env(cfg, seeds)
     agent = build_agent(cfg, env, seeds)
@@ -327,7 +328,8 @@ def bench_throughput(args: argparse.Namespace) -> str:
     for algo in algos:
         for compiled in modes:
             for R in Rs:
-                env, agent = build_learner(R, algo=algo, compiled=compiled, fill=TABLE3_DICT if algo == kdhp else None)
+                env, agent = build_learner(R, algo=algo, compiled=compiled, fill=TABLE3_DICT if algo == kdhp else None,
+                                           extra=tuple(args.set) if algo == kdhp else ())
                 n = max(50, steps // max(1, R // 100))  # fewer steps for R = 1000
                 dts = time_protocol(env, agent, n + 100)[100:]  # skip 100 steps: warm-up, compilation
                 med = float(np.median(dts))
@@ -369,7 +371,7 @@ def bench_throughput(args: argparse.Namespace) -> str:
         "",
         f"- command: `python scripts/bench.py learner throughput{' --compiled' if args.compiled else ''} --steps {steps}"
         f"{'' if args.quick or tuple(args.runs) == (1, 10, 100, 1000) else ' --runs ' + ','.join(map(str, args.runs))}"
-        f"{'' if kdhp == KDHP else ' --kdhp ' + kdhp}`",
+        f"{'' if kdhp == KDHP else ' --kdhp ' + kdhp}{''.join(' --set ' + o for o in getattr(args, 'set', []))}`",
         f"- date: {datetime.date.today().isoformat()}",
         f"- machine: {host}",
         f"- peak memory of the whole benchmark process (`ru_maxrss`, torch + hydra + torchrl imported, every "
@@ -670,6 +672,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--kdhp", default=KDHP, metavar="ALGO",
                    help=f"throughput: the KDHP algo config (default {KDHP}, the settings these benchmarks have used; "
                         "kdhp: the default, with the single link's RLS-TD(0.8) and forgetting)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="throughput: a config override for the KDHP learner (repeatable), e.g. algo.critic.forgetting=1.0")
     p.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
     p.set_defaults(run=None)
     args = parser.parse_args(argv)

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import copy
 import io
+import unittest.mock
 
 import numpy as np
 import pytest
@@ -750,6 +751,34 @@ def test_lambda_zero_is_rls_td_zero(mode):
 
 
 # ------------------------------------------------------ forgetting without wind-up
+@pytest.mark.parametrize("mode", MODES)
+def test_forgetting_divides_the_filled_block_in_both_forms(mode):
+    # P /= mu on the learning runs' filled slots, the unfilled diagonal kept at p0: the eager form (in place,
+    # then the diagonal) and the compiled one (out of place, one masked write) give these numbers exactly
+    critic = _critic(td_mode=mode, forgetting=0.9, p0=3.0, batch_shape=(3,), capacity=8)
+    g = _gen(31)
+    for _ in range(4):
+        critic.add_to_dictionary(torch.randn(3, 2, generator=g, dtype=F64), mask=torch.tensor([True, True, False]))
+    w, r = int(critic.count.max()) + 1, critic.reps
+    N = w * r
+    S = torch.randn(3, N, N, generator=g, dtype=F64)
+    filled = critic._fill[:, :w].repeat_interleave(r, dim=-1)
+    both = filled.unsqueeze(-1) * filled.unsqueeze(-2)  # the coupled, filled block; the rest p0 I
+    block = torch.where(both > 0, S @ S.mT, 3.0 * torch.eye(N, dtype=F64))
+    critic.P[:, :N, :N] = block
+    mask = torch.tensor([True, False, True])
+    expected = torch.where(mask.view(3, 1, 1), block / 0.9, block)
+    expected = torch.where(torch.eye(N, dtype=torch.bool) & (filled == 0).unsqueeze(-1), 3.0, expected)
+    eager = copy.deepcopy(critic)
+    eager._forget(mask, w)
+    assert torch.equal(eager.P[:, :N, :N], expected)
+    compiled = copy.deepcopy(critic)
+    with unittest.mock.patch.object(torch.compiler, "is_compiling", return_value=True):
+        compiled._forget(mask, w)  # the out-of-place form a compiled step traces
+    assert torch.equal(compiled.P, eager.P)
+    assert int(critic.count[2]) < int(critic.count[0])  # run 2 has unfilled slots inside the block
+
+
 @pytest.mark.parametrize("mode,steps", [("bootstrap", 100_000), ("lstd", 20_000)])  # lstd's steps cost more
 def test_bounded_forgetting_keeps_P_bounded_under_poor_excitation(mode, steps):
     # 10^5 RLS steps with forgetting 0.99 on one state, slightly perturbed: plain exponential forgetting

@@ -414,8 +414,10 @@ class KernelCritic(nn.Module):
     def _forget(self, mask: torch.Tensor | None, width: int) -> None:
         """P /= mu on the filled block only, so the unfilled p0 I padding is not inflated; on the leading
         ``width`` slots (at least the fill: beyond it P is p0 I with no coupling, which this leaves alone).
-        The new block is computed out of place and written once (in-place updates of P's diagonal view made
-        a compiled step copy all of P several times: 126 ms a step at 100 runs, measured)."""
+        Compiled, the new block is computed out of place and written once (in-place updates of P's diagonal
+        view made a compiled step copy all of P several times: 126 ms a step at 100 runs, measured); eagerly,
+        P is divided in place and its unfilled diagonal set back to p0, the same numbers in one pass over the
+        block instead of four (the batched eager step at 100 runs took 1.5 times as long, measured)."""
         if self.forgetting == 1.0:
             return
         reps = self.reps
@@ -424,10 +426,15 @@ class KernelCritic(nn.Module):
         divisor = torch.full(B, self.forgetting, dtype=P.dtype, device=P.device)
         if mask is not None:
             divisor = torch.where(mask, divisor, 1.0)
-        new = P / divisor.view(*B, 1, 1)
         filled = self._fill[..., :width]
         if reps > 1:
             filled = filled.repeat_interleave(reps, dim=-1)
+        if not self.bounded_forgetting and not torch.compiler.is_compiling():
+            P.div_(divisor.view(*B, 1, 1))
+            diagonal = P.diagonal(dim1=-2, dim2=-1)
+            diagonal.copy_(torch.where(filled == 0, self.p0, diagonal))
+            return
+        new = P / divisor.view(*B, 1, 1)
         if self.bounded_forgetting:  # constant-trace RLS: trace(P) over the filled slots <= p0 per slot
             budget = self.p0 * filled.sum(-1)
             total = (new.diagonal(dim1=-2, dim2=-1) * filled).sum(-1)
