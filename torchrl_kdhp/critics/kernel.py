@@ -8,8 +8,8 @@ columns in ``Kinv``, and a ``p0 * I`` block (zero cross terms) in ``P``. Feature
 exactly zero in unfilled slots, so the updates leave that padding untouched and a new
 element enters with alpha = 0 and P block p0 I (with ``growth="krls"``, Engel's exact growth instead).
 ``Kinv`` and ``P``, the (slots x slots) matrices, hold only their leading ``allocated`` slots, grown by
-half as the dictionary fills (the same padding), so their blocks stay near-dense in memory: the
-learning step's mat-vecs and rank-1 updates run twice as fast as on capacity-padded buffers.
+half as the dictionary fills (the same padding), so their blocks stay near-dense in memory: a batched
+learning step at 100 runs took 1.2 to 1.9 times as long on capacity-padded buffers (docs/benchmarks.md).
 Options beyond the paper's eqs.: RLS-TD(lambda) (``trace_decay``), forgetting with a bounded P.
 """
 from __future__ import annotations
@@ -417,7 +417,7 @@ class KernelCritic(nn.Module):
         Compiled, the new block is computed out of place and written once (in-place updates of P's diagonal
         view made a compiled step copy all of P several times: 126 ms a step at 100 runs, measured); eagerly,
         P is divided in place and its unfilled diagonal set back to p0, the same numbers in one pass over the
-        block instead of four (the batched eager step at 100 runs took 1.5 times as long, measured)."""
+        block instead of four (the batched eager step at 100 runs took twice as long, measured)."""
         if self.forgetting == 1.0:
             return
         reps = self.reps
