@@ -687,7 +687,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     args.results = {}
     if args.quick:
-        args.parts, args.steps, args.compiled, args.write = ["step", "throughput"], 300, True, False
+        args.parts, args.steps, args.compiled, args.write, args.set = ["step", "throughput"], 300, True, False, []
     else:
         unknown = [p for p in args.parts if p not in SECTIONS]
         if unknown:
