@@ -411,17 +411,24 @@ class KernelCritic(nn.Module):
         return n_added
 
     # ----------------------------------------------------- RLS / RLS-TD, eqs. (15)-(17)
-    def _forget(self, mask: torch.Tensor | None, width: int) -> None:
+    def _forget(self, mask: torch.Tensor | None, width: int, minus: torch.Tensor | None = None) -> None:
         """P /= mu on the filled block only, so the unfilled p0 I padding is not inflated; on the leading
         ``width`` slots (at least the fill: beyond it P is p0 I with no coupling, which this leaves alone).
+        ``minus``: ``v (*B, width)``, eq. (17)'s ``P -= v v^T`` first, in the same write of P.
+
         Compiled, the new block is computed out of place and written once (in-place updates of P's diagonal
-        view made a compiled step copy all of P several times: 126 ms a step at 100 runs, measured); eagerly,
-        P is divided in place and its unfilled diagonal set back to p0, the same numbers in one pass over the
-        block instead of four (the batched eager step at 100 runs took twice as long, measured)."""
-        if self.forgetting == 1.0:
-            return
+        view made a compiled step copy all of P several times: 126 ms a step at 100 runs, measured; an
+        in-place rank-1 update before it, 16 ms instead of 5 ms at 100 runs and 146 slots); eagerly, P is
+        updated and divided in place and its unfilled diagonal set back to p0, the same numbers in one pass
+        over the block instead of four (the batched eager step at 100 runs took twice as long, measured)."""
         reps = self.reps
         P = self.P[..., : width * reps, : width * reps]
+        in_place = not self.bounded_forgetting and not torch.compiler.is_compiling()
+        if minus is not None and (in_place or self.forgetting == 1.0):
+            P.addcmul_(minus.unsqueeze(-1), minus.unsqueeze(-2), value=-1.0)
+            minus = None
+        if self.forgetting == 1.0:
+            return
         B = self.count.shape  # the batch from a tensor: a compiled step stays dynamic in it
         divisor = torch.full(B, self.forgetting, dtype=P.dtype, device=P.device)
         if mask is not None:
@@ -429,12 +436,13 @@ class KernelCritic(nn.Module):
         filled = self._fill[..., :width]
         if reps > 1:
             filled = filled.repeat_interleave(reps, dim=-1)
-        if not self.bounded_forgetting and not torch.compiler.is_compiling():
+        if in_place:
             P.div_(divisor.view(*B, 1, 1))
             diagonal = P.diagonal(dim1=-2, dim2=-1)
             diagonal.copy_(torch.where(filled == 0, self.p0, diagonal))
             return
-        new = P / divisor.view(*B, 1, 1)
+        base = P if minus is None else torch.addcmul(P, minus.unsqueeze(-1), minus.unsqueeze(-2), value=-1.0)
+        new = base / divisor.view(*B, 1, 1)
         if self.bounded_forgetting:  # constant-trace RLS: trace(P) over the filled slots <= p0 per slot
             budget = self.p0 * filled.sum(-1)
             total = (new.diagonal(dim1=-2, dim2=-1) * filled).sum(-1)
@@ -444,8 +452,8 @@ class KernelCritic(nn.Module):
         P.copy_(torch.where(torch.diag_embed(filled == 0), self.p0, new))
 
     def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None) -> None:
-        """RLS with one d x d P shared by the n outputs (eqs. 15-17 with D = 0), on the leading
-        ``phi.shape[-1]`` slots (the rest of P and alpha is untouched padding)."""
+        """RLS with one d x d P shared by the n outputs (eqs. 15-17 with D = 0), then the forgetting, on the
+        leading ``phi.shape[-1]`` slots (the rest of P and alpha is untouched padding)."""
         w = phi.shape[-1]
         P, alpha = self.P[..., :w, :w], self.alpha[..., :w, :]
         if self.growth == "krls":
@@ -465,7 +473,7 @@ class KernelCritic(nn.Module):
             n = self.out_dim
             E = self._eligibility((g.unsqueeze(-1).unsqueeze(-1) * self._eye_n).reshape(*g.shape[:-1], w * n, n))
             alpha.add_((E @ err.unsqueeze(-1)).view(*g.shape[:-1], w, n))
-        P.addcmul_(v.unsqueeze(-1), v.unsqueeze(-2), value=-1.0)  # eq. (17), without a (w, w) temporary
+        self._forget(mask, w, minus=v)  # eq. (17) (eagerly in place: no (w, w) temporary), then P /= mu
 
     def _newest_slot(self, w: int) -> torch.Tensor:
         """bool ``(*B, w)``: the slot of each learner's newest dictionary element (its last filled one)."""
@@ -646,10 +654,10 @@ class KernelCritic(nn.Module):
         phi = self.features(x, w)
         err = target - (phi.unsqueeze(-2) @ self.alpha[..., :w, :]).squeeze(-2)
         if self.td_mode == "bootstrap":
-            self._shared_rls_step(phi, err, mask)
+            self._shared_rls_step(phi, err, mask)  # its forgetting included
         else:
             self._lstd_step(phi, None, None, 0.0, err, mask)
-        self._forget(mask, w)
+            self._forget(mask, w)
         return err
 
     @torch.no_grad()
@@ -735,10 +743,10 @@ class KernelCritic(nn.Module):
         back = lam_next.squeeze(-2) if D is None else (lam_next @ D).squeeze(-2)  # D^T lambda(x_{t+1})
         err = grad_cost + gamma * back - lam  # eq. (16) residual
         if self.td_mode == "bootstrap":
-            self._shared_rls_step(phi, err, mask)
+            self._shared_rls_step(phi, err, mask)  # its forgetting included
         else:
             self._lstd_step(phi, phi_next, D, gamma, err, mask)
-        self._forget(mask, w)
+            self._forget(mask, w)
         if self.trace_decay > 0:
             self._decay_trace(D, gamma, mask, done, w)
         return err
