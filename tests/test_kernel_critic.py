@@ -289,21 +289,27 @@ def _growing_pair(mode, growth, lam, mu, bounded, monkeypatch, R=3):
     Xn, Gc = 0.9 * X + 0.2 * torch.randn(150, R, 2, generator=g, dtype=F64), torch.randn(150, R, 2, generator=g, dtype=F64)
     D = 0.9 * torch.eye(2, dtype=F64) + 0.05 * torch.randn(150, R, 2, 2, generator=g, dtype=F64)
     mask, done = torch.rand(150, R, generator=g) < 0.9, torch.rand(150, R, generator=g) < 0.05
-    allocations = []
+    allocations, margins = [], []
     for t in range(150):
+        margins.append(float((grown.ald_residual(X[t]) - 1e-3).abs()[mask[t]].min()) if mask[t].any() else 1.0)
         for c in (grown, whole):
             c.add_to_dictionary(X[t], mask=mask[t])
             c.td_update(X[t], Xn[t], Gc[t], D=D[t], gamma=0.9, mask=mask[t], done=done[t])
         allocations.append(grown.allocated)
-    return grown, whole, allocations
+    return grown, whole, allocations, min(margins)
 
 
 @pytest.mark.parametrize("mode,growth,lam,mu,bounded", GROWING)
 def test_growing_buffers_learn_as_capacity_sized_ones(mode, growth, lam, mu, bounded, monkeypatch):
     # K^-1 and P grown by half at a time (8, 16, 24, 40, 64 -> the capacity 60) against buffers of the whole
-    # capacity: the same dictionaries and, in the leading block, the same numbers (measured: bit for bit at 1
-    # and 2 threads on an AVX2 machine; other strides may let other BLAS kernels block the same sums otherwise)
-    grown, whole, allocations = _growing_pair(mode, growth, lam, mu, bounded, monkeypatch)
+    # capacity: the same operations on the same leading blocks, only the row strides differ, so the same
+    # dictionaries (every ALD delta is at least 3.1e-6 from the threshold, measured, far beyond any rounding:
+    # asserted first) and, in the leading block, the same numbers. Measured bit for bit (difference 0.0) at 1
+    # and 2 threads, with MKL held to SSE4.2 or AVX2 and ATen to AVX2; the bound, 1e-12 of each buffer's
+    # scale, is for a CPU whose BLAS picks kernels by stride and so blocks the same sums otherwise (last-bit
+    # rounding, 1e-16 per operation, over 150 steps of these well-conditioned updates)
+    grown, whole, allocations, margin = _growing_pair(mode, growth, lam, mu, bounded, monkeypatch)
+    assert margin > 1e-9
     assert sorted(set(allocations)) == [8, 16, 24, 40, 60] and allocations == sorted(allocations)
     assert int(grown.size.min()) > 40 and torch.equal(grown.count, whole.count)
     for name in ("points", "alpha", "Kinv", "P"):
@@ -368,9 +374,14 @@ def test_a_checkpoint_keeps_its_allocation_and_loads_into_any(mode, monkeypatch)
     c = _critic(batch_shape=(2,), capacity=40, ald_threshold=1e-3, td_mode=mode)
     c.load_state_dict(old)
     assert c.allocated == 40
-    s = _stream(2, 5, 2, seed=23)
-    _drive(a, s)
+    s, margins = _stream(2, 5, 2, seed=23), []
+    _drive(a, s, margins=margins)
     _drive(c, s)
+    # the same operations on the same leading blocks of buffers with other row strides (allocation against
+    # capacity): measured bit for bit (0.0) at 1 and 2 threads, with MKL held to SSE4.2 or AVX2 and ATen to
+    # AVX2; the bound, 1e-12 of the costate's scale, is for a BLAS that blocks the same sums otherwise by
+    # stride. Its premise, the same ALD decisions: every delta far from the threshold (asserted)
+    assert min(margins) > 1e-9
     x = torch.randn(2, 2, generator=_gen(24), dtype=F64)
     torch.testing.assert_close(c(x), a(x), rtol=0, atol=1e-12 * float(a(x).abs().max()))
 
@@ -571,7 +582,7 @@ def test_krls_growth_batched_and_masked(mode, lam):
         _drive(alone, s, sel=slice(r, r + 1))
         for name in BUFFERS:
             # points (copies of the inputs) and count (integers) are then exactly equal; Kinv, alpha and P differ
-            # by the rounding of batched against one-learner kernels: measured at most 3.2e-11 of each buffer's
+            # by the rounding of batched against one-learner kernels: measured at most 4.2e-11 of each buffer's
             # scale, at 1 and 2 threads and with MKL held to SSE4.2 or AVX2 and ATen to its default or AVX2
             # kernels, against the bound of 1e-9
             ref = getattr(_whole(alone), name)
