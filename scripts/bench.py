@@ -201,6 +201,7 @@ def learner_config(*overrides: str):
 
 KDHP = "kdhp_v0"  # the KDHP settings docs/benchmarks.md was measured with (RLS-TD(0), no forgetting)
 TABLE3_DICT = 54  # the mean dictionary size at the end of Table III's KDHP runs: the throughput's starting size
+THROUGHPUT_RUNS = (1, 10, 100, 1000)  # the batch sizes of `learner throughput` (its --runs default)
 
 
 def build_learner(R: int, *, algo: str = KDHP, dtype: str = "float64", capacity: int | None = None,
@@ -370,8 +371,8 @@ def bench_throughput(args: argparse.Namespace) -> str:
         "bound\" is how many times slower the measured step is than that.",
         "",
         f"- command: `python scripts/bench.py learner throughput{' --compiled' if args.compiled else ''} --steps {steps}"
-        f"{'' if args.quick or tuple(args.runs) == (1, 10, 100, 1000) else ' --runs ' + ','.join(map(str, args.runs))}"
-        f"{'' if kdhp == KDHP else ' --kdhp ' + kdhp}{''.join(' --set ' + o for o in getattr(args, 'set', []))}`",
+        f"{'' if args.quick or tuple(args.runs) == THROUGHPUT_RUNS else ' --runs ' + ','.join(map(str, args.runs))}"
+        f"{'' if kdhp == KDHP else ' --kdhp ' + kdhp}{''.join(' --set ' + o for o in args.set)}`",
         f"- date: {datetime.date.today().isoformat()}",
         f"- machine: {host}",
         f"- peak memory of the whole benchmark process (`ru_maxrss`, torch + hydra + torchrl imported, every "
@@ -667,8 +668,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("parts", nargs="*", metavar="part", help=f"any of {list(SECTIONS)}; default: all")
     p.add_argument("--steps", type=int, default=1000, help="timed steps per configuration")
     p.add_argument("--compiled", action="store_true", help="also the rows with compile=true (the fused, compiled step)")
-    p.add_argument("--runs", type=lambda v: tuple(positive_runs(v)), default=(1, 10, 100, 1000),
-                   help="throughput: comma list of batch sizes R (default 1,10,100,1000)")
+    p.add_argument("--runs", type=lambda v: tuple(positive_runs(v)), default=THROUGHPUT_RUNS,
+                   help=f"throughput: comma list of batch sizes R (default {','.join(map(str, THROUGHPUT_RUNS))})")
     p.add_argument("--kdhp", default=KDHP, metavar="ALGO",
                    help=f"throughput: the KDHP algo config (default {KDHP}, the settings these benchmarks have used; "
                         "kdhp: the default, with the single link's RLS-TD(0.8) and forgetting)")
