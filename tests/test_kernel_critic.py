@@ -764,8 +764,9 @@ def test_lambda_zero_is_rls_td_zero(mode):
 # ------------------------------------------------------ forgetting without wind-up
 @pytest.mark.parametrize("mode", MODES)
 def test_forgetting_divides_the_filled_block_in_both_forms(mode):
-    # P /= mu on the learning runs' filled slots, the unfilled diagonal kept at p0: the eager form (in place,
-    # then the diagonal) and the compiled one (out of place, one masked write) give these numbers exactly
+    # P /= mu on the learning runs' filled slots, the unfilled diagonal kept at p0: the eager form (in place)
+    # and the compiled one (out of place, one write), each dividing P's filled rows only, give these numbers
+    # exactly (an unfilled row holds only its p0, so the row division is the block's)
     critic = _critic(td_mode=mode, forgetting=0.9, p0=3.0, batch_shape=(3,), capacity=8)
     g = _gen(31)
     for _ in range(4):

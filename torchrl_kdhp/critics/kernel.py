@@ -416,11 +416,13 @@ class KernelCritic(nn.Module):
         ``width`` slots (at least the fill: beyond it P is p0 I with no coupling, which this leaves alone).
         ``minus``: ``v (*B, width)``, eq. (17)'s ``P -= v v^T`` first, in the same write of P.
 
-        Compiled, the new block is computed out of place and written once (in-place updates of P's diagonal
-        view made a compiled step copy all of P several times: 126 ms a step at 100 runs, measured; an
-        in-place rank-1 update before it, 16 ms instead of 5 ms at 100 runs and 146 slots); eagerly, P is
-        updated and divided in place and its unfilled diagonal set back to p0, the same numbers in one pass
-        over the block instead of four (the batched eager step at 100 runs took twice as long, measured)."""
+        Each filled row of P is divided by mu, every other row by 1: an unfilled slot's row is 0 but for its
+        p0 on the diagonal (the updates' vectors are exactly 0 there), so this is the filled block divided
+        and the padding kept, exactly, without a diagonal mask in the pass over P (the masked write made the
+        compiled P update three times as long, measured). Compiled, the new block is computed out of place
+        and written once (in-place updates of P's diagonal view made a compiled step copy all of P several
+        times: 126 ms a step at 100 runs, measured; an in-place rank-1 update before it, 16 ms instead of
+        5 ms at 100 runs and 146 slots); eagerly, P is updated and divided in place."""
         reps = self.reps
         P = self.P[..., : width * reps, : width * reps]
         in_place = not self.bounded_forgetting and not torch.compiler.is_compiling()
@@ -429,27 +431,24 @@ class KernelCritic(nn.Module):
             minus = None
         if self.forgetting == 1.0:
             return
-        B = self.count.shape  # the batch from a tensor: a compiled step stays dynamic in it
-        divisor = torch.full(B, self.forgetting, dtype=P.dtype, device=P.device)
-        if mask is not None:
-            divisor = torch.where(mask, divisor, 1.0)
         filled = self._fill[..., :width]
         if reps > 1:
             filled = filled.repeat_interleave(reps, dim=-1)
+        learning = filled > 0 if mask is None else (filled > 0) & mask.unsqueeze(-1)
+        rows = torch.where(learning, torch.full_like(filled, self.forgetting), 1.0).unsqueeze(-1)  # (*B, N, 1)
         if in_place:
-            P.div_(divisor.view(*B, 1, 1))
-            diagonal = P.diagonal(dim1=-2, dim2=-1)
-            diagonal.copy_(torch.where(filled == 0, self.p0, diagonal))
+            P.div_(rows)
             return
         base = P if minus is None else torch.addcmul(P, minus.unsqueeze(-1), minus.unsqueeze(-2), value=-1.0)
-        new = base / divisor.view(*B, 1, 1)
+        new = base / rows
         if self.bounded_forgetting:  # constant-trace RLS: trace(P) over the filled slots <= p0 per slot
+            B = self.count.shape  # the batch from a tensor: a compiled step stays dynamic in it
             budget = self.p0 * filled.sum(-1)
             total = (new.diagonal(dim1=-2, dim2=-1) * filled).sum(-1)
             over = total > budget if mask is None else (total > budget) & mask
             shrink = torch.where(over, budget / total.clamp_min(torch.finfo(total.dtype).tiny), 1.0)
-            new = new * shrink.view(*B, 1, 1)
-        P.copy_(torch.where(torch.diag_embed(filled == 0), self.p0, new))
+            new = new * torch.where(filled > 0, shrink.view(*B, 1), 1.0).unsqueeze(-1)  # the padding keeps p0
+        P.copy_(new)
 
     def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None) -> None:
         """RLS with one d x d P shared by the n outputs (eqs. 15-17 with D = 0), then the forgetting, on the
