@@ -320,17 +320,18 @@ def test_growing_buffers_learn_as_capacity_sized_ones(mode, growth, lam, mu, bou
 
 def test_growing_buffers_hold_the_padding_and_the_fill(monkeypatch):
     # reserve: more than the width asked, by half at a time rounded up to 8 slots, at most the capacity; the new
-    # slots are padding (zero K^-1, p0 I in P) and the filled block is copied as it is
+    # slots are padding (zero K^-1 and trace, p0 I in P) and the filled block is copied as it is
     monkeypatch.setattr(KernelCritic, "_FIRST_ALLOCATION", 8)
     for mode, reps in (("bootstrap", 1), ("lstd", 2)):
-        critic = _critic(batch_shape=(2,), capacity=50, td_mode=mode, p0=3.0)
+        critic = _critic(batch_shape=(2,), capacity=50, td_mode=mode, p0=3.0, trace_decay=0.5)
         critic.build_dictionary(2.0 * torch.randn(2, 6, 2, generator=_gen(5), dtype=F64))
         st = _stream(2, 6, 2, seed=6)
         for t in range(6):
             critic.td_update(st["x"][t], st["xn"][t], st["gc"][t], D=st["D"][t], gamma=0.9, mask=st["mask"][t])
         fill = int(critic.size.max())
         assert critic.allocated == 8 and fill <= 8
-        Kinv, P = critic.Kinv.clone(), critic.P.clone()
+        Kinv, P, trace = critic.Kinv.clone(), critic.P.clone(), critic.trace.clone()
+        assert trace.shape == (2, 8 * 2, 2) and torch.count_nonzero(trace) > 0  # (slot output, output)
         for ask, expect in ((7, 8), (8, 16), (16, 24), (24, 40), (39, 40), (40, 50), (50, 50)):
             critic.reserve(ask)
             assert critic.allocated == expect, (ask, critic.allocated)
@@ -342,6 +343,8 @@ def test_growing_buffers_hold_the_padding_and_the_fill(monkeypatch):
         eye = 3.0 * torch.eye((a - 8) * reps, dtype=F64)
         assert torch.equal(critic.P[:, 8 * reps :, 8 * reps :], eye.expand(2, -1, -1))
         assert torch.count_nonzero(critic.P[:, : 8 * reps, 8 * reps :]) == 0
+        assert critic.trace.shape == (2, a * 2, 2) and torch.equal(critic.trace[:, :16], trace)
+        assert torch.count_nonzero(critic.trace[:, 16:]) == 0
         assert critic.width(extra=1) == fill + 1 and critic.allocated == a  # no shrinking
 
 

@@ -72,10 +72,11 @@ class KernelCritic(nn.Module):
         trace_decay (float): lambda of RLS-TD(lambda), in [0, 1) (the paper's Sec. IV-A sets 0.6). 0 is
             eqs. (15)-(17), RLS-TD(0). With lambda > 0 each TD error also corrects the earlier states of the
             trajectory, as the lambda-return does: an eligibility trace ``E (*B, d n, n)`` (slot-major, as
-            "lstd"'s theta), ``E_t = gamma lambda E_{t-1} D_{t-1}^T + U_t``, where ``U_t`` is ``k(x_t)^T kron
-            I_n`` ("lstd", the recursive LSTD(lambda) of the vector TD equation) or the RLS gain of x_t kron
-            I_n ("bootstrap": each sample's RLS correction applied to its lambda-return). Pass ``done`` to
-            :meth:`td_update` at the end of a trajectory to clear it. Defaults to 0.0.
+            "lstd"'s theta; held over the allocated slots), ``E_t = gamma lambda E_{t-1} D_{t-1}^T + U_t``,
+            where ``U_t`` is ``k(x_t)^T kron I_n`` ("lstd", the recursive LSTD(lambda) of the vector TD
+            equation) or the RLS gain of x_t kron I_n ("bootstrap": each sample's RLS correction applied to
+            its lambda-return). Pass ``done`` to :meth:`td_update` at the end of a trajectory to clear it.
+            Defaults to 0.0.
         bounded_forgetting (bool): with ``forgetting < 1``, keep trace(P) over the filled slots at most its
             prior's, ``p0`` per filled slot ("lstd": per slot and output), by scaling P down when it grows
             past it (constant-trace RLS). Exponential forgetting alone inflates P without bound in the
@@ -185,8 +186,9 @@ class KernelCritic(nn.Module):
         self.register_buffer("_slots", torch.arange(d, device=device), persistent=False)
         self.register_buffer("_eye_n", torch.eye(n, **fkw), persistent=False)
         self.register_buffer("_fill", torch.zeros(*B, d, **fkw), persistent=False)
-        # the eligibility trace of RLS-TD(lambda): transient (cleared at each trajectory's end), not saved
-        trace_shape = (*B, d * n, n) if trace_decay > 0 else (*B, 0, n)
+        # the eligibility trace of RLS-TD(lambda): transient (cleared at each trajectory's end), not saved;
+        # allocation-sized as Kinv and P (a compiled step's write of its leading block rewrites the buffer)
+        trace_shape = (*B, a * n, n) if trace_decay > 0 else (*B, 0, n)
         self.register_buffer("trace", torch.zeros(trace_shape, **fkw), persistent=False)
         self.register_buffer("_just_added", torch.zeros(B, dtype=torch.bool, device=device), persistent=False)
 
@@ -236,7 +238,7 @@ class KernelCritic(nn.Module):
     def width(self, extra: int = 0) -> int:
         """The slots any learner uses (plus ``extra``, at most capacity): the hot paths work on this
         leading block of the padded buffers, so their cost follows the fill, not the capacity. Grows
-        ``Kinv`` and ``P`` to hold them (:meth:`reserve`)."""
+        ``Kinv``, ``P`` and the trace to hold them (:meth:`reserve`)."""
         w = min(int(self.count.max()) + extra, self.capacity)
         self.reserve(w)
         return w
@@ -245,7 +247,7 @@ class KernelCritic(nn.Module):
 
     @property
     def allocated(self) -> int:
-        """The slots ``Kinv`` and ``P`` hold now (their leading block of the ``capacity``)."""
+        """The slots ``Kinv``, ``P`` and the trace hold now (their leading block of the ``capacity``)."""
         return self.Kinv.shape[-1]
 
     @property
@@ -257,10 +259,10 @@ class KernelCritic(nn.Module):
         return 1 if self.td_mode == "bootstrap" else self.out_dim
 
     def reserve(self, width: int) -> None:
-        """Grow ``Kinv`` and ``P`` to hold more than ``width`` slots (or the capacity), by half at a time
-        (rounded up to 8 slots), so that few calls grow them: the new slots get the padding (zeros in
-        ``Kinv``, ``p0 I`` in ``P``), the filled block is copied. The tensor-only calls (:meth:`ald_step`,
-        :meth:`td_step`, :meth:`evaluate`) need ``width <= allocated``: :meth:`width` reserves its own. (A
+        """Grow ``Kinv``, ``P`` and the trace to hold more than ``width`` slots (or the capacity), by half at
+        a time (rounded up to 8 slots), so that few calls grow them: the new slots get the padding (zeros in
+        ``Kinv`` and the trace, ``p0 I`` in ``P``), the filled block is copied. The tensor-only calls
+        (:meth:`ald_step`, :meth:`td_step`, :meth:`evaluate`) need ``width <= allocated``: :meth:`width` reserves its own. (A
         block narrower than its buffer keeps a compiled step's graph for every width: a block as wide as the
         buffer is a case of its own to dynamo, one more graph each time the fill reached the allocation.)"""
         a = self.allocated
@@ -269,7 +271,8 @@ class KernelCritic(nn.Module):
         self._reallocate(min(self.capacity, max(int(width) + 1, -(-(a * 3 // 2) // 8) * 8)))
 
     def _reallocate(self, a: int) -> None:
-        """``Kinv`` and ``P`` of ``a`` slots, their leading block kept (or cut to ``a``), padding elsewhere."""
+        """``Kinv``, ``P`` and the trace of ``a`` slots, their leading block kept (or cut to ``a``), padding
+        elsewhere."""
         B, reps, old = self.count.shape, self.reps, min(a, self.allocated)
         Kinv = self.Kinv.new_zeros(*B, a, a)
         Kinv[..., :old, :old] = self.Kinv[..., :old, :old]
@@ -277,6 +280,11 @@ class KernelCritic(nn.Module):
         P = (self.p0 * eye).expand(*B, a * reps, a * reps).clone()
         P[..., : old * reps, : old * reps] = self.P[..., : old * reps, : old * reps]
         self._buffers["Kinv"], self._buffers["P"] = Kinv, P
+        if self.trace_decay > 0:
+            n = self.out_dim
+            trace = self.trace.new_zeros(*B, a * n, n)
+            trace[..., : old * n, :] = self.trace[..., : old * n, :]
+            self._buffers["trace"] = trace
 
     def features(self, x: torch.Tensor, width: int | None = None) -> torch.Tensor:
         """Kernel features k(x) = [k(x, x_1), ..., k(x, x_d)], exactly 0 in unfilled slots.
