@@ -550,8 +550,9 @@ def main(argv: list[str] | None = None) -> None:
     command = "python scripts/baselines_report.py --root " + " ".join(map(str, args.root))
     if args.algos is not None:
         command += " --algos " + " ".join(args.algos)
-    if args.doc != parser.get_default("doc"):
-        command += f" --doc {args.doc}"
+    for flag in ("doc", "figure", "criterion_figure"):  # the command that rewrites these files, not the defaults
+        if getattr(args, flag) != parser.get_default(flag):
+            command += f" --{flag.replace('_', '-')} {getattr(args, flag)}"
     text = args.doc.read_text()
     if BEGIN not in text or END not in text:
         raise SystemExit(f"{args.doc} has no {BEGIN} ... {END} section to fill")

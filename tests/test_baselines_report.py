@@ -151,7 +151,9 @@ def test_the_one_criterion_table_counts_runs_that_never_met_it_and_bootstraps_ov
     report.main(["--root", str(runs), str(other), "--algos", "kdhp", "mppi", "--doc", str(doc), "--figure", str(tmp_path / "f.png"),
                  "--criterion-figure", str(fig), "--j-opt", str(tmp_path / "jopt")])  # fmt: skip
     text = doc.read_text()
-    assert f"python scripts/baselines_report.py --root {runs} {other} --algos kdhp mppi --doc {doc}" in text
+    # the command it prints rewrites the same files (with the default figures it would overwrite the main doc's)
+    assert (f"python scripts/baselines_report.py --root {runs} {other} --algos kdhp mppi --doc {doc} "
+            f"--figure {tmp_path / 'f.png'} --criterion-figure {fig}`") in text
     assert "| MPPI | 1 (100) |" in text and "| KDHP (seeds 100-102) | 3 (100) |" in text and "DDPG" not in text
 
 
