@@ -262,9 +262,10 @@ class KernelCritic(nn.Module):
         """Grow ``Kinv``, ``P`` and the trace to hold more than ``width`` slots (or the capacity), by half at
         a time (rounded up to 8 slots), so that few calls grow them: the new slots get the padding (zeros in
         ``Kinv`` and the trace, ``p0 I`` in ``P``), the filled block is copied. The tensor-only calls
-        (:meth:`ald_step`, :meth:`td_step`, :meth:`evaluate`) need ``width <= allocated``: :meth:`width` reserves its own. (A
-        block narrower than its buffer keeps a compiled step's graph for every width: a block as wide as the
-        buffer is a case of its own to dynamo, one more graph each time the fill reached the allocation.)"""
+        (:meth:`ald_step`, :meth:`td_step`, :meth:`evaluate`) need ``width <= allocated``: :meth:`width`
+        reserves its own. (A block narrower than its buffer keeps a compiled step's graph for every width: a
+        block as wide as the buffer is a case of its own to dynamo, one more graph each time the fill reached
+        the allocation.)"""
         a = self.allocated
         if width < a or a == self.capacity:
             return
@@ -427,7 +428,7 @@ class KernelCritic(nn.Module):
         Each filled row of P is divided by mu, every other row by 1: an unfilled slot's row is 0 but for its
         p0 on the diagonal (the updates' vectors are exactly 0 there), so this is the filled block divided
         and the padding kept, exactly, without a diagonal mask in the pass over P (the masked write made the
-        compiled P update three times as long, measured). Compiled, the new block is computed out of place
+        compiled P update 1.5 to 3 times as long, measured). Compiled, the new block is computed out of place
         and written once (in-place updates of P's diagonal view made a compiled step copy all of P several
         times: 126 ms a step at 100 runs, measured; an in-place rank-1 update before it, 16 ms instead of
         5 ms at 100 runs and 146 slots); eagerly, P is updated and divided in place."""
