@@ -1,0 +1,10 @@
+- algo=ddpg
+- seed=8
+- runs=1
+- algo.step_budget=60000
+- algo.eval_every=100
+- threads=1
+- progress=false
+- checkpoint=false
+- algo.lr_actor=1e-3
+- algo.lr_critic=1e-3
