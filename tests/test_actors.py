@@ -285,9 +285,9 @@ def test_act_gives_forward_values_without_the_autograd_function(bound_mode):
     torch.testing.assert_close(actor.input_jacobian(x), jac, rtol=1e-12, atol=1e-12)
 
 
-def test_a_compiled_policy_compiles_once_more_for_any_smaller_batch_when_runs_leave_it():
-    # finished runs leave the batch (keep_runs_): the acting graph first compiled for 8 runs compiles once with
-    # the batch as a symbolic size for 4, 3 and 2 runs (dynamo gives 1 run a graph of its own), not once per size
+def test_a_compiled_policy_compiles_once_for_any_smaller_batch_when_runs_leave_it():
+    # finished runs leave the batch (keep_runs_): the acting graph, compiled at the first call with the batch as
+    # a symbolic size, serves 4, 3 and 2 runs as it served 8 (dynamo gives 1 run a graph of its own)
     actor = MLPActor(in_dim=N, batch_shape=(8,), odd=True, generator=_gen())
     policy = make_actor_policy(actor, compile=True)
     x = _x(8, N, scale=2.0)
@@ -301,7 +301,7 @@ def test_a_compiled_policy_compiles_once_more_for_any_smaller_batch_when_runs_le
             u = policy(TensorDict(observation=x, batch_size=[len(x)]))["action"]
             torch.testing.assert_close(u, actor.act(x), rtol=1e-13, atol=1e-15)
             graphs.append(counters["stats"]["unique_graphs"])
-    assert actor.batch_shape == (1,) and graphs == [1, 2, 2, 2, 3]
+    assert actor.batch_shape == (1,) and graphs == [1, 1, 1, 1, 2]
 
 
 def test_compiled_policy_acts_like_the_eager_one():

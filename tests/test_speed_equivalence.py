@@ -89,8 +89,8 @@ def test_compiled_learning_matches_the_reference_implementation(algo, monkeypatc
     # generated code rounds differently from eager kernels (about 1e-17 at the first step), and DHP's
     # gradient-trained critic amplifies that more than KDHP's closed-form one, still far below RTOL here.
     # KDHP: the kernel critic's K^-1 and P start at 8 slots and grow with the dictionaries (19 to 32 elements
-    # here: to 16, 24 and 40 slots); the first growth compiles the step once more, with their size symbolic,
-    # and the later ones reuse that graph
+    # here: to 16, 24 and 40 slots); the first call compiles the step with the runs, the width and the
+    # allocation symbolic, and every growth reuses that graph (as do the acting policy's and the env's)
     seen = []
     if algo == "kdhp":
         monkeypatch.setattr(KernelCritic, "_FIRST_ALLOCATION", 8)
@@ -99,7 +99,7 @@ def test_compiled_learning_matches_the_reference_implementation(algo, monkeypatc
     assert_matches_reference(ours, algo)
     if algo == "kdhp":
         assert [a for a, _ in seen] == sorted(a for a, _ in seen) and {a for a, _ in seen} == {8, 16, 24, 40}
-        assert len({g for a, g in seen if a >= 24}) == 1  # no graph after the first growth's
+        assert len({g for _, g in seen}) == 1  # no graph after the first step's
 
 
 def test_fused_step_equals_the_two_calls_with_every_critic_option():

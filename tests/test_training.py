@@ -11,10 +11,12 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_module
+from torch._dynamo.eval_frame import _debug_get_cache_entry_list
 
 import torchrl_kdhp.training.online as online
 from torchrl_kdhp import make_env
 from torchrl_kdhp.algorithms import ALGORITHMS, build_agent
+from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.experiment import run_experiment, validate
 from torchrl_kdhp.training import ResultsFile, build_env, run_protocol, summarize
 from torchrl_kdhp.training.evaluate import steps_balanced
@@ -129,6 +131,28 @@ def test_finished_runs_leave_the_batch_and_the_others_learn_as_in_the_whole_batc
                 torch.testing.assert_close(a, b, rtol=0, atol=1e-6 * max(float(b.abs().max()), 1.0))
             else:  # counts, masks
                 assert torch.equal(a, b)
+
+
+def test_the_compiled_step_compiles_once_for_every_batch_width_and_allocation(monkeypatch):
+    # compile=true: the fused step's first call compiles it with the runs, the critic's width and its K^-1 / P
+    # allocation symbolic (OnlineLearner.varying_sizes), so that the dictionaries' growth (allocations from 8
+    # slots), the widths and the batches left as runs finish all reuse that graph; a single run gets one more
+    # (dynamo specializes size 1). Counted as the compiled step's own cache entries.
+    monkeypatch.setattr(KernelCritic, "_FIRST_ALLOCATION", 8)
+    cfg = config("algo=kdhp", "compile=true", "env.max_steps=100")
+    seeds = [0, 1, 2, 3, 4]
+    env = build_env(cfg, seeds)
+    agent = build_agent(cfg, env, seeds)
+    compiled = agent.learner.fused_step._torchdynamo_orig_callable
+    code = getattr(compiled, "__func__", compiled).__code__
+    seen = []
+    run_protocol(env, agent.policy, agent.learner, max_trials=200, max_total_steps=1500, shrink=0.5,
+                 on_step=lambda t, metrics, state: seen.append((agent.actor.batch_shape[0], agent.critic.allocated,
+                                                                 len(_debug_get_cache_entry_list(code)))))  # fmt: skip
+    batches, allocations = {b for b, _, _ in seen}, {a for _, a, _ in seen}
+    assert len({b for b in batches if b > 1}) >= 2 and len(allocations) >= 3  # it shrank and grew
+    assert {g for b, _, g in seen if b > 1} == {1}
+    assert {g for b, _, g in seen if b == 1} <= {2}
 
 
 def test_interrupted_experiment_keeps_finished_runs_and_resumes(tmp_path, monkeypatch):

@@ -9,7 +9,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from tensordict.utils import NestedKey
 
-from torchrl_kdhp._compile import call_compiled, compile_step
+from torchrl_kdhp._compile import call_compiled, compile_step, declared_sizes
 from torchrl_kdhp.nets import BatchedMLP, WrapsBatchedMLP
 from torchrl_kdhp.validation import NULL, POSITIVE, check, one_of
 
@@ -312,7 +312,11 @@ class _CompiledActing(torch.nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if torch.is_grad_enabled():
             return self.actor(x)
-        return call_compiled(self, "_compiled", self.actor, x)
+        return call_compiled(self, "_compiled", self.actor, x, sizes=self._sizes)
+
+    def _sizes(self, args: tuple) -> list[tuple[torch.Tensor, tuple[int, ...]]]:
+        """The runs' dims symbolic: one graph for every batch of runs (and one for a single run)."""
+        return declared_sizes([self.actor], args, tuple(range(len(self.actor.batch_shape))))
 
 
 class _Acting(torch.nn.Module):

@@ -143,6 +143,12 @@ class LearnedModel(PlantModel):
         """The per-run tensors learning writes (the weights and, for RLS, ``P``), runs' batch dims first."""
         return [t for _, t in self._per_run_tensors() if t.is_floating_point()]
 
+    def varying_sizes(self):
+        """``(tensor, dims)``: the runs' dims of each per-run tensor, the sizes a compiled step takes as symbolic
+        (:meth:`~torchrl_kdhp.training.OnlineLearner.varying_sizes`)."""
+        runs = tuple(range(len(self.batch_shape)))
+        return [(t, runs) for _, t in self._per_run_tensors()]
+
     def _per_run_tensors(self):
         nb = len(self.batch_shape)
         for name, t in [*self.named_parameters(), *self.named_buffers()]:

@@ -245,6 +245,12 @@ class BatchedMLP(nn.Module):
         """Keep only the runs ``index`` (a 1-D LongTensor), in place (the parameters keep their identity)."""
         adopt_runs_(self, self.select_runs(index))
 
+    def varying_sizes(self):
+        """``(parameter, dims)``: the runs' dims of each parameter, the sizes a compiled step takes as symbolic
+        (:meth:`~torchrl_kdhp.training.OnlineLearner.varying_sizes`)."""
+        runs = tuple(range(len(self.batch_shape)))
+        return [(p, runs) for p in self.parameters()]
+
     def __getitem__(self, run: int) -> BatchedMLP:
         """Run ``run``'s net alone (``batch_shape == ()``), a copy."""
         return self.select_runs(check("run", run, integer()))

@@ -231,6 +231,18 @@ class KernelCritic(nn.Module):
 
 
     # ---------------------------------------------------------------- features
+    def varying_sizes(self):
+        """``(buffer, dims)`` of the buffers whose sizes change while a run learns, for a compiled step to take as
+        symbolic (:meth:`~torchrl_kdhp.training.OnlineLearner.varying_sizes`): the runs' dims of every per-run
+        buffer, and the allocated slots of K^-1, P and the trace (they grow with the dictionary)."""
+        runs = tuple(range(len(self.batch_shape)))
+        nb = len(runs)
+        for t in (self.points, self.count, self.alpha, self._fill, self._just_added):
+            yield t, runs
+        yield self.Kinv, (*runs, nb, nb + 1)
+        yield self.P, (*runs, nb, nb + 1)
+        yield self.trace, (*runs, nb)
+
     def _refresh_fill(self) -> None:
         """``_fill (*B, d)``: 1.0 in the slots that hold a dictionary element, 0.0 elsewhere."""
         self._fill.copy_(self._slots < self.count.unsqueeze(-1))

@@ -132,13 +132,15 @@ class KDHPLoss(DualHeuristicLoss):
         return TensorDict(self._actor_metrics(loss_actor, dJdu, mask), batch_size=[])
 
     def fused_width(self, full: bool = False) -> int:
-        """The critic's filled block plus the one slot the ALD test may fill (the ``width`` of :meth:`fused_step`);
-        ``full``: its whole capacity, a width for any fill (the unfilled slots are inert)."""
+        """The critic's filled block plus the one slot the ALD test may fill (the ``width`` of :meth:`fused_step`),
+        at least 2 (an empty dictionary's width of 1 would give a compiled step a graph of its own: dynamo
+        specializes sizes 0 and 1); ``full``: its whole capacity, a width for any fill (the unfilled slots are
+        inert)."""
         critic = self.critic_network
         if full:
             critic.reserve(critic.capacity)
             return critic.capacity
-        return critic.width(extra=1)
+        return max(critic.width(extra=1), min(2, critic.capacity))
 
     def fused_step(
         self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int,

@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_kdhp._compile import call_compiled, compile_step
+from torchrl_kdhp._compile import call_compiled, compile_step, declared_sizes, mark_sizes
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.objectives import DualHeuristicLoss
 from torchrl_kdhp.models import LearnedModel
@@ -56,6 +56,8 @@ class OnlineLearner:
         self.model = plant if isinstance(plant, LearnedModel) else None  # identified online: updated first on each transition
         step = getattr(loss, "fused_step", None) if (compile if fused is None else fused) else None
         self._fused = compiler(step) if step is not None and compile else step
+        if step is not None and compile:  # before the policy's first compiled call: the actor it shares is marked
+            mark_sizes(self.varying_sizes(()))
 
     @property
     def fused_step(self) -> Callable | None:
@@ -100,8 +102,8 @@ class OnlineLearner:
         """Keep only the runs ``index`` (a 1-D LongTensor of the actor's runs), in place: the loss's per-run
         modules (actor, critic, learned model), the optimizer's per-run state and the per-run modules of
         ``also`` (the acting policy, which shares the actor), each narrowed once. The remaining runs learn on as
-        they would have in the whole batch; a compiled step compiles once more, for any smaller batch (and once
-        for a single run)."""
+        they would have in the whole batch; a compiled step's graph serves any smaller batch (its runs are
+        symbolic: :meth:`varying_sizes`), a single run gets one more."""
         shape = self.loss.actor_network.batch_shape
         if len(shape) != 1:
             raise ValueError(f"keep_runs_ needs a 1-D batch of runs, got the actor's batch shape {tuple(shape)}")
@@ -164,12 +166,21 @@ class OnlineLearner:
             self.model.update(x, u, x_next, mask)
         return self._step_fused(x, u, x_next, mask, done, terminal, eager=self.loss.fused_step)
 
+    def varying_sizes(self, args: tuple) -> list[tuple[torch.Tensor, tuple[int, ...]]]:
+        """What the compiled fused step takes as symbolic (:func:`~torchrl_kdhp._compile.call_compiled`'s ``sizes``):
+        the runs' dims of its tensor arguments ``args``, and of the loss's parameters and buffers the dims their
+        modules declare (:func:`~torchrl_kdhp._compile.declared_sizes`: the runs, a kernel critic's allocation).
+        So the step compiles once for every batch of runs, width and allocation (and once more for a single
+        run, whose size 1 dynamo specializes)."""
+        return declared_sizes([self.loss], args, tuple(range(len(self.loss.actor_network.batch_shape))))
+
     def _step_fused(self, x, u, x_next, mask, done, terminal, *, eager: Callable) -> dict[str, torch.Tensor] | None:
         """The fused step (compiled if asked; ``eager(*args)`` if compiling failed), then the optimizer's step."""
         loss = self.loss
         args = (x.detach(), u.detach(), x_next.detach(), mask, loss.fused_width(), done, terminal)
         with torch.no_grad():  # a kernel critic's K^-1 and P grow with its dictionary: their size keys the graph
-            out = call_compiled(self, "_fused", eager, *args, key=getattr(loss.critic_network, "allocated", None))
+            out = call_compiled(self, "_fused", eager, *args, key=getattr(loss.critic_network, "allocated", None),
+                                sizes=self.varying_sizes)
         if out is None:
             return None
         grads, metrics = out
