@@ -12,7 +12,7 @@ runs: 10                 # independent runs; run i is seeded seed + i
 seed: 0                     # run i is seeded seed + i (the tables use 5000, tuning used others)
 max_trials: 200          # trials per run (Sec. IV)
 max_total_steps: null    # optional cap on control periods for the whole batch
-shrink: 0.1              # finished runs leave the learner's batch when the runs still learning are at most this fraction of it (the others learn exactly as before; with compile=true each new batch size compiles again, ~20 s: docs/benchmarks.md; null: never)
+shrink: 0.1              # finished runs leave the learner's batch when the runs still learning are at most this fraction of it (the others learn exactly as before; two runs stay at least; with compile=true one graph serves every batch: docs/benchmarks.md; null: never)
 gamma: 0.95              # discount (Sec. IV-A)
 dtype: float64              # float64 | float32 (float32 measured: docs/results/float32.md)
 threads: null            # torch.set_num_threads; null: torch's default, at most the CPUs this process may use

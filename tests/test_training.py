@@ -136,8 +136,8 @@ def test_finished_runs_leave_the_batch_and_the_others_learn_as_in_the_whole_batc
 def test_the_compiled_step_compiles_once_for_every_batch_width_and_allocation(monkeypatch):
     # compile=true: the fused step's first call compiles it with the runs, the critic's width and its K^-1 / P
     # allocation symbolic (OnlineLearner.varying_sizes), so that the dictionaries' growth (allocations from 8
-    # slots), the widths and the batches left as runs finish all reuse that graph; a single run gets one more
-    # (dynamo specializes size 1). Counted as the compiled step's own cache entries.
+    # slots), the widths and the batches left as runs finish all reuse that graph (the batch keeps two runs at
+    # least: dynamo would give a single run a graph of its own). Counted as the compiled step's cache entries.
     monkeypatch.setattr(KernelCritic, "_FIRST_ALLOCATION", 8)
     cfg = config("algo=kdhp", "compile=true", "env.max_steps=100")
     seeds = [0, 1, 2, 3, 4]
@@ -150,9 +150,8 @@ def test_the_compiled_step_compiles_once_for_every_batch_width_and_allocation(mo
                  on_step=lambda t, metrics, state: seen.append((agent.actor.batch_shape[0], agent.critic.allocated,
                                                                  len(_debug_get_cache_entry_list(code)))))  # fmt: skip
     batches, allocations = {b for b, _, _ in seen}, {a for _, a, _ in seen}
-    assert len({b for b in batches if b > 1}) >= 2 and len(allocations) >= 3  # it shrank and grew
-    assert {g for b, _, g in seen if b > 1} == {1}
-    assert {g for b, _, g in seen if b == 1} <= {2}
+    assert len(batches) >= 2 and min(batches) == 2 and len(allocations) >= 3  # it shrank and grew
+    assert {g for _, _, g in seen} == {1}
 
 
 def test_interrupted_experiment_keeps_finished_runs_and_resumes(tmp_path, monkeypatch):

@@ -270,7 +270,8 @@ def run_protocol(
         shrink: with an :class:`OnlineLearner` (and a 1-D batch), finished runs leave the batch: when the runs
             still learning are at most this fraction of the learner's batch, the learner and the policy keep
             only them (:meth:`OnlineLearner.keep_runs_`), so the last runs of an experiment no longer pay for
-            the whole batch. The env keeps every run (a finished run's is stepped with zero actions and no
+            the whole batch; the batch keeps two runs at least (the last run learning beside a finished one,
+            masked), so that compiled steps never need a graph of their own for a single run. The env keeps every run (a finished run's is stepped with zero actions and no
             longer read); ``state.rows`` lists the runs still in the learner's batch and
             ``state.positions(idx)`` where runs sit in it (the callbacks index the learner's modules by it).
             The runs that stay learn exactly as in the whole batch (tests/test_training.py). None: never.
@@ -312,12 +313,17 @@ def run_protocol(
             break
         active = ~state.finished
         rows = state.rows
-        if shrink is not None and int(active.sum()) <= shrink * (R if rows is None else len(rows)):
-            if on_shrink is not None:
-                on_shrink(state)
-            keep = active.nonzero().flatten() if rows is None else active[rows].nonzero().flatten()
-            learner.keep_runs_(keep, also=(policy,))
-            rows = state.rows = keep if rows is None else rows[keep]
+        batch = R if rows is None else len(rows)
+        if shrink is not None and int(active.sum()) <= shrink * batch:
+            learning = active if rows is None else active[rows]
+            keep = learning.nonzero().flatten()
+            if len(keep) == 1 and batch > 1:  # a finished run stays beside the last one: no graph for one run
+                keep = torch.cat([keep, (~learning).nonzero().flatten()[:1]]).sort().values
+            if len(keep) < batch:
+                if on_shrink is not None:
+                    on_shrink(state)
+                learner.keep_runs_(keep, also=(policy,))
+                rows = state.rows = keep if rows is None else rows[keep]
         acting = time.perf_counter()
         with torch.no_grad():
             td = policy(td) if rows is None else _act_on(policy, td, rows)
