@@ -1,0 +1,9 @@
+- algo=sac
+- seed=102
+- runs=1
+- algo.step_budget=30000
+- algo.eval_every=1000
+- threads=1
+- progress=false
+- checkpoint=false
+- algo.hidden=256

@@ -1,0 +1,10 @@
+- algo=sac
+- seed=100
+- runs=1
+- algo.step_budget=30000
+- algo.eval_every=1000
+- threads=1
+- progress=false
+- checkpoint=false
+- algo.lr_actor=1e-3
+- algo.lr_critic=1e-3
