@@ -271,9 +271,10 @@ def run_protocol(
             still learning are at most this fraction of the learner's batch, the learner and the policy keep
             only them (:meth:`OnlineLearner.keep_runs_`), so the last runs of an experiment no longer pay for
             the whole batch; the batch keeps two runs at least (the last run learning beside a finished one,
-            masked), so that compiled steps never need a graph of their own for a single run. The env keeps every run (a finished run's is stepped with zero actions and no
-            longer read); ``state.rows`` lists the runs still in the learner's batch and
-            ``state.positions(idx)`` where runs sit in it (the callbacks index the learner's modules by it).
+            masked), so that compiled steps never need a graph of their own for a single run. The env keeps
+            every run (a finished run's steps are no longer read: zero actions, or its actor's while it stays in
+            the batch); ``state.rows`` lists the runs in the learner's batch and ``state.positions(idx)`` where
+            runs sit in it (the callbacks index the learner's modules by it).
             The runs that stay learn exactly as in the whole batch (tests/test_training.py). None: never.
         on_shrink: called with the state just before the batch shrinks, while the finished runs' modules
             are still in it (e.g. to test the runs waiting for their frozen test).
