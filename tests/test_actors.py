@@ -85,7 +85,7 @@ def test_odd_actor_is_odd(out_dim):
     torch.testing.assert_close(actor(x), actor.net(x) - actor.net(-x))
 
 
-@pytest.mark.parametrize("bound_mode", ["straight_through", "clamp", "tanh"])
+@pytest.mark.parametrize("bound_mode", ["straight_through", "projected", "clamp", "tanh"])
 def test_bound_respected(bound_mode):
     actor = MLPActor(in_dim=N, batch_shape=(R,), action_bound=0.2, bound_mode=bound_mode, generator=_gen())
     x = _x(200, R, N, scale=5.0)
@@ -134,9 +134,56 @@ def test_clamp_gradient_is_zero_beyond_bound():
     assert bool((xg.grad[saturated] == 0).all())
 
 
+def test_projected_step_never_pushes_a_saturated_action_further_out():
+    projected = MLPActor(in_dim=N, batch_shape=(R,), action_bound=0.2, odd=True, bound_mode="projected", generator=_gen())
+    through = MLPActor(in_dim=N, batch_shape=(R,), action_bound=0.2, odd=True, generator=_gen())
+    x = _x(40, R, N, scale=3.0)
+    dLdu = _x(40, R, 1, seed=2)
+    raw = through.unbounded(x).detach()
+    outward = ((raw >= 0.2) & (dLdu < 0)) | ((raw <= -0.2) & (dLdu > 0))
+    inward = (raw.abs() >= 0.2) & ~outward
+    assert bool(outward.any()) and bool(inward.any()) and bool((raw.abs() < 0.2).any())
+    u = projected(x)
+    torch.testing.assert_close(u, through(x), rtol=0, atol=0)  # the same clamped action
+    step = projected.step_cotangent(u.detach(), dLdu)
+    assert bool((step[outward] == 0).all())
+    torch.testing.assert_close(step[~outward], dLdu[~outward], rtol=0, atol=0)  # inside, or back inside: as given
+    torch.testing.assert_close(through.step_cotangent(u.detach(), dLdu), dLdu, rtol=0, atol=0)
+    # the parameter gradient is the unbounded net's through the kept samples only
+    projected.zero_grad()
+    (u * step).sum().backward()
+    expected = torch.autograd.grad((through.unbounded(x) * torch.where(outward, 0.0, dLdu)).sum(), list(through.parameters()))
+    for p, e in zip(projected.parameters(), expected):
+        torch.testing.assert_close(p.grad, e, rtol=0, atol=1e-15)
+    torch.testing.assert_close(projected.input_jacobian(x), through.input_jacobian(x), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("out_dim", [1, 2])
+def test_jacobian_at_bound_zero_is_the_clamps_derivative_and_the_step_stays_straight_through(out_dim):
+    # the same weights three ways: straight-through with the exact Jacobian at the bound, a plain clamp (whose
+    # autograd derivative is the exact one), plain straight-through (whose parameter gradient is the unclipped one)
+    kw = dict(in_dim=N, out_dim=out_dim, batch_shape=(R,), action_bound=0.2, odd=True)
+    zero = MLPActor(**kw, jacobian_at_bound="zero", generator=_gen())
+    clamp = MLPActor(**kw, bound_mode="clamp", generator=_gen())
+    through = MLPActor(**kw, generator=_gen())
+    x = _x(30, R, N, scale=3.0)
+    raw = zero.unbounded(x).detach()
+    assert bool((raw.abs() > 0.2).any()) and bool((raw.abs() < 0.2).any())  # both kinds of rows occur
+    u, jac = zero.forward_and_input_jacobian(x)
+    torch.testing.assert_close(jac, clamp.input_jacobian(x), rtol=0, atol=0)
+    assert bool((jac[raw.abs() > 0.2] == 0).all()) and bool((jac[raw.abs() < 0.2] != 0).any())
+    torch.testing.assert_close(u, through(x), rtol=0, atol=0)
+    for g_zero, g_through in zip(_param_grads(zero, x, True), _param_grads(through, x, True)):
+        torch.testing.assert_close(g_zero, g_through, rtol=0, atol=0)
+    # the surrogate's value gives the same rows (the fused step's test)
+    torch.testing.assert_close(zero.at_bound(zero(x, surrogate=True), through.input_jacobian(x)), jac, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="jacobian_at_bound"):
+        MLPActor(in_dim=N, jacobian_at_bound="clamp")
+
+
 @pytest.mark.parametrize("out_dim", [1, 2])
 @pytest.mark.parametrize("odd", [False, True])
-@pytest.mark.parametrize("bound_mode", ["straight_through", "tanh"])
+@pytest.mark.parametrize("bound_mode", ["straight_through", "projected", "tanh"])
 def test_input_jacobian_matches_per_run_autograd(out_dim, odd, bound_mode):
     actor = MLPActor(
         in_dim=N, out_dim=out_dim, batch_shape=(R,), odd=odd, bound_mode=bound_mode,
@@ -272,7 +319,7 @@ def test_bad_input_shape():
         actor.input_jacobian(torch.zeros(2, N, dtype=F64))
 
 
-@pytest.mark.parametrize("bound_mode", ["straight_through", "clamp", "tanh"])
+@pytest.mark.parametrize("bound_mode", ["straight_through", "projected", "clamp", "tanh"])
 def test_act_gives_forward_values_without_the_autograd_function(bound_mode):
     # act() is forward's value in plain tensor ops (what compiled acting and the fused step use)
     actor = MLPActor(in_dim=N, out_dim=2, action_bound=0.1, odd=True, bound_mode=bound_mode, generator=_gen())

@@ -15,7 +15,9 @@ from torchrl_kdhp.validation import NULL, POSITIVE, check, one_of
 
 __all__ = ["MLPActor", "make_actor_policy", "exploring_policy", "GaussianExploration", "policy_actor", "export_policy", "BOUND_MODES"]
 
-BOUND_MODES = ("straight_through", "clamp", "tanh")
+BOUND_MODES = ("straight_through", "projected", "clamp", "tanh")
+STRAIGHT_THROUGH = ("straight_through", "projected")  # the modes whose derivatives are the unbounded net's
+JACOBIANS_AT_BOUND = ("straight_through", "zero")
 
 
 class _StraightThroughClamp(torch.autograd.Function):
@@ -52,8 +54,17 @@ class MLPActor(WrapsBatchedMLP):
     - ``action_bound``: ``|u| <= action_bound``, applied per ``bound_mode``:
       ``"straight_through"`` clamps in the forward pass and passes the gradient through
       unchanged (a plain clamp has no gradient once the actor saturates, so learning stalls there),
+      ``"projected"`` is ``"straight_through"`` whose step never pushes a saturated action further out:
+      where ``u`` is at the bound and the loss's ``dL/du`` would move it outwards, that sample's ``dL/du``
+      is zeroed (:meth:`step_cotangent`; a projected gradient step on the action), so the unbounded net's
+      output cannot grow without limit behind the clamp, while a step back inside still passes,
       ``"clamp"`` is a plain clamp (zero gradient beyond the bound),
       ``"tanh"`` is ``bound * tanh(net / bound)`` (smooth, never reaches the bound).
+    - ``jacobian_at_bound`` (with ``"straight_through"`` or ``"projected"``): what :meth:`input_jacobian` gives where the
+      action is at the bound. ``"straight_through"``: the unbounded net's Jacobian, the derivative the
+      actor's own step uses. ``"zero"``: the clamped actor's exact derivative, 0 there, while the actor's
+      parameter gradient stays straight-through: the closed loop ``D = F + G du/dx`` of a dual heuristic
+      critic's target (eq. 14) is then the plant's as driven, not the unbounded net's.
 
     Args:
         in_dim (int): state size n.
@@ -65,7 +76,9 @@ class MLPActor(WrapsBatchedMLP):
         input_scale (sequence of float, optional): states are divided by it (length ``in_dim``).
         action_bound (float, optional): defaults to 10.0 (m/s^2, the envs' bound); ``None`` = unbounded.
         odd (bool): antisymmetrise the net. Defaults to False (the paper).
-        bound_mode (str): ``"straight_through"`` (default), ``"clamp"`` or ``"tanh"``.
+        bound_mode (str): ``"straight_through"`` (default), ``"projected"``, ``"clamp"`` or ``"tanh"``.
+        jacobian_at_bound (str): ``"straight_through"`` (default) or ``"zero"``, :meth:`input_jacobian` where
+            the straight-through bound is active.
         dtype, device, generator: as in :class:`~torchrl_kdhp.nets.BatchedMLP`.
 
     Shapes: ``forward(x (*S, *B, in_dim)) -> u (*S, *B, out_dim)``;
@@ -98,6 +111,7 @@ class MLPActor(WrapsBatchedMLP):
         action_bound: float | None = 10.0,
         odd: bool = False,
         bound_mode: str = "straight_through",
+        jacobian_at_bound: str = "straight_through",
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
         generator: torch.Generator | None = None,
@@ -107,6 +121,7 @@ class MLPActor(WrapsBatchedMLP):
         check("bound_mode", bound_mode, one_of(BOUND_MODES))
         self.action_bound = None if action_bound is None else float(action_bound)
         self.bound_mode = bound_mode
+        self.jacobian_at_bound = check("jacobian_at_bound", jacobian_at_bound, one_of(JACOBIANS_AT_BOUND))
         self.odd = bool(odd)
         self.net = BatchedMLP(
             in_dim=in_dim,
@@ -138,9 +153,9 @@ class MLPActor(WrapsBatchedMLP):
         """
         u = self.unbounded(x)
         bound = self.action_bound
-        if bound is None or (surrogate and self.bound_mode == "straight_through"):
+        if bound is None or (surrogate and self.bound_mode in STRAIGHT_THROUGH):
             return u
-        if self.bound_mode == "straight_through":
+        if self.bound_mode in STRAIGHT_THROUGH:
             return _StraightThroughClamp.apply(u, bound)
         if self.bound_mode == "clamp":
             return u.clamp(-bound, bound)
@@ -153,7 +168,7 @@ class MLPActor(WrapsBatchedMLP):
 
     def surrogate_value(self, u: torch.Tensor) -> torch.Tensor:
         """:meth:`forward`'s value from the output of ``forward(x, surrogate=True)`` (the clamp it leaves out)."""
-        if self.action_bound is not None and self.bound_mode == "straight_through":
+        if self.action_bound is not None and self.bound_mode in STRAIGHT_THROUGH:
             return u.clamp(-self.action_bound, self.action_bound)
         return u
 
@@ -162,7 +177,8 @@ class MLPActor(WrapsBatchedMLP):
 
         Computed by autograd through :meth:`forward`, so it is the derivative the actor's
         own backward uses: with ``bound_mode="straight_through"`` it ignores the clamp (the
-        unbounded net's Jacobian), with ``"clamp"`` it is zero where the bound is active.
+        unbounded net's Jacobian; with ``jacobian_at_bound="zero"`` it is zero where the bound is
+        active, :meth:`at_bound`), with ``"clamp"`` it is zero where the bound is active.
         Each output row depends only on its own input row (runs and samples are
         independent), so the gradient of the summed output is exact; one backward pass per
         action component.
@@ -190,10 +206,27 @@ class MLPActor(WrapsBatchedMLP):
                 torch.autograd.grad(u[..., j].sum(), xg, retain_graph=True, create_graph=create_graph)[0]
                 for j in range(self.out_dim)
             ]
-        return u, torch.stack(rows, dim=-2)
+        return u, self.at_bound(u, torch.stack(rows, dim=-2))
+
+    def at_bound(self, u: torch.Tensor, dudx: torch.Tensor) -> torch.Tensor:
+        """``dudx (*S, *B, out_dim, in_dim)`` with ``jacobian_at_bound="zero"``'s rows zeroed where ``|u| >=``
+        the bound (``u``: :meth:`forward`'s value or the surrogate's, the same test), else ``dudx`` itself."""
+        if self.jacobian_at_bound == "straight_through" or self.bound_mode not in STRAIGHT_THROUGH or self.action_bound is None:
+            return dudx
+        return torch.where(u.abs().unsqueeze(-1) >= self.action_bound, 0.0, dudx)
+
+    def step_cotangent(self, u: torch.Tensor, dLdu: torch.Tensor) -> torch.Tensor:
+        """The ``dL/du (*S, *B, out_dim)`` the actor's parameter step pulls back through ``u`` (:meth:`forward`'s
+        value or the surrogate's): with ``bound_mode="projected"`` zero where ``u`` is at the bound and a
+        descent step (``-dL/du``) would move it further out; ``dLdu`` itself otherwise."""
+        if self.bound_mode != "projected" or self.action_bound is None:
+            return dLdu
+        outward = ((u >= self.action_bound) & (dLdu < 0)) | ((u <= -self.action_bound) & (dLdu > 0))
+        return torch.where(outward, 0.0, dLdu)
 
     def extra_repr(self) -> str:
-        return f"odd={self.odd}, action_bound={self.action_bound}, bound_mode={self.bound_mode!r}"
+        extra = f", jacobian_at_bound={self.jacobian_at_bound!r}" if self.jacobian_at_bound != "straight_through" else ""
+        return f"odd={self.odd}, action_bound={self.action_bound}, bound_mode={self.bound_mode!r}{extra}"
 
 
 def policy_actor(policy: TensorDictModule | MLPActor) -> MLPActor | None:

@@ -7,3 +7,4 @@ bound_mode: straight_through  # straight_through | clamp | tanh: how |u| <= env.
 scale_inputs: true          # divide states by env.actor_scale
 max_grad_norm: null         # bound on each run's actor gradient norm before the step (scaled down to it); null: off
 exploration_std: null       # m/s^2: Gaussian noise on the applied action while learning (the frozen tests run the actor alone); null: none, or model.excitation_std with model=learned
+jacobian_at_bound: straight_through  # straight_through | zero: du/dx in the critic's D = F + G du/dx where the straight-through bound is active (zero: the clamped actor's exact derivative; the actor's own step stays straight-through)

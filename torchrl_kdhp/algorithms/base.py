@@ -14,7 +14,7 @@ from typing import Any, ClassVar
 
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_kdhp.actors import BOUND_MODES
+from torchrl_kdhp.actors import BOUND_MODES, JACOBIANS_AT_BOUND
 from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.nets import ACTIVATIONS
 from torchrl_kdhp.training.agents import Agent
@@ -95,6 +95,7 @@ class ActorConfig(MLPConfig):
 
     odd: bool = setting(rule=BOOL)
     bound_mode: str = setting(rule=one_of(BOUND_MODES))
+    jacobian_at_bound: str = setting("straight_through", rule=one_of(JACOBIANS_AT_BOUND))  # du/dx in D where the straight-through bound is active
     max_grad_norm: Any = setting(None, rule=NULL | POSITIVE)  # each run's actor step bounded (OnlineLearner); null: off
     exploration_std: Any = setting(None, rule=NULL | NON_NEGATIVE)  # Gaussian noise on the applied action while learning
 

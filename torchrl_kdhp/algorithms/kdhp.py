@@ -63,6 +63,7 @@ def build_actor(cfg: DictConfig, env: PendulumEnv, seeds: Sequence[int]) -> MLPA
         action_bound=env.action_bound,
         odd=a.actor.odd,
         bound_mode=a.actor.bound_mode,
+        jacobian_at_bound=a.actor.get("jacobian_at_bound", "straight_through"),
         dtype=DTYPES[cfg.dtype],
         generator=run_generators(seeds, 0),
     )

@@ -290,7 +290,7 @@ class DualHeuristicLoss(LossModule):
         u, pullback = vjp(lambda p, s: functional_call(actor, p, (s,), {"surrogate": True}), params, x)
         m = u.shape[-1]
         basis = torch.eye(m, dtype=u.dtype, device=u.device).view(m, *(1,) * (u.ndim - 1), m).expand(m, *u.shape)
-        dudx = vmap(lambda cot: pullback(cot)[1])(basis).movedim(0, -2)  # (*B, m, n)
+        dudx = actor.at_bound(u, vmap(lambda cot: pullback(cot)[1])(basis).movedim(0, -2))  # (*B, m, n)
         D, grad_cost = self._through_actor(F, G, dcdx, dcdu, dudx)
         terms = TransitionTerms(u=actor.surrogate_value(u), D=D, G=G, grad_cost=grad_cost, dcost_du=dcdu)
         return terms, lambda cot: {f"actor_network.{k}": g for k, g in pullback(cot)[0].items()}
@@ -306,7 +306,8 @@ class DualHeuristicLoss(LossModule):
         """The gradient of :meth:`actor_loss` by ``pullback`` (of :meth:`fused_transition`): returns it, the
         loss's value and ``dJ/du``."""
         loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
-        return pullback(torch.where(mask.unsqueeze(-1), dJdu, 0.0)), loss_actor, dJdu
+        step = self.actor_network.step_cotangent(terms.u, dJdu)
+        return pullback(torch.where(mask.unsqueeze(-1), step, 0.0)), loss_actor, dJdu
 
     def grad_norm(self, grads: dict[str, torch.Tensor], mask: torch.Tensor, prefix: str = "actor_network.") -> torch.Tensor:
         """``actor_grad_norm``: the mean over learning runs of each run's gradient norm over the parameters
@@ -334,7 +335,8 @@ class DualHeuristicLoss(LossModule):
         Returns the loss (summed over learning runs, averaged over samples) and ``dJ/du (*S, *B, m)``.
         """
         dJdu = terms.dcost_du + self.gamma * (lam_next.detach().unsqueeze(-2) @ terms.G).squeeze(-2)
-        return self.masked_run_sum((terms.u * dJdu).sum(-1), mask), dJdu
+        step = self.actor_network.step_cotangent(terms.u.detach(), dJdu.detach())  # dJdu itself but with bound_mode="projected"
+        return self.masked_run_sum((terms.u * step).sum(-1), mask), dJdu
 
     def costate_critic_loss(
         self, terms: TransitionTerms, lam: torch.Tensor, lam_next: torch.Tensor, mask: torch.Tensor
