@@ -73,6 +73,8 @@ CRITIC = {
     "kdhp_actor_projected_jacobian_zero": (
         "our default (algo=kdhp) with the projected straight-through step and the exact du/dx in D",
         ["algo=kdhp", "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=zero"]),
+    **{f"kdhp_actor_init_{r}": (f"our default (algo=kdhp) with the actor's weights drawn in +-{r}",
+                                ["algo=kdhp", f"algo.actor.init_range={r}"]) for r in (1.0,)},
     "forgetting_0.999": ("forgetting 0.999", ["algo.critic.forgetting=0.999"]),
     "forgetting_0.995_bounded": ("forgetting 0.995, bounded (constant-trace P)",
                                  ["algo.critic.forgetting=0.995", "algo.critic.bounded_forgetting=true"]),
