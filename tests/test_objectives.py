@@ -110,6 +110,30 @@ def test_masked_runs_get_no_gradient_and_kdhp_leaves_their_critic():
         assert (p.grad[~mask] == 0).all() and (p.grad[mask] != 0).any()
 
 
+def test_actor_after_holds_each_runs_actor_until_its_dictionary_has_that_many_elements():
+    plant = make_plant("cartpole")
+    actor, free = make_actor(4, odd=True), make_actor(4, odd=True)
+    make = lambda: KernelCritic(kernel=GaussianKernel(sigma=1.8), in_dim=4, out_dim=4, capacity=20, batch_shape=(R,))
+    critic, free_critic = make(), make()
+    gen = torch.Generator().manual_seed(4)
+    critic.add_to_dictionary(0.3 * torch.randn(R, 4, generator=gen, dtype=F64), mask=torch.tensor([True, True, False, False, True]))
+    free_critic.load_state_dict(critic.state_dict())
+    loss = KDHPLoss(actor, critic, plant, actor_after=2)
+    reference = KDHPLoss(free, free_critic, plant)  # the same runs, no hold
+    td = transition(plant, actor, seed=8)
+    for ls in (loss, reference):
+        ls.update_critic(td)
+        ls(td)["loss_actor"].backward()
+    torch.testing.assert_close(critic.alpha, free_critic.alpha, rtol=0, atol=0)  # the critic learns either way
+    ready = critic.size >= 2
+    assert ready.tolist() == [True, True, False, False, True]
+    for p, q in zip(actor.parameters(), free.parameters()):
+        assert (p.grad[~ready] == 0).all() and (q.grad[~ready] != 0).any()
+        torch.testing.assert_close(p.grad[ready], q.grad[ready], rtol=0, atol=0)
+    with pytest.raises(ValueError, match="actor_after"):
+        KDHPLoss(actor, critic, plant, actor_after=-1)
+
+
 def test_kdhp_critic_step_is_the_kernel_td_update():
     plant = make_plant("cartpole")
     actor = make_actor(4, odd=True)

@@ -112,7 +112,8 @@ def test_fused_step_equals_the_two_calls_with_every_critic_option():
                     ("kernel=linear_gaussian", "algo.critic.odd=true", "algo.critic.trace_decay=0.6",
                      "algo.critic.bounded_trace=true"),
                     # a bound of 1 m/s^2 saturates about 1 action in 13 here: the projected step and D's exact du/dx act
-                    ("env.action_bound=1.0", "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=zero")]:
+                    ("env.action_bound=1.0", "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=zero",
+                     "algo.critic.actor_after=6")]:
         two_calls = fingerprint("kdhp", *options, steps=200)
         assert_matches_reference(fingerprint("kdhp", *options, fused=True, steps=200), "kdhp", ref=two_calls)
         if "algo.critic.trace_decay=0.6" in options and "algo.critic.odd=true" not in options:

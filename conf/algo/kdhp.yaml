@@ -21,3 +21,4 @@ critic:
   scale_inputs: true        # divide states by env.kernel_scale before the kernel
   dictionary: online        # online (ALD on every x_t) | prebuilt (the paper's Step 1, from sampled states)
   prebuilt_samples: 2000    # for `prebuilt`: states drawn uniformly in +-env.kernel_scale
+  actor_after: 0            # dictionary elements a run's critic holds before its actor learns (0: from the first step)

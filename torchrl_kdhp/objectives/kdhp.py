@@ -10,6 +10,7 @@ from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.nets import in_order
 from torchrl_kdhp.objectives.common import DualHeuristicLoss
 from torchrl_kdhp.plants import PlantModel
+from torchrl_kdhp.validation import NON_NEGATIVE_INT, check
 
 
 class KDHPLoss(DualHeuristicLoss):
@@ -32,6 +33,8 @@ class KDHPLoss(DualHeuristicLoss):
         gamma (float): discount. Default 0.95.
         grow_dictionary (bool): run the ALD test on every ``x_t`` (online growth); ``False`` keeps a
             dictionary prebuilt with :meth:`KernelCritic.build_dictionary` (the paper's Step 1). Default True.
+        actor_after (int): a run's actor learns only once its critic's dictionary holds at least this many
+            elements (its critic learns from the first step); 0, the default: the actor learns from the first step.
         runs_first, bootstrap_terminal: the batch layout and the treatment of ``terminated``, as
             :class:`~torchrl_kdhp.objectives.DualHeuristicLoss` has them.
 
@@ -64,6 +67,7 @@ class KDHPLoss(DualHeuristicLoss):
         *,
         gamma: float = 0.95,
         grow_dictionary: bool = True,
+        actor_after: int = 0,
         runs_first: bool = False,
         bootstrap_terminal: bool = True,
     ) -> None:
@@ -72,6 +76,11 @@ class KDHPLoss(DualHeuristicLoss):
         super().__init__(actor_network, critic_network, plant, gamma=gamma, runs_first=runs_first,
                          bootstrap_terminal=bootstrap_terminal)  # fmt: skip
         self.grow_dictionary = bool(grow_dictionary)
+        self.actor_after = check("actor_after", actor_after, NON_NEGATIVE_INT)
+
+    def actor_mask(self, mask: torch.Tensor) -> torch.Tensor:
+        """The runs whose actor steps: ``mask`` and, with ``actor_after``, a dictionary of at least that many elements."""
+        return mask if self.actor_after == 0 else mask & (self.critic_network.size >= self.actor_after)
 
     def learned_tensors(self) -> dict[str, list[torch.Tensor]]:
         """The actor's parameters and the critic's weights ``alpha``: its ``P`` and trace enter ``alpha`` at
@@ -128,7 +137,7 @@ class KDHPLoss(DualHeuristicLoss):
         terms = self.transition_terms(td, need_D=False)
         with torch.no_grad():
             lam_next = self.no_cost_to_go(td, self.costate(self.read(td, ("next", self.tensor_keys.observation))))
-        loss_actor, dJdu = self.actor_loss(terms, lam_next, mask)
+        loss_actor, dJdu = self.actor_loss(terms, lam_next, self.actor_mask(mask))
         return TensorDict(self._actor_metrics(loss_actor, dJdu, mask), batch_size=[])
 
     def fused_width(self, full: bool = False) -> int:
@@ -175,7 +184,7 @@ class KDHPLoss(DualHeuristicLoss):
         lam_next = critic.evaluate(x_next, width)
         if terminal is not None:
             lam_next = torch.where(terminal.unsqueeze(-1), 0.0, lam_next)
-        grads, loss_actor, dJdu = self.fused_actor_gradient(terms, pullback, lam_next, mask)
+        grads, loss_actor, dJdu = self.fused_actor_gradient(terms, pullback, lam_next, self.actor_mask(mask))
         metrics = self._critic_metrics(residual, mask) | self._actor_metrics(loss_actor, dJdu, mask)
         metrics["actor_grad_norm"] = self.grad_norm(grads, mask)
         return grads, metrics
