@@ -3,7 +3,7 @@ hidden: 5                   # hidden units of the one-hidden-layer MLP
 activation: sigmoid         # sigmoid | tanh
 init_range: 0.5             # weights drawn uniformly in +-init_range
 odd: true                   # u(s) = net(s) - net(-s): u(0) = 0
-bound_mode: straight_through  # straight_through | clamp | tanh: how |u| <= env.action_bound is kept
+bound_mode: straight_through  # straight_through | projected | clamp | tanh: how |u| <= env.action_bound is kept (projected: straight-through, never stepping a saturated action further out)
 scale_inputs: true          # divide states by env.actor_scale
 max_grad_norm: null         # bound on each run's actor gradient norm before the step (scaled down to it); null: off
 exploration_std: null       # m/s^2: Gaussian noise on the applied action while learning (the frozen tests run the actor alone); null: none, or model.excitation_std with model=learned
