@@ -154,7 +154,7 @@ def test_projected_step_never_pushes_a_saturated_action_further_out():
     (u * step).sum().backward()
     expected = torch.autograd.grad((through.unbounded(x) * torch.where(outward, 0.0, dLdu)).sum(), list(through.parameters()))
     for p, e in zip(projected.parameters(), expected):
-        torch.testing.assert_close(p.grad, e, rtol=0, atol=1e-15)
+        torch.testing.assert_close(p.grad, e, rtol=0, atol=0)
     torch.testing.assert_close(projected.input_jacobian(x), through.input_jacobian(x), rtol=0, atol=0)
 
 
