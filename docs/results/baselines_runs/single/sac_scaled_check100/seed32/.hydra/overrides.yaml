@@ -1,0 +1,9 @@
+- algo=sac
+- seed=32
+- runs=1
+- algo.step_budget=60000
+- algo.eval_every=100
+- threads=1
+- progress=false
+- checkpoint=false
+- algo.scale_inputs=true
