@@ -1,0 +1,10 @@
+- env=cartpole_real
+- algo=sac
+- seed=5
+- runs=1
+- algo.step_budget=60000
+- algo.eval_every=1000
+- threads=1
+- progress=false
+- checkpoint=false
+- algo.scale_inputs=true
