@@ -7,6 +7,7 @@
     python scripts/bench.py learner throughput  # learner-steps/s for R = 1, 10, 100, 1000 batched runs, memory
     python scripts/bench.py learner bound     # flops per step, this CPU's flop rate, our ratio to the bound
     python scripts/bench.py learner aoti      # the learning step compiled ahead of time (AOTInductor) vs compile=true
+    python scripts/bench.py learner deferred  # the compiled step with K^-1's update deferred vs in place, R = 100
     python scripts/bench.py rig               # the emulated rig's control period: TorchRL step, advance, compiled
     python scripts/bench.py --quick           # a short step + throughput, compile=true and false; last line: JSON
 
@@ -76,6 +77,17 @@ def write_section(title: str, body: str) -> None:
     else:
         text = text.rstrip() + "\n\n" + section
     DOC.write_text(text)
+
+
+def finish_section(title: str, text: str, command: str, host: str, header: str, rows: list[str], write: bool) -> str:
+    """A section's body (``text``, the command, the date, the machine line ``host``, the table), printed, and
+    with ``write`` written to docs/benchmarks.md under ``## title``."""
+    body = "\n".join([text, "", f"- command: `{command}`", f"- date: {datetime.date.today().isoformat()}",
+                      f"- machine: {host}", "", header, *rows])  # fmt: skip
+    print(body, flush=True)
+    if write:
+        write_section(title, body)
+    return body
 
 
 # ------------------------------------------------------------ kernel critic
@@ -537,7 +549,7 @@ def bench_aoti(args: argparse.Namespace) -> str:
                        paused)):
         p10, med, p99 = (float(v) for v in np.percentile(dt, [10, 50, 99]))
         rows.append(f"| {label} | {p10:.3f} | {med:.3f} | {p99:.3f} | {len(dt)} |")
-    body = "\n".join([
+    text = (
         f"One KDHP run (`algo={KDHP}`, as \"Complete learning step\"), dictionary prefilled to its capacity d = {d}, "
         "one torch thread. compile=true: the real-time path's controller part (the actor, then "
         "`OnlineLearner.learn_tensors`, the fused step through `torch.compile`, SGD eager). AOTInductor: the package "
@@ -545,19 +557,11 @@ def bench_aoti(args: argparse.Namespace) -> str:
         "transition, returning the new state and the updated actor's next action (so the actor is inside). "
         f"Building the package took {build_s:.0f} s. The last row sleeps before each call, as the 50 Hz loop "
         "does between periods: what the call costs when other processes have run in between (caches, the core's "
-        "wake-up), which `scripts/realtime.py`'s action latency includes.",
-        "",
-        f"- command: `python scripts/bench.py learner aoti --steps {steps}`",
-        f"- date: {datetime.date.today().isoformat()}",
-        f"- machine: {host}; load average at the end {os.getloadavg()[0]:.2f}; scheduler {realtime.scheduler()}",
-        "",
-        header,
-        *rows,
-    ])
-    print(body, flush=True)
-    if args.write:
-        write_section("Learning step compiled ahead of time", body)
-    return body
+        "wake-up), which `scripts/realtime.py`'s action latency includes."
+    )
+    return finish_section("Learning step compiled ahead of time", text, f"python scripts/bench.py learner aoti --steps {steps}",
+                          f"{host}; load average at the end {os.getloadavg()[0]:.2f}; scheduler {realtime.scheduler()}",
+                          header, rows, args.write)  # fmt: skip
 
 
 # ------------------------------------------------------------ emulated rig
@@ -634,7 +638,64 @@ def bench_rig(args: argparse.Namespace) -> str:
     return body
 
 
-SECTIONS = {"step": bench_step, "throughput": bench_throughput, "bound": bench_bound, "aoti": bench_aoti}
+# ------------------------------------------------- K^-1's update deferred or in place
+DEFERRED_WINDOWS = {"while the dictionaries grow (steps 150-450)": (150, 450),
+                    "after they have grown (steps 900-1400)": (900, 1400)}
+
+
+def bench_deferred(args: argparse.Namespace) -> str:
+    """The compiled learner with K^-1's update deferred (``OnlineLearner``'s: applied after the fused step, to
+    the runs that added an element only) against in place (the loss's ``fused_step`` compiled as it is, every
+    run's K^-1 rewritten on every step), R runs of ``--kdhp`` prefilled to 54 elements as in "Throughput and
+    memory"; fresh learners on the same seeds, the two alternated ``--repeats`` times; median ms per batched
+    protocol step in two windows of the same runs, and their ratio."""
+    from torchrl_kdhp._compile import compile_step
+
+    host, R = machine(), args.runs[0] if args.runs != THROUGHPUT_RUNS else 100
+    last = max(b for _, b in DEFERRED_WINDOWS.values())
+    times = {mode: {w: [] for w in DEFERRED_WINDOWS} for mode in ("in place", "deferred")}
+    added = {}
+    for rep in range(args.repeats):
+        for mode in times:
+            env, agent = build_learner(R, algo=args.kdhp, fill=TABLE3_DICT, compiled=True, extra=tuple(args.set))
+            if mode == "in place":
+                agent.learner._fused = compile_step(agent.learner.loss.fused_step)
+            sizes = []
+            stamps = [time.perf_counter()]
+
+            def on_step(t, metrics, state):
+                stamps.append(time.perf_counter())
+                sizes.append(agent.critic.size.clone())
+
+            run_protocol(env, agent.policy, agent.learner, max_total_steps=last + 1, on_step=on_step)
+            dt, grew = np.diff(np.asarray(stamps))[1:], (torch.stack(sizes)[1:] > torch.stack(sizes)[:-1]).any(-1)
+            for w, (a, b) in DEFERRED_WINDOWS.items():
+                times[mode][w].append(1e3 * float(np.median(dt[a:b])))
+                added[w] = float(grew[a:b].float().mean())
+            print(f"{mode}, repeat {rep + 1}: " + ", ".join(f"{t[-1]:.3f} ms" for t in times[mode].values()), flush=True)
+    header = ("| window | steps where a run added | in place, median ms (repeats) | deferred, median ms (repeats) "
+              "| in place / deferred |\n| --- | ---: | --- | --- | ---: |")
+    rows = []
+    for w in DEFERRED_WINDOWS:
+        a, b = (np.median(times[m][w]) for m in times)
+        each = [" / ".join(f"{t:.3f}" for t in times[m][w]) for m in times]
+        rows.append(f"| {w} | {100 * added[w]:.0f}% | {a:.3f} ({each[0]}) | {b:.3f} ({each[1]}) | {a / b:.3f}x |")
+    text = (
+        f"The compiled learning step of `algo={args.kdhp}` at R = {R} with the kernel critic's K^-1 update (the ALD "
+        "test's rank-1 update, eqs. 9-12) deferred, as `OnlineLearner` runs it (`KDHPLoss.fused_step(defer_kinv=True)`, "
+        "then `finish_fused_step`: an eager update of the runs that added an element only), against in place (the "
+        "fused step rewriting every run's K^-1 on every step, zero where a run adds nothing). Fresh learners on the "
+        f"same seeds, dictionaries prefilled to {TABLE3_DICT}, the two alternated {args.repeats} times in one "
+        "process; median ms per batched protocol step in each window; one torch thread."
+    )
+    command = (f"python scripts/bench.py learner deferred --repeats {args.repeats}"
+               + (f" --kdhp {args.kdhp}" if args.kdhp != KDHP else "") + "".join(f" --set {o}" for o in args.set))
+    return finish_section("K^-1's update deferred", text, command, f"{host}; load average at the end "
+                          f"{os.getloadavg()[0]:.2f}", header, rows, args.write)  # fmt: skip
+
+
+SECTIONS = {"step": bench_step, "throughput": bench_throughput, "bound": bench_bound, "aoti": bench_aoti,
+            "deferred": bench_deferred}
 
 # ---------------------------------------------------------------------- cli
 def positive_runs(value: str) -> list[int]:
@@ -675,6 +736,7 @@ def main(argv: list[str] | None = None) -> None:
                         "kdhp: the default, with the single link's RLS-TD(0.8) and forgetting)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="throughput: a config override for the KDHP learner (repeatable), e.g. algo.critic.forgetting=1.0")
+    p.add_argument("--repeats", type=int, default=2, help="deferred: how many times the two learners alternate")
     p.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
     p.set_defaults(run=None)
     args = parser.parse_args(argv)
@@ -693,7 +755,9 @@ def main(argv: list[str] | None = None) -> None:
         unknown = [p for p in args.parts if p not in SECTIONS]
         if unknown:
             parser.error(f"unknown learner part(s) {unknown}; choose from {list(SECTIONS)}")
-        args.parts = args.parts or [p for p in SECTIONS if p != "aoti"]  # aoti: a minute to build, asked by name
+        args.parts = args.parts or [p for p in SECTIONS if p not in ("aoti", "deferred")]  # minutes each: asked by name
+    if getattr(args, "repeats", 1) < 1:
+        parser.error(f"--repeats must be a positive integer, got {args.repeats}")
     for part in args.parts:
         SECTIONS[part](args)
     if args.quick:

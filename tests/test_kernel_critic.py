@@ -645,16 +645,22 @@ def test_krls_growth_in_lstd_mode_is_the_lstd_solution_over_the_projections(lam,
     assert np.abs(critic.P[: d * n, : d * n].numpy() - Minv).max() <= 1e-8 * np.abs(Minv).max()
 
 
+def _masked_td_batch(T, R, n, seed):
+    """``T`` transitions of ``R`` runs in ``n`` dims: states, next states, cost gradients, ``D = 0.9 I``, a mask
+    (90% learn) and trajectory ends (10%)."""
+    g = _gen(seed)
+    X = torch.randn(T, R, n, generator=g, dtype=F64)
+    Xn = 0.9 * X + 0.1 * torch.randn(T, R, n, generator=g, dtype=F64)
+    Gc, D = torch.randn(T, R, n, generator=g, dtype=F64), 0.9 * torch.eye(n, dtype=F64).expand(T, R, n, n)
+    return X, Xn, Gc, D, torch.rand(T, R, generator=g) < 0.9, torch.rand(T, R, generator=g) < 0.1
+
+
 @pytest.mark.parametrize("mode,lam", [("bootstrap", 0.0), ("lstd", 0.0), ("lstd", 0.6)])
 def test_krls_growth_in_the_tensor_only_calls_equals_the_checked_ones(mode, lam):
     # ald_step and td_step over one slot past the fill (a compiled learning step's calls) against
     # add_to_dictionary and td_update, batched and masked, the trajectories' ends clearing the traces
     kernel, n, R = GaussianKernel(sigma=1.5), 2, 3
-    g = _gen(19)
-    X = torch.randn(120, R, n, generator=g, dtype=F64)
-    Xn = 0.9 * X + 0.1 * torch.randn(120, R, n, generator=g, dtype=F64)
-    Gc, D = torch.randn(120, R, n, generator=g, dtype=F64), 0.9 * torch.eye(n, dtype=F64).expand(120, R, n, n)
-    mask, done = torch.rand(120, R, generator=g) < 0.9, torch.rand(120, R, generator=g) < 0.1
+    X, Xn, Gc, D, mask, done = _masked_td_batch(120, R, n, seed=19)
     make = lambda: KernelCritic(kernel=kernel, in_dim=n, out_dim=n, capacity=40, ald_threshold=0.05,  # noqa: E731
                                 td_mode=mode, growth="krls", trace_decay=lam, batch_shape=(R,))
     checked, tensor_only = make(), make()
@@ -669,6 +675,42 @@ def test_krls_growth_in_the_tensor_only_calls_equals_the_checked_ones(mode, lam)
         # the same arithmetic over a wider block: measured at most 3.6e-14 of each buffer's scale (1 and 2 threads)
         ref = getattr(checked, name)
         torch.testing.assert_close(getattr(tensor_only, name), ref, rtol=0, atol=1e-10 * float(ref.abs().max()))
+
+
+@pytest.mark.parametrize("mode,lam", [("bootstrap", 0.0), ("bootstrap", 0.6), ("lstd", 0.0)])
+def test_a_deferred_kinv_update_applied_after_the_td_step_equals_the_in_place_one(mode, lam, monkeypatch):
+    # ald_step(defer=True), td_step, apply_deferred (OnlineLearner's fused step) against ald_step and td_step
+    # with K^-1 updated in place: bitwise (the same rank-1 update on the runs that added, the TD step not reading
+    # K^-1 with growth "zero"); the allocation grows on the way (from 8 slots)
+    monkeypatch.setattr(KernelCritic, "_FIRST_ALLOCATION", 8)
+    kernel, n, R = GaussianKernel(sigma=1.5), 2, 4
+    X, Xn, Gc, D, mask, done = _masked_td_batch(150, R, n, seed=23)
+    make = lambda: KernelCritic(kernel=kernel, in_dim=n, out_dim=n, capacity=60, ald_threshold=0.05,  # noqa: E731
+                                td_mode=mode, trace_decay=lam, batch_shape=(R,))
+    in_place, deferred = make(), make()
+    some, none = 0, 0
+    for t in range(150):
+        w = in_place.width(extra=1)
+        assert deferred.width(extra=1) == w
+        in_place.ald_step(X[t], w, mask[t])
+        in_place.td_step(X[t], Xn[t], Gc[t], D[t], 0.9, mask[t], w, done[t])
+        before = deferred.Kinv.clone()
+        added = deferred.ald_step(X[t], w, mask[t], defer=True)
+        assert torch.equal(deferred.Kinv, before)  # left for apply_deferred
+        deferred.td_step(X[t], Xn[t], Gc[t], D[t], 0.9, mask[t], w, done[t])
+        deferred.apply_deferred()
+        some, none = some + int(added.any() and not added.all()), none + int(not added.any())
+        assert not deferred._pending.any() and not deferred._pending_v.any()  # nothing left pending
+        for name in ("points", "count", "Kinv", "alpha", "P", "trace"):
+            assert torch.equal(getattr(deferred, name), getattr(in_place, name)), (t, name)
+    assert some > 5 and none > 5  # steps where some runs added and others not, and steps where none did
+    assert int(in_place.size.min()) > 10 and in_place.allocated > 8
+
+
+def test_a_deferred_kinv_update_needs_zero_growth():
+    critic = KernelCritic(kernel=GaussianKernel(sigma=1.0), in_dim=2, out_dim=2, capacity=10, growth="krls")
+    with pytest.raises(ValueError, match="defer=True.*growth='zero'"):
+        critic.ald_step(torch.zeros(2, dtype=F64), critic.width(extra=1), defer=True)
 
 
 # ------------------------------------------------------------- RLS-TD(lambda)

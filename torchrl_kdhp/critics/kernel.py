@@ -191,6 +191,10 @@ class KernelCritic(nn.Module):
         trace_shape = (*B, a * n, n) if trace_decay > 0 else (*B, 0, n)
         self.register_buffer("trace", torch.zeros(trace_shape, **fkw), persistent=False)
         self.register_buffer("_just_added", torch.zeros(B, dtype=torch.bool, device=device), persistent=False)
+        # K^-1's rank-1 update left by ``ald_step(defer=True)`` for :meth:`apply_deferred`: transient, all zero
+        # (and all False) between learning steps; allocation-sized as Kinv
+        self.register_buffer("_pending_v", torch.zeros(*B, a, **fkw), persistent=False)
+        self.register_buffer("_pending", torch.zeros(B, dtype=torch.bool, device=device), persistent=False)
 
     # ------------------------------------------------------------------ views
     @property
@@ -237,9 +241,10 @@ class KernelCritic(nn.Module):
         buffer, and the allocated slots of K^-1, P and the trace (they grow with the dictionary)."""
         runs = tuple(range(len(self.batch_shape)))
         nb = len(runs)
-        for t in (self.points, self.count, self.alpha, self._fill, self._just_added):
+        for t in (self.points, self.count, self.alpha, self._fill, self._just_added, self._pending):
             yield t, runs
         yield self.Kinv, (*runs, nb, nb + 1)
+        yield self._pending_v, (*runs, nb)
         yield self.P, (*runs, nb, nb + 1)
         yield self.trace, (*runs, nb)
 
@@ -293,6 +298,9 @@ class KernelCritic(nn.Module):
         P = (self.p0 * eye).expand(*B, a * reps, a * reps).clone()
         P[..., : old * reps, : old * reps] = self.P[..., : old * reps, : old * reps]
         self._buffers["Kinv"], self._buffers["P"] = Kinv, P
+        pending_v = self._pending_v.new_zeros(*B, a)
+        pending_v[..., :old] = self._pending_v[..., :old]
+        self._buffers["_pending_v"] = pending_v
         if self.trace_decay > 0:
             n = self.out_dim
             trace = self.trace.new_zeros(*B, a * n, n)
@@ -381,27 +389,56 @@ class KernelCritic(nn.Module):
         self._ald_insert(x, delta, c, added)
         return added
 
-    def ald_step(self, x: torch.Tensor, width: int, mask: torch.Tensor | None = None) -> torch.Tensor:
+    def ald_step(self, x: torch.Tensor, width: int, mask: torch.Tensor | None = None, defer: bool = False) -> torch.Tensor:
         """:meth:`add_to_dictionary` over the leading ``width`` slots (at least the fill + 1, or the capacity),
         without shape checks or a data-dependent branch: the tensor-only form a compiled learning step
-        uses (a learner that adds nothing leaves its buffers bitwise unchanged)."""
+        uses (a learner that adds nothing leaves its buffers bitwise unchanged).
+
+        ``defer``: leave K^-1's rank-1 update to :meth:`apply_deferred` (call it after this step, before the
+        next ALD test), which applies it to the learners that added an element only, so that a compiled step
+        does not rewrite every learner's K^-1 on every step (on most steps no learner adds). The dictionary,
+        the fill and ``alpha``'s padding are updated here, so a ``td_step`` between the two sees the new
+        element; with ``growth="zero"`` only, whose TD step does not read K^-1 (a ``ValueError`` otherwise)."""
+        if defer and self.growth != "zero":
+            raise ValueError(f"ald_step(defer=True) needs growth='zero' (the 'krls' TD step reads K^-1), got {self.growth!r}")
         delta, c = self._ald(x, width)
         added = self._ald_accepts(delta, mask)
-        self._ald_insert(x, delta, c, added)
+        self._ald_insert(x, delta, c, added, defer=defer)
         return added
+
+    @torch.no_grad()
+    def apply_deferred(self) -> None:
+        """Apply the K^-1 update a deferred :meth:`ald_step` left, to the learners that added an element (an
+        eager gather, the same rank-1 update as :meth:`add_to_dictionary`'s, and a scatter; a host sync); a
+        no-op when none is pending."""
+        pending = self._pending.reshape(-1)
+        runs = pending.nonzero().squeeze(-1)
+        if runs.numel() == 0:
+            return
+        a, w = self.allocated, int(self.count.max())  # a pending v is zero beyond its new element's slot, < count
+        K, V = self.Kinv.view(-1, a, a), self._pending_v.view(-1, a)
+        v = V[runs, :w]
+        K[runs, :w, :w] = K[runs, :w, :w].addcmul_(v.unsqueeze(-1), v.unsqueeze(-2))
+        V[runs] = 0.0
+        pending.zero_()
 
     def _ald_accepts(self, delta: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         added = ((delta > self.ald_threshold) | (self.count == 0)) & (self.count < self.capacity)
         return added if mask is None else added & mask
 
-    def _ald_insert(self, x: torch.Tensor, delta: torch.Tensor, c: torch.Tensor, added: torch.Tensor) -> None:
-        """Write ``x`` into the next slot of the learners where ``added``, updating ``K^-1`` (eqs. 9-12)."""
+    def _ald_insert(self, x: torch.Tensor, delta: torch.Tensor, c: torch.Tensor, added: torch.Tensor, defer: bool = False) -> None:
+        """Write ``x`` into the next slot of the learners where ``added``, updating ``K^-1`` (eqs. 9-12; with
+        ``defer``, its update kept for :meth:`apply_deferred`)."""
         w = c.shape[-1]
         # inverse of [[K, k], [k^T, k_tt + ridge]]: K^-1 += v v^T / s, v = c - e_new, s = delta + ridge
         new_slot = self._slots[:w] == self.count.unsqueeze(-1)  # (*B, w)
         v = c - new_slot.to(c.dtype)
         v = torch.where(added.unsqueeze(-1), v * (delta + self.ridge).rsqrt().unsqueeze(-1), 0.0)
-        self.Kinv[..., :w, :w].addcmul_(v.unsqueeze(-1), v.unsqueeze(-2))
+        if defer:
+            self._pending_v[..., :w].copy_(v)
+            self._pending.copy_(added)
+        else:
+            self.Kinv[..., :w, :w].addcmul_(v.unsqueeze(-1), v.unsqueeze(-2))
         write = (new_slot & added.unsqueeze(-1)).unsqueeze(-1)
         points = self.points[..., :w, :]
         points.copy_(torch.where(write, x.unsqueeze(-2), points))

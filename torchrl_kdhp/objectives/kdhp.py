@@ -153,7 +153,7 @@ class KDHPLoss(DualHeuristicLoss):
 
     def fused_step(
         self, x: torch.Tensor, u_applied: torch.Tensor, x_next: torch.Tensor, mask: torch.Tensor, width: int,
-        done: torch.Tensor | None = None, terminal: torch.Tensor | None = None,
+        done: torch.Tensor | None = None, terminal: torch.Tensor | None = None, *, defer_kinv: bool = False,
     ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
         """:meth:`update_critic` and the actor's gradient of :meth:`forward` in one tensor-only function.
 
@@ -170,6 +170,10 @@ class KDHPLoss(DualHeuristicLoss):
             width: the critic slots to work on.
             done: bool ``(*B,)``, the trajectories that end with this transition (:meth:`trajectory_done`).
             terminal: bool ``(*B,)`` or None, the next states with no cost-to-go (:meth:`terminal`).
+            defer_kinv: leave K^-1's rank-1 update of the runs that add an element to
+                :meth:`finish_fused_step` (:meth:`KernelCritic.ald_step`'s ``defer``; with ``growth="zero"``,
+                whose TD step does not read K^-1; ignored with ``"krls"``): the step then does not rewrite
+                every run's K^-1 on every step. :class:`~torchrl_kdhp.training.OnlineLearner` defers.
 
         Returns:
             The gradient of ``loss_actor`` for each named parameter of the loss (``"actor_network.W1"``, ...),
@@ -179,7 +183,7 @@ class KDHPLoss(DualHeuristicLoss):
         critic = self.critic_network
         terms, pullback = self.fused_transition(x, u_applied)
         if self.grow_dictionary:
-            critic.ald_step(x, width, mask)  # eqs. (9)-(12)
+            critic.ald_step(x, width, mask, defer=defer_kinv and critic.growth == "zero")  # eqs. (9)-(12)
         residual = critic.td_step(x, x_next, terms.grad_cost, terms.D, self.gamma, mask, width, done, terminal)  # eqs. (13)-(17)
         lam_next = critic.evaluate(x_next, width)
         if terminal is not None:
@@ -188,3 +192,8 @@ class KDHPLoss(DualHeuristicLoss):
         metrics = self._critic_metrics(residual, mask) | self._actor_metrics(loss_actor, dJdu, mask)
         metrics["actor_grad_norm"] = self.grad_norm(grads, mask)
         return grads, metrics
+
+    def finish_fused_step(self) -> None:
+        """Complete a :meth:`fused_step` called with ``defer_kinv``: the K^-1 update of the runs that added an
+        element (:meth:`KernelCritic.apply_deferred`, eager); a no-op after any other step."""
+        self.critic_network.apply_deferred()

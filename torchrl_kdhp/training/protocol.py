@@ -1,6 +1,7 @@
 """The paper's online protocol (Sec. IV): trials and runs, batched over independent runs."""
 from __future__ import annotations
 
+import inspect
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,7 +37,9 @@ class OnlineLearner:
     (default: ``compile``) picks that function without compiling it when ``compile=False`` (slower than the
     two calls in eager mode; for tests and debugging). The width of the critic's block is a dynamic size, so
     the graph is compiled about three times in a run (widths 1, 2, then any), each a few seconds. If
-    compilation fails the learner warns once and stays eager (:attr:`fused_step` is then None).
+    compilation fails the learner warns once and stays eager (:attr:`fused_step` is then None). A kernel
+    critic's K^-1 update (the ALD test's, eqs. 9-12) is left out of the fused step and applied after it to the
+    runs that added an element only (``KDHPLoss.fused_step``'s ``defer_kinv``): on most steps no run adds.
     ``compiler`` (default :func:`~torchrl_kdhp._compile.compile_step`) compiles the fused step. The
     compiled step does not re-check the loss's attributes (gamma, the critic's capacity, ...) on each call:
     build a new learner after changing them. ``actor_max_grad_norm`` (default None: off) scales each run's actor
@@ -55,9 +58,17 @@ class OnlineLearner:
         plant = getattr(loss, "plant", None)
         self.model = plant if isinstance(plant, LearnedModel) else None  # identified online: updated first on each transition
         step = getattr(loss, "fused_step", None) if (compile if fused is None else fused) else None
+        if step is not None and "defer_kinv" in inspect.signature(step).parameters:
+            step = self._deferring_step  # a kernel critic's K^-1 updated after the step, for the runs that added only
         self._fused = compiler(step) if step is not None and compile else step
         if step is not None and compile:  # before the policy's first compiled call: the actor it shares is marked
             mark_sizes(self.varying_sizes(()))
+
+    def _deferring_step(self, x, u_applied, x_next, mask, width, done=None, terminal=None):
+        """The loss's ``fused_step`` with ``defer_kinv=True`` (:meth:`_step_fused` calls its ``finish_fused_step``
+        after it): a learner's own function, for the compiler to compile (its arguments named as the loss's,
+        for the guards :func:`~torchrl_kdhp._compile.compile_step` keeps)."""
+        return self.loss.fused_step(x, u_applied, x_next, mask, width, done, terminal, defer_kinv=True)
 
     @property
     def fused_step(self) -> Callable | None:
@@ -183,6 +194,9 @@ class OnlineLearner:
                                 sizes=self.varying_sizes)
         if out is None:
             return None
+        finish = getattr(loss, "finish_fused_step", None)
+        if finish is not None:
+            finish()
         grads, metrics = out
         if self.actor_max_grad_norm is not None:
             self.clip_actor_grads([g for k, g in grads.items() if k.startswith("actor_network.")])
