@@ -670,23 +670,26 @@ def bench_deferred(args: argparse.Namespace) -> str:
             run_protocol(env, agent.policy, agent.learner, max_total_steps=last + 1, on_step=on_step)
             dt, grew = np.diff(np.asarray(stamps))[1:], (torch.stack(sizes)[1:] > torch.stack(sizes)[:-1]).any(-1)
             for w, (a, b) in DEFERRED_WINDOWS.items():
-                times[mode][w].append(1e3 * float(np.median(dt[a:b])))
+                times[mode][w].append(1e3 * np.percentile(dt[a:b], [10, 50]))
                 added[w] = float(grew[a:b].float().mean())
-            print(f"{mode}, repeat {rep + 1}: " + ", ".join(f"{t[-1]:.3f} ms" for t in times[mode].values()), flush=True)
-    header = ("| window | steps where a run added | in place, median ms (repeats) | deferred, median ms (repeats) "
-              "| in place / deferred |\n| --- | ---: | --- | --- | ---: |")
+            print(f"{mode}, repeat {rep + 1}: " + ", ".join(f"p10 {t[-1][0]:.3f} / median {t[-1][1]:.3f} ms"
+                                                            for t in times[mode].values()), flush=True)  # fmt: skip
+    header = ("| window | steps where a run added | in place, p10 / median ms (each repeat's median) | deferred, p10 / "
+              "median ms (each repeat's median) | in place / deferred, p10 / median |\n| --- | ---: | --- | --- | ---: |")
     rows = []
     for w in DEFERRED_WINDOWS:
-        a, b = (np.median(times[m][w]) for m in times)
-        each = [" / ".join(f"{t:.3f}" for t in times[m][w]) for m in times]
-        rows.append(f"| {w} | {100 * added[w]:.0f}% | {a:.3f} ({each[0]}) | {b:.3f} ({each[1]}) | {a / b:.3f}x |")
+        (a10, a50), (b10, b50) = (np.median(np.stack(times[m][w]), axis=0) for m in times)  # medians over repeats
+        each = [" / ".join(f"{t[1]:.3f}" for t in times[m][w]) for m in times]
+        rows.append(f"| {w} | {100 * added[w]:.0f}% | {a10:.3f} / {a50:.3f} ({each[0]}) | {b10:.3f} / {b50:.3f} "
+                    f"({each[1]}) | {a10 / b10:.3f}x / {a50 / b50:.3f}x |")
     text = (
         f"The compiled learning step of `algo={args.kdhp}` at R = {R} with the kernel critic's K^-1 update (the ALD "
         "test's rank-1 update, eqs. 9-12) deferred, as `OnlineLearner` runs it (`KDHPLoss.fused_step(defer_kinv=True)`, "
         "then `finish_fused_step`: an eager update of the runs that added an element only), against in place (the "
         "fused step rewriting every run's K^-1 on every step, zero where a run adds nothing). Fresh learners on the "
         f"same seeds, dictionaries prefilled to {TABLE3_DICT}, the two alternated {args.repeats} times in one "
-        "process; median ms per batched protocol step in each window; one torch thread."
+        "process; the 10th percentile (the least disturbed by other processes) and the median of the ms per batched "
+        "protocol step in each window, each the median over the repeats; one torch thread."
     )
     command = (f"python scripts/bench.py learner deferred --repeats {args.repeats}"
                + (f" --kdhp {args.kdhp}" if args.kdhp != KDHP else "") + "".join(f" --set {o}" for o in args.set))
