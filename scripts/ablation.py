@@ -75,6 +75,8 @@ CRITIC = {
         ["algo=kdhp", "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=zero"]),
     **{f"kdhp_actor_init_{r}": (f"our default (algo=kdhp) with the actor's weights drawn in +-{r}",
                                 ["algo=kdhp", f"algo.actor.init_range={r}"]) for r in (1.0,)},
+    **{f"kdhp_actor_lr_warmup_{n}": (f"our default (algo=kdhp) with the actor's rate ramped up over the first {n} steps",
+                                     ["algo=kdhp", f"algo.actor.lr_warmup={n}"]) for n in (300, 1000)},
     "kdhp_actor_hidden_10": ("our default (algo=kdhp) with 10 hidden units in the actor", ["algo=kdhp", "algo.actor.hidden=10"]),
     "kdhp_actor_tanh": ("our default (algo=kdhp) with a tanh actor", ["algo=kdhp", "algo.actor.activation=tanh"]),
     "kdhp_odd": ("our default (algo=kdhp) with an odd critic (antisymmetrized Gaussian)", ["algo=kdhp", "algo.critic.odd=true"]),

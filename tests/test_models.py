@@ -296,6 +296,53 @@ def test_actor_max_grad_norm_bounds_each_runs_step_and_leaves_smaller_ones_alone
         OnlineLearner(None, None, actor_max_grad_norm=0.0)
 
 
+@pytest.mark.parametrize("fused", [False, True])
+def test_actor_lr_warmup_steps_at_the_ramped_rate_and_leaves_other_groups_alone(fused):
+    # a learner with actor_lr_warmup=4 against one without whose SGD rate is set by hand to lr min(1, (t + 1) / 4)
+    # before each step t, from the same weights on the same transitions: the same actors, bitwise; a second group
+    # in the optimizer (DHP's critic has one) keeps its rate
+    from torchrl_kdhp.actors import MLPActor
+    from torchrl_kdhp.critics import KernelCritic
+    from torchrl_kdhp.kernels import make_kernel
+    from torchrl_kdhp.objectives import KDHPLoss
+    from torchrl_kdhp.training.protocol import OnlineLearner
+
+    plant = make_plant("cartpole")
+    xs, us = _data(6, 2, seed=11)
+
+    def learner(warmup):
+        actor = MLPActor(in_dim=4, out_dim=1, batch_shape=(2,), generator=torch.Generator().manual_seed(0), action_bound=10.0)
+        critic = KernelCritic(kernel=make_kernel({"name": "gaussian", "sigma": 1.8}, [0.2, 0.2, 0.1, 0.5]), in_dim=4, out_dim=4,
+                              capacity=10, ald_threshold=1e-3, batch_shape=(2,))  # fmt: skip
+        other = torch.nn.Parameter(torch.zeros(3, dtype=DT))
+        opt = torch.optim.SGD([{"params": actor.parameters(), "lr": 0.1}, {"params": [other], "lr": 0.03}])
+        return OnlineLearner(KDHPLoss(actor, critic, plant), opt, fused=fused, actor_lr_warmup=warmup), actor
+
+    (warm, warm_actor), (hand, hand_actor) = learner(4), learner(0)
+    for t in range(6):
+        x, u = xs[t], us[t]
+        hand.optimizer.param_groups[0]["lr"] = 0.1 * min(1.0, (t + 1) / 4)
+        assert warm.optimizer.param_groups[0]["lr"] == hand.optimizer.param_groups[0]["lr"]
+        for lrn in (warm, hand):
+            td = TensorDict(observation=x, action=u, next=TensorDict(observation=plant(x, u), batch_size=[2]), batch_size=[2])
+            lrn.learn(td) if not fused else lrn.learn_tensors(x, u, plant(x, u))
+        for p, q in zip(warm_actor.parameters(), hand_actor.parameters()):
+            assert torch.equal(p, q), t
+        assert warm.optimizer.param_groups[1]["lr"] == 0.03
+    assert warm.optimizer.param_groups[0]["lr"] == 0.1  # the ramp has ended
+    from torchrl_kdhp.training.export import export_learner_step
+
+    with pytest.raises(ValueError, match="actor_lr_warmup=4"):
+        export_learner_step(warm, "unused.pt2")  # its rate is not a constant of the exported step
+    assert not torch.equal(xs[0], xs[1])  # the steps differ
+    with pytest.raises(ValueError, match="actor_lr_warmup must be"):
+        OnlineLearner(None, None, actor_lr_warmup=-1)
+    with pytest.raises(ValueError, match="algo.actor.lr_warmup"):
+        from torchrl_kdhp.experiment import validate
+
+        validate(_cfg("algo.actor.lr_warmup=-3"))
+
+
 def test_the_acting_noise_is_the_actors_exploration_when_set_else_the_learned_models_excitation():
     from torchrl_kdhp.actors import GaussianExploration
     from torchrl_kdhp.algorithms import build_agent

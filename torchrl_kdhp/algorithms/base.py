@@ -20,7 +20,7 @@ from torchrl_kdhp.nets import ACTIVATIONS
 from torchrl_kdhp.training.agents import Agent
 from torchrl_kdhp.training.online import OnlineExperiment
 from torchrl_kdhp.training.results import ResultsFile
-from torchrl_kdhp.validation import BOOL, NON_NEGATIVE, NULL, POSITIVE, POSITIVE_INT, SCALE, Rule, check_config, nested, one_of, setting
+from torchrl_kdhp.validation import BOOL, NON_NEGATIVE, NON_NEGATIVE_INT, NULL, POSITIVE, POSITIVE_INT, SCALE, Rule, check_config, nested, one_of, setting
 
 ALGORITHMS: dict[str, Algorithm] = {}
 
@@ -98,6 +98,7 @@ class ActorConfig(MLPConfig):
     jacobian_at_bound: str = setting("straight_through", rule=one_of(JACOBIANS_AT_BOUND))  # du/dx in D where the straight-through bound is active
     max_grad_norm: Any = setting(None, rule=NULL | POSITIVE)  # each run's actor step bounded (OnlineLearner); null: off
     exploration_std: Any = setting(None, rule=NULL | NON_NEGATIVE)  # Gaussian noise on the applied action while learning
+    lr_warmup: int = setting(0, rule=NON_NEGATIVE_INT)  # learning steps over which the actor's rate grows to actor_lr; 0: off
 
 
 @dataclass

@@ -79,7 +79,8 @@ class DHP(OnlineAlgorithm):
         optimizer = torch.optim.SGD(
             [{"params": actor.parameters(), "lr": a.actor_lr}, {"params": critic.parameters(), "lr": a.critic_lr}]
         )
-        learner = OnlineLearner(loss, optimizer, compile=compiled, actor_max_grad_norm=a.actor.get("max_grad_norm"))
+        learner = OnlineLearner(loss, optimizer, compile=compiled, actor_max_grad_norm=a.actor.get("max_grad_norm"),
+                                actor_lr_warmup=a.actor.get("lr_warmup", 0))
         return Agent(policy=self.acting_policy(cfg, actor, seeds, compiled), learner=learner, actor=actor, critic=critic,
                      model=plant if plant is not env.plant else None)  # fmt: skip
 

@@ -151,7 +151,7 @@ class KDHP(OnlineAlgorithm):
         loss = self.loss_class(actor, critic, plant, gamma=cfg.gamma, grow_dictionary=not prebuilt,
                                actor_after=c.get("actor_after", 0))  # fmt: skip
         learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=a.actor_lr), compile=compiled,
-                                actor_max_grad_norm=a.actor.get("max_grad_norm"))  # fmt: skip
+                                actor_max_grad_norm=a.actor.get("max_grad_norm"), actor_lr_warmup=a.actor.get("lr_warmup", 0))  # fmt: skip
         return Agent(policy=model_acting_policy(cfg, actor, seeds, compiled), learner=learner, actor=actor, critic=critic,
                      model=plant if plant is not env.plant else None)  # fmt: skip
 

@@ -81,6 +81,9 @@ class _ExportedLearner(torch.nn.Module):
 def _rates(learner: OnlineLearner) -> dict[int, float]:
     """Each optimized parameter's SGD rate, by ``id``; a ValueError unless the optimizer is plain SGD."""
     opt = learner.optimizer
+    if getattr(learner, "scheduler", None) is not None:
+        raise ValueError(f"export_learner_step exports constant SGD rates, got a learner whose actor's rate changes each "
+                         f"step (actor_lr_warmup={learner.actor_lr_warmup})")
     if type(opt) is not torch.optim.SGD:
         raise ValueError(f"export_learner_step exports plain SGD steps, got the optimizer {type(opt).__name__}")
     rates = {}
@@ -150,8 +153,8 @@ def export_learner_step(learner: OnlineLearner, path: str | Path) -> Path:
 
     Raises:
         TypeError: the loss has no ``fused_step`` (KDHP's and DHP's have).
-        ValueError: a learned model (its update is not part of the fused step), or an optimizer other than
-            plain SGD.
+        ValueError: a learned model (its update is not part of the fused step), an optimizer other than
+            plain SGD, or a rate that changes each step (``actor_lr_warmup``).
     """
     graph, state, example = _trace(learner)
     program = torch.export.export(_ExportedLearner(graph, state), example, strict=False)

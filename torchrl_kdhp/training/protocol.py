@@ -15,7 +15,7 @@ from torchrl_kdhp.envs import PendulumEnv
 from torchrl_kdhp.objectives import DualHeuristicLoss
 from torchrl_kdhp.models import LearnedModel
 from torchrl_kdhp.nets import any_part, diverged, keep_optimizer_runs_, keep_runs_
-from torchrl_kdhp.validation import positive
+from torchrl_kdhp.validation import NON_NEGATIVE_INT, check, positive
 
 
 class OnlineLearner:
@@ -45,16 +45,22 @@ class OnlineLearner:
     build a new learner after changing them. ``actor_max_grad_norm`` (default None: off) scales each run's actor
     gradient down to at most that norm before the optimizer's step (the reported ``actor_grad_norm`` is the
     gradient's own): a bound on each step of the actor, whatever the costate it descends (its weights still
-    follow a critic whose own weights diverge: docs/results/critic_trace.md).
+    follow a critic whose own weights diverge: docs/results/critic_trace.md). ``actor_lr_warmup`` (default 0: off)
+    ramps the rate of the optimizer's actor groups linearly over that many learning steps, ``lr min(1, (t + 1) / N)``
+    at step ``t`` (:attr:`scheduler`, a ``LambdaLR`` stepped after each optimizer step; one schedule for the batch:
+    its runs start together).
     """
 
     def __init__(
         self, loss: DualHeuristicLoss, optimizer: torch.optim.Optimizer, *, compile: bool = False, fused: bool | None = None,
         compiler: Callable[[Callable], Callable] = compile_step, actor_max_grad_norm: float | None = None,
+        actor_lr_warmup: int = 0,
     ) -> None:
         self.loss = loss
         self.optimizer = optimizer
         self.actor_max_grad_norm = None if actor_max_grad_norm is None else positive("actor_max_grad_norm", actor_max_grad_norm)
+        self.actor_lr_warmup = check("actor_lr_warmup", actor_lr_warmup, NON_NEGATIVE_INT)
+        self.scheduler = self._warmup_schedule() if self.actor_lr_warmup else None
         plant = getattr(loss, "plant", None)
         self.model = plant if isinstance(plant, LearnedModel) else None  # identified online: updated first on each transition
         step = getattr(loss, "fused_step", None) if (compile if fused is None else fused) else None
@@ -63,6 +69,23 @@ class OnlineLearner:
         self._fused = compiler(step) if step is not None and compile else step
         if step is not None and compile:  # before the policy's first compiled call: the actor it shares is marked
             mark_sizes(self.varying_sizes(()))
+
+    def _warmup_schedule(self) -> torch.optim.lr_scheduler.LambdaLR:
+        """``actor_lr_warmup``'s schedule (TorchRL's and PyTorch's way: an ``LRScheduler`` stepped after each
+        optimizer step): the rate of the optimizer's groups that hold the actor's parameters is ``lr min(1, (t + 1)
+        / actor_lr_warmup)`` at learning step ``t``; other groups (DHP's critic) keep theirs."""
+        actor = {id(p) for p in self.loss.actor_network.parameters()}
+        groups = [any(id(p) in actor for p in g["params"]) for g in self.optimizer.param_groups]
+        if not any(groups):
+            raise ValueError("actor_lr_warmup needs the actor's parameters in the optimizer; none of its groups holds them")
+        n = self.actor_lr_warmup
+        ramp = lambda t: min(1.0, (t + 1) / n)  # noqa: E731
+        return torch.optim.lr_scheduler.LambdaLR(self.optimizer, [ramp if g else (lambda t: 1.0) for g in groups])
+
+    def _optimizer_step(self) -> None:
+        self.optimizer.step()
+        if self.scheduler is not None:
+            self.scheduler.step()
 
     def _deferring_step(self, x, u_applied, x_next, mask, width, done=None, terminal=None):
         """The loss's ``fused_step`` with ``defer_kinv=True`` (:meth:`_step_fused` calls its ``finish_fused_step``
@@ -91,7 +114,7 @@ class OnlineLearner:
         self.optimizer.zero_grad(set_to_none=False)
         total.backward()
         norm = self.clip_actor_grads([p.grad for p in self.loss.actor_network.parameters()])
-        self.optimizer.step()
+        self._optimizer_step()
         metrics.update((k, v.detach()) for k, v in out.items())
         mask = self.loss.learn_mask(self.loss.samples_first(tensordict))
         metrics["actor_grad_norm"] = self.loss.masked_mean(norm, mask)
@@ -202,7 +225,7 @@ class OnlineLearner:
             self.clip_actor_grads([g for k, g in grads.items() if k.startswith("actor_network.")])
         for name, p in loss.named_parameters():
             p.grad = grads.get(name)  # a trainable kernel critic's alpha: learned in closed form, no gradient
-        self.optimizer.step()
+        self._optimizer_step()
         return metrics
 
 
