@@ -80,6 +80,10 @@ CRITIC = {
     "kdhp_actor_hidden_10": ("our default (algo=kdhp) with 10 hidden units in the actor", ["algo=kdhp", "algo.actor.hidden=10"]),
     "kdhp_actor_tanh": ("our default (algo=kdhp) with a tanh actor", ["algo=kdhp", "algo.actor.activation=tanh"]),
     "kdhp_odd": ("our default (algo=kdhp) with an odd critic (antisymmetrized Gaussian)", ["algo=kdhp", "algo.critic.odd=true"]),
+    **{f"kdhp_odd_{k}": (f"our default (algo=kdhp) with an odd critic and {what}", ["algo=kdhp", "algo.critic.odd=true", *o])
+       for k, what, o in (("actor_hidden_10", "10 hidden units in the actor", ["algo.actor.hidden=10"]),
+                          ("actor_jacobian_zero", "the clamped actor's exact du/dx in D", ["algo.actor.jacobian_at_bound=zero"]),
+                          ("actor_clamp", "a plain clamp at the action bound", ["algo.actor.bound_mode=clamp"]))},
     "kdhp_linear_gaussian_3.6": ("our default (algo=kdhp) with a linear + Gaussian kernel, sigma 3.6",
                                  ["algo=kdhp", "kernel=linear_gaussian", "kernel.sigma=3.6"]),
     "forgetting_0.999": ("forgetting 0.999", ["algo.critic.forgetting=0.999"]),
