@@ -1,12 +1,18 @@
 # @package _global_
-# algo=kdhp on the double link: a looser RLS prior, a sparser dictionary and RLS-TD(0.8); with the Gaussian
-# kernel also a wider one (algo_env_kernel/kdhp_double_cartpole_gaussian.yaml).
+# algo=kdhp on the double link: a looser RLS prior, a sparser dictionary, RLS-TD(0.8), an odd critic and a
+# 10-unit actor; with the Gaussian kernel also a wider one (algo_env_kernel/kdhp_double_cartpole_gaussian.yaml).
 # Sigma, p0 and the ALD threshold were chosen on seeds 11000-11019 (9 of 20 succeeded, against 1 of 10 with
 # the single link's settings; docs/results/double_link_tuning.md), RLS-TD(lambda) on seeds 30000-30011
 # (docs/results/critic_trace.md: lambda = 0.8 10 of 12, 46.2 average trials; the paper's
-# 0.6, the previous default algo=kdhp_v1, 7 of 12: 4 of 6 in 52.5 trials on 30000-30005, 3 of 6 in 76.7 on 30006-30011).
+# 0.6, the default before that, algo=kdhp_v1, 7 of 12: 4 of 6 in 52.5 trials on 30000-30005, 3 of 6 in 76.7 on 30006-30011),
+# the odd critic and the 10-unit actor on seeds 30000-30079 (docs/results/critic_trace.md, "The critic's and the
+# actor's structure on the double link": 71 of 80 in about 14 trials, against 60 of 80 in about 54 without them,
+# the previous default, algo=kdhp_v2).
 algo:
   critic:
     p0: 100.0
     ald_threshold: 0.05
     trace_decay: 0.8
+    odd: true
+  actor:
+    hidden: 10

@@ -1,0 +1,7 @@
+# @package _global_
+# algo=kdhp_v2 on the double link: algo=kdhp's settings before the odd critic and the 10-unit actor.
+algo:
+  critic:
+    p0: 100.0
+    ald_threshold: 0.05
+    trace_decay: 0.8
