@@ -46,46 +46,52 @@ DHP = {
     for c in (0.03, 0.1, 0.3)
 }
 ODD_LG = ["kernel=linear_gaussian", "algo.critic.odd=true"]
+# algo=kdhp_v2's settings under algo=kdhp's name, as the runs made with them before it had its own name (the
+# double link's settings before its odd critic and 10-unit actor; on the other plants algo=kdhp's): the base of
+# the kdhp_* settings below, each measured as a difference from that default
+KDHP_V2 = ["algo=kdhp", "algo.critic.odd=false", "algo.actor.hidden=5"]
 LSTD = ["algo.critic.td_mode=lstd", "algo.critic.capacity=100"]
 TABLE5 = ["kernel.sigma=3.6", "algo.critic.p0=100", "algo.critic.ald_threshold=0.05"]
 CRITIC = {
     "default": ("our earlier default (algo=kdhp_v0)", []),
     "kdhp": ("our default (algo=kdhp: the plant's own settings)", ["algo=kdhp"]),
-    **{f"kdhp_trace_{lam}": (f"our default (algo=kdhp) with RLS-TD({lam})", ["algo=kdhp", f"algo.critic.trace_decay={lam}"])
+    "kdhp_v2": ("the previous default (algo=kdhp_v2: on the double link without the odd critic and the 10-unit actor)",
+                KDHP_V2),
+    **{f"kdhp_trace_{lam}": (f"the previous default (algo=kdhp_v2) with RLS-TD({lam})", [*KDHP_V2, f"algo.critic.trace_decay={lam}"])
        for lam in (0.6, 0.7, 0.8, 0.85, 0.9, 0.95)},
-    **{f"kdhp_trace_{lam}_forgetting_0.999": (f"our default (algo=kdhp) with RLS-TD({lam}), forgetting 0.999",
-                                              ["algo=kdhp", f"algo.critic.trace_decay={lam}", "algo.critic.forgetting=0.999"])
+    **{f"kdhp_trace_{lam}_forgetting_0.999": (f"the previous default (algo=kdhp_v2) with RLS-TD({lam}), forgetting 0.999",
+                                              [*KDHP_V2, f"algo.critic.trace_decay={lam}", "algo.critic.forgetting=0.999"])
        for lam in (0.8,)},
-    "kdhp_trace_0.8_forgetting_0.999_bounded": ("our default (algo=kdhp) with RLS-TD(0.8), forgetting 0.999, bounded",
-                                                ["algo=kdhp", "algo.critic.trace_decay=0.8", "algo.critic.forgetting=0.999",
+    "kdhp_trace_0.8_forgetting_0.999_bounded": ("the previous default (algo=kdhp_v2) with RLS-TD(0.8), forgetting 0.999, bounded",
+                                                [*KDHP_V2, "algo.critic.trace_decay=0.8", "algo.critic.forgetting=0.999",
                                                  "algo.critic.bounded_forgetting=true"]),
-    **{f"kdhp_actor_lr_{a}": (f"our default (algo=kdhp) with actor rate {a}", ["algo=kdhp", f"algo.actor_lr={a}"]) for a in (10, 20, 45)},
-    **{f"kdhp_exploration_{e}": (f"our default (algo=kdhp) with exploration noise {e} m/s^2 while learning",
-                                 ["algo=kdhp", f"algo.actor.exploration_std={e}"]) for e in (0.2, 0.5)},
-    **{f"kdhp_actor_max_grad_norm_{g}": (f"our default (algo=kdhp) with each run's actor gradient norm at most {g}",
-                                         ["algo=kdhp", f"algo.actor.max_grad_norm={g}"]) for g in (0.01,)},
-    "kdhp_actor_clamp": ("our default (algo=kdhp) with a plain clamp at the action bound (no gradient beyond it)",
-                         ["algo=kdhp", "algo.actor.bound_mode=clamp"]),
-    "kdhp_actor_jacobian_zero": ("our default (algo=kdhp) with the clamped actor's exact du/dx in the critic's D",
-                                 ["algo=kdhp", "algo.actor.jacobian_at_bound=zero"]),
-    "kdhp_actor_projected": ("our default (algo=kdhp) with the projected straight-through step",
-                             ["algo=kdhp", "algo.actor.bound_mode=projected"]),
+    **{f"kdhp_actor_lr_{a}": (f"the previous default (algo=kdhp_v2) with actor rate {a}", [*KDHP_V2, f"algo.actor_lr={a}"]) for a in (10, 20, 45)},
+    **{f"kdhp_exploration_{e}": (f"the previous default (algo=kdhp_v2) with exploration noise {e} m/s^2 while learning",
+                                 [*KDHP_V2, f"algo.actor.exploration_std={e}"]) for e in (0.2, 0.5)},
+    **{f"kdhp_actor_max_grad_norm_{g}": (f"the previous default (algo=kdhp_v2) with each run's actor gradient norm at most {g}",
+                                         [*KDHP_V2, f"algo.actor.max_grad_norm={g}"]) for g in (0.01,)},
+    "kdhp_actor_clamp": ("the previous default (algo=kdhp_v2) with a plain clamp at the action bound (no gradient beyond it)",
+                         [*KDHP_V2, "algo.actor.bound_mode=clamp"]),
+    "kdhp_actor_jacobian_zero": ("the previous default (algo=kdhp_v2) with the clamped actor's exact du/dx in the critic's D",
+                                 [*KDHP_V2, "algo.actor.jacobian_at_bound=zero"]),
+    "kdhp_actor_projected": ("the previous default (algo=kdhp_v2) with the projected straight-through step",
+                             [*KDHP_V2, "algo.actor.bound_mode=projected"]),
     "kdhp_actor_projected_jacobian_zero": (
-        "our default (algo=kdhp) with the projected straight-through step and the exact du/dx in D",
-        ["algo=kdhp", "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=zero"]),
-    **{f"kdhp_actor_init_{r}": (f"our default (algo=kdhp) with the actor's weights drawn in +-{r}",
-                                ["algo=kdhp", f"algo.actor.init_range={r}"]) for r in (1.0,)},
-    **{f"kdhp_actor_lr_warmup_{n}": (f"our default (algo=kdhp) with the actor's rate ramped up over the first {n} steps",
-                                     ["algo=kdhp", f"algo.actor.lr_warmup={n}"]) for n in (300, 1000)},
-    "kdhp_actor_hidden_10": ("our default (algo=kdhp) with 10 hidden units in the actor", ["algo=kdhp", "algo.actor.hidden=10"]),
-    "kdhp_actor_tanh": ("our default (algo=kdhp) with a tanh actor", ["algo=kdhp", "algo.actor.activation=tanh"]),
-    "kdhp_odd": ("our default (algo=kdhp) with an odd critic (antisymmetrized Gaussian)", ["algo=kdhp", "algo.critic.odd=true"]),
-    **{f"kdhp_odd_{k}": (f"our default (algo=kdhp) with an odd critic and {what}", ["algo=kdhp", "algo.critic.odd=true", *o])
+        "the previous default (algo=kdhp_v2) with the projected straight-through step and the exact du/dx in D",
+        [*KDHP_V2, "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=zero"]),
+    **{f"kdhp_actor_init_{r}": (f"the previous default (algo=kdhp_v2) with the actor's weights drawn in +-{r}",
+                                [*KDHP_V2, f"algo.actor.init_range={r}"]) for r in (1.0,)},
+    **{f"kdhp_actor_lr_warmup_{n}": (f"the previous default (algo=kdhp_v2) with the actor's rate ramped up over the first {n} steps",
+                                     [*KDHP_V2, f"algo.actor.lr_warmup={n}"]) for n in (300, 1000)},
+    "kdhp_actor_hidden_10": ("the previous default (algo=kdhp_v2) with 10 hidden units in the actor", [*KDHP_V2, "algo.actor.hidden=10"]),
+    "kdhp_actor_tanh": ("the previous default (algo=kdhp_v2) with a tanh actor", [*KDHP_V2, "algo.actor.activation=tanh"]),
+    "kdhp_odd": ("the previous default (algo=kdhp_v2) with an odd critic (antisymmetrized Gaussian)", [*KDHP_V2, "algo.critic.odd=true"]),
+    **{f"kdhp_odd_{k}": (f"the previous default (algo=kdhp_v2) with an odd critic and {what}", [*KDHP_V2, "algo.critic.odd=true", *o])
        for k, what, o in (("actor_hidden_10", "10 hidden units in the actor", ["algo.actor.hidden=10"]),
                           ("actor_jacobian_zero", "the clamped actor's exact du/dx in D", ["algo.actor.jacobian_at_bound=zero"]),
                           ("actor_clamp", "a plain clamp at the action bound", ["algo.actor.bound_mode=clamp"]))},
-    "kdhp_linear_gaussian_3.6": ("our default (algo=kdhp) with a linear + Gaussian kernel, sigma 3.6",
-                                 ["algo=kdhp", "kernel=linear_gaussian", "kernel.sigma=3.6"]),
+    "kdhp_linear_gaussian_3.6": ("the previous default (algo=kdhp_v2) with a linear + Gaussian kernel, sigma 3.6",
+                                 [*KDHP_V2, "kernel=linear_gaussian", "kernel.sigma=3.6"]),
     "forgetting_0.999": ("forgetting 0.999", ["algo.critic.forgetting=0.999"]),
     "forgetting_0.995_bounded": ("forgetting 0.995, bounded (constant-trace P)",
                                  ["algo.critic.forgetting=0.995", "algo.critic.bounded_forgetting=true"]),
