@@ -52,7 +52,7 @@ experiment:
 hydra:
   sweeper:
     params:
-      algo: dhp,kdhp,lqr     # the previous default's row: kdhp-train +experiment=table5 algo=kdhp algo.critic.trace_decay=0.6; the earlier row: kdhp-train +experiment=table5 algo=kdhp_v0 kernel.sigma=3.6 ...
+      algo: dhp,kdhp,lqr     # the previous default's row: kdhp-train +experiment=table5 algo=kdhp algo.critic.odd=false algo.actor.hidden=5; the one before: ... algo.critic.trace_decay=0.6 as well; the earlier row: kdhp-train +experiment=table5 algo=kdhp_v0 kernel.sigma=3.6 ...
   sweep:
     dir: outputs/paper/table5
     subdir: ${algo.name}
