@@ -24,14 +24,16 @@ kernel:
   sigma: 3.6
 algo:
   actor:
-    hidden: 5
+    hidden: 10
     activation: sigmoid
     init_range: 0.5
     odd: true
     bound_mode: straight_through
     scale_inputs: true
+    lr_warmup: 0
     max_grad_norm: null
     exploration_std: null
+    jacobian_at_bound: straight_through
   name: kdhp
   algorithm: kdhp
   actor_lr: 30.0
@@ -45,16 +47,18 @@ algo:
     bounded_trace: false
     p0: 100.0
     td_mode: bootstrap
-    odd: false
+    odd: true
     scale_inputs: true
     dictionary: online
     prebuilt_samples: 2000
+    actor_after: 0
 model:
   name: nominal
 runs: 100
 seed: 12000
 max_trials: 200
 max_total_steps: null
+shrink: 0.1
 gamma: 0.95
 dtype: float64
 threads: 1
