@@ -90,6 +90,11 @@ CRITIC = {
        for k, what, o in (("actor_hidden_10", "10 hidden units in the actor", ["algo.actor.hidden=10"]),
                           ("actor_jacobian_zero", "the clamped actor's exact du/dx in D", ["algo.actor.jacobian_at_bound=zero"]),
                           ("actor_clamp", "a plain clamp at the action bound", ["algo.actor.bound_mode=clamp"]))},
+    **{f"kdhp_odd_actor_hidden_10_{k}": (f"the previous default (algo=kdhp_v2) with an odd critic, 10 hidden units in the actor and {what}",
+                                         [*KDHP_V2, "algo.critic.odd=true", "algo.actor.hidden=10", *o])
+       for k, what, o in (("jacobian_zero", "the clamped actor's exact du/dx in D", ["algo.actor.jacobian_at_bound=zero"]),
+                          ("projected", "the projected straight-through step", ["algo.actor.bound_mode=projected"]),
+                          ("clamp", "a plain clamp at the action bound", ["algo.actor.bound_mode=clamp"]))},
     "kdhp_linear_gaussian_3.6": ("the previous default (algo=kdhp_v2) with a linear + Gaussian kernel, sigma 3.6",
                                  [*KDHP_V2, "kernel=linear_gaussian", "kernel.sigma=3.6"]),
     "forgetting_0.999": ("forgetting 0.999", ["algo.critic.forgetting=0.999"]),
