@@ -94,6 +94,8 @@ CRITIC = {
                                          [*KDHP_V2, "algo.critic.odd=true", "algo.actor.hidden=10", *o])
        for k, what, o in (("jacobian_zero", "the clamped actor's exact du/dx in D", ["algo.actor.jacobian_at_bound=zero"]),
                           ("projected", "the projected straight-through step", ["algo.actor.bound_mode=projected"]),
+                          ("projected_jacobian_zero", "the projected step and the exact du/dx in D",
+                           ["algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=zero"]),
                           ("clamp", "a plain clamp at the action bound", ["algo.actor.bound_mode=clamp"]))},
     "kdhp_linear_gaussian_3.6": ("the previous default (algo=kdhp_v2) with a linear + Gaussian kernel, sigma 3.6",
                                  [*KDHP_V2, "kernel=linear_gaussian", "kernel.sigma=3.6"]),
