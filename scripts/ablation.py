@@ -49,13 +49,13 @@ ODD_LG = ["kernel=linear_gaussian", "algo.critic.odd=true"]
 # algo=kdhp_v2's settings under algo=kdhp's name, as the runs made with them before it had its own name (the
 # double link's settings before its odd critic and 10-unit actor; on the other plants algo=kdhp's): the base of
 # the kdhp_* settings below, each measured as a difference from that default
-KDHP_V2 = ["algo=kdhp", "algo.critic.odd=false", "algo.actor.hidden=5"]
+KDHP_V2 = ["algo=kdhp", "algo.critic.odd=false", "algo.actor.hidden=5", "algo.actor.jacobian_at_bound=straight_through"]
 LSTD = ["algo.critic.td_mode=lstd", "algo.critic.capacity=100"]
 TABLE5 = ["kernel.sigma=3.6", "algo.critic.p0=100", "algo.critic.ald_threshold=0.05"]
 CRITIC = {
     "default": ("our earlier default (algo=kdhp_v0)", []),
     "kdhp": ("our default (algo=kdhp: the plant's own settings)", ["algo=kdhp"]),
-    "kdhp_v2": ("the previous default (algo=kdhp_v2: on the double link without the odd critic and the 10-unit actor)",
+    "kdhp_v2": ("the previous default (algo=kdhp_v2: on the double link without the odd critic, the 10-unit actor and the exact du/dx)",
                 KDHP_V2),
     **{f"kdhp_trace_{lam}": (f"the previous default (algo=kdhp_v2) with RLS-TD({lam})", [*KDHP_V2, f"algo.critic.trace_decay={lam}"])
        for lam in (0.6, 0.7, 0.8, 0.85, 0.9, 0.95)},

@@ -1,13 +1,15 @@
 # @package _global_
-# algo=kdhp on the double link: a looser RLS prior, a sparser dictionary, RLS-TD(0.8), an odd critic and a
-# 10-unit actor; with the Gaussian kernel also a wider one (algo_env_kernel/kdhp_double_cartpole_gaussian.yaml).
+# algo=kdhp on the double link: a looser RLS prior, a sparser dictionary, RLS-TD(0.8), an odd critic, a
+# 10-unit actor and the exact du/dx at the action bound; with the Gaussian kernel also a wider one (algo_env_kernel/kdhp_double_cartpole_gaussian.yaml).
 # Sigma, p0 and the ALD threshold were chosen on seeds 11000-11019 (9 of 20 succeeded, against 1 of 10 with
 # the single link's settings; docs/results/double_link_tuning.md), RLS-TD(lambda) on seeds 30000-30011
 # (docs/results/critic_trace.md: lambda = 0.8 10 of 12, 46.2 average trials; the paper's
 # 0.6, the default before that, algo=kdhp_v1, 7 of 12: 4 of 6 in 52.5 trials on 30000-30005, 3 of 6 in 76.7 on 30006-30011),
 # the odd critic and the 10-unit actor on seeds 30000-30079 (docs/results/critic_trace.md, "The critic's and the
 # actor's structure on the double link": 71 of 80 in about 14 trials, against 60 of 80 in about 54 without them,
-# the previous default, algo=kdhp_v2).
+# the previous default, algo=kdhp_v2), and the clamped actor's exact du/dx in the critic's D on the same seeds
+# (72 of 80 in about 12 trials and no run's weights non-finite, against 71 of 80 and 5 non-finite without it;
+# same doc).
 algo:
   critic:
     p0: 100.0
@@ -16,3 +18,4 @@ algo:
     odd: true
   actor:
     hidden: 10
+    jacobian_at_bound: zero

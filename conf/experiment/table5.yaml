@@ -16,11 +16,13 @@ experiment:
   paper_columns: [trials_min, trials_max, trials_mean, success]
   notes:
     - "KDHP: our default, `algo=kdhp`: on this plant sigma 3.6, P0 = 100 I, ALD threshold 0.05, RLS-TD(0.8), an odd
-      critic (antisymmetrized Gaussian) and a 10-unit actor (`conf/algo_env/kdhp_double_cartpole.yaml`,
-      `algo_env_kernel/kdhp_double_cartpole_gaussian.yaml`); the odd critic and the actor's width were chosen on seeds
-      30000-30079 (docs/results/critic_trace.md). \"KDHP, previous default\": the same without the odd critic and with
-      5 hidden units, the settings of `algo=kdhp_v2` (its runs were made as `algo=kdhp` under the name they had
-      then; the row's overrides `algo=kdhp algo.critic.odd=false algo.actor.hidden=5` give the same settings).
+      critic (antisymmetrized Gaussian), a 10-unit actor and the clamped actor's exact du/dx in the critic's D
+      (`algo.actor.jacobian_at_bound=zero`; `conf/algo_env/kdhp_double_cartpole.yaml`,
+      `algo_env_kernel/kdhp_double_cartpole_gaussian.yaml`), chosen on seeds 30000-30079
+      (docs/results/critic_trace.md). \"KDHP, straight-through du/dx\": the same with the straight-through du/dx
+      (the default of cf0db78 for a while, not released). \"KDHP, previous default\": that without the odd critic and
+      with 5 hidden units, the settings of `algo=kdhp_v2` (its runs were made as `algo=kdhp` under the name they had
+      then; the row's overrides give the same settings).
       \"KDHP, the default before\": that with the paper's RLS-TD(0.6), the settings of `algo=kdhp_v1` (made as
       `algo=kdhp` with lambda = 0.6 likewise).
       \"KDHP, earlier default + Table V settings\": `algo=kdhp_v0 kernel.sigma=3.6 algo.critic.p0=100
@@ -40,9 +42,11 @@ experiment:
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 56, trials_max: 143, trials_mean: 95.2, success: 31}}
     - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
-    - {name: "KDHP, previous default", overrides: [algo=kdhp, algo.critic.odd=false, algo.actor.hidden=5],
+    - {name: "KDHP, straight-through du/dx", overrides: [algo=kdhp, algo.actor.jacobian_at_bound=straight_through],
        paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
-    - {name: "KDHP, the default before", overrides: [algo=kdhp, algo.critic.trace_decay=0.6, algo.critic.odd=false, algo.actor.hidden=5],
+    - {name: "KDHP, previous default", overrides: [algo=kdhp, algo.critic.odd=false, algo.actor.hidden=5, algo.actor.jacobian_at_bound=straight_through],
+       paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
+    - {name: "KDHP, the default before", overrides: [algo=kdhp, algo.critic.trace_decay=0.6, algo.critic.odd=false, algo.actor.hidden=5, algo.actor.jacobian_at_bound=straight_through],
        paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
     - {name: "KDHP, earlier default + Table V settings",
        overrides: [algo=kdhp_v0, kernel.sigma=3.6, algo.critic.p0=100.0, algo.critic.ald_threshold=0.05],
