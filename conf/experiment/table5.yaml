@@ -20,7 +20,9 @@ experiment:
       (`algo.actor.jacobian_at_bound=zero`; `conf/algo_env/kdhp_double_cartpole.yaml`,
       `algo_env_kernel/kdhp_double_cartpole_gaussian.yaml`), chosen on seeds 30000-30079
       (docs/results/critic_trace.md). \"KDHP, straight-through du/dx\": the same with the straight-through du/dx
-      (the default of cf0db78 for a while, not released). \"KDHP, previous default\": that without the odd critic and
+      (the default of cf0db78 for a while, not released). The exact du/dx was chosen on the tuning seeds (72 of 80
+      and no run non-finite, against 71 of 80 and 5) before its row here ran: on these seeds it learns in 88 of 100
+      runs, none stopped non-finite, and the straight-through variant in 93, 4 of its failures stopped non-finite. \"KDHP, previous default\": that without the odd critic and
       with 5 hidden units, the settings of `algo=kdhp_v2` (its runs were made as `algo=kdhp` under the name they had
       then; the row's overrides give the same settings).
       \"KDHP, the default before\": that with the paper's RLS-TD(0.6), the settings of `algo=kdhp_v1` (made as
