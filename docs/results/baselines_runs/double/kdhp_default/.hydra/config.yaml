@@ -33,7 +33,7 @@ algo:
     lr_warmup: 0
     max_grad_norm: null
     exploration_std: null
-    jacobian_at_bound: straight_through
+    jacobian_at_bound: zero
   name: kdhp
   algorithm: kdhp
   actor_lr: 30.0

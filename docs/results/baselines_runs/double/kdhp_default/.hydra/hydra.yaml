@@ -1,6 +1,6 @@
 hydra:
   run:
-    dir: /tmp/runs/chk_double_kdhp_s19
+    dir: /tmp/runs/chk_double_kdhp_s19b
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}
@@ -110,7 +110,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.run.dir=/tmp/runs/chk_double_kdhp_s19
+    - hydra.run.dir=/tmp/runs/chk_double_kdhp_s19b
     - hydra.mode=RUN
     task:
     - threads=1
@@ -161,7 +161,7 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /tmp/runs/chk_double_kdhp_s19
+    output_dir: /tmp/runs/chk_double_kdhp_s19b
     choices:
       model: nominal
       algo: kdhp
