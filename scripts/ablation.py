@@ -47,7 +47,7 @@ DHP = {
 }
 ODD_LG = ["kernel=linear_gaussian", "algo.critic.odd=true"]
 # algo=kdhp_v2's settings under algo=kdhp's name, as the runs made with them before it had its own name (the
-# double link's settings before its odd critic and 10-unit actor; on the other plants algo=kdhp's): the base of
+# double link's settings before its odd critic, 10-unit actor and exact du/dx; elsewhere algo=kdhp's): the base of
 # the kdhp_* settings below, each measured as a difference from that default
 KDHP_V2 = ["algo=kdhp", "algo.critic.odd=false", "algo.actor.hidden=5", "algo.actor.jacobian_at_bound=straight_through"]
 LSTD = ["algo.critic.td_mode=lstd", "algo.critic.capacity=100"]
