@@ -50,6 +50,14 @@ ODD_LG = ["kernel=linear_gaussian", "algo.critic.odd=true"]
 # double link's settings before its odd critic, 10-unit actor and exact du/dx; elsewhere algo=kdhp's): the base of
 # the kdhp_* settings below, each measured as a difference from that default
 KDHP_V2 = ["algo=kdhp", "algo.critic.odd=false", "algo.actor.hidden=5", "algo.actor.jacobian_at_bound=straight_through"]
+# the actor's options at its action bound, by the name they give a setting: (what they are, their overrides)
+BOUND_OPTIONS = {
+    "jacobian_zero": ("the clamped actor's exact du/dx in D", ["algo.actor.jacobian_at_bound=zero"]),
+    "projected": ("the projected straight-through step", ["algo.actor.bound_mode=projected"]),
+    "projected_jacobian_zero": ("the projected step and the exact du/dx in D",
+                                ["algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=zero"]),
+    "clamp": ("a plain clamp at the action bound", ["algo.actor.bound_mode=clamp"]),
+}
 LSTD = ["algo.critic.td_mode=lstd", "algo.critic.capacity=100"]
 TABLE5 = ["kernel.sigma=3.6", "algo.critic.p0=100", "algo.critic.ald_threshold=0.05"]
 CRITIC = {
@@ -86,17 +94,13 @@ CRITIC = {
     "kdhp_actor_hidden_10": ("the previous default (algo=kdhp_v2) with 10 hidden units in the actor", [*KDHP_V2, "algo.actor.hidden=10"]),
     "kdhp_actor_tanh": ("the previous default (algo=kdhp_v2) with a tanh actor", [*KDHP_V2, "algo.actor.activation=tanh"]),
     "kdhp_odd": ("the previous default (algo=kdhp_v2) with an odd critic (antisymmetrized Gaussian)", [*KDHP_V2, "algo.critic.odd=true"]),
-    **{f"kdhp_odd_{k}": (f"the previous default (algo=kdhp_v2) with an odd critic and {what}", [*KDHP_V2, "algo.critic.odd=true", *o])
-       for k, what, o in (("actor_hidden_10", "10 hidden units in the actor", ["algo.actor.hidden=10"]),
-                          ("actor_jacobian_zero", "the clamped actor's exact du/dx in D", ["algo.actor.jacobian_at_bound=zero"]),
-                          ("actor_clamp", "a plain clamp at the action bound", ["algo.actor.bound_mode=clamp"]))},
+    "kdhp_odd_actor_hidden_10": ("the previous default (algo=kdhp_v2) with an odd critic and 10 hidden units in the actor",
+                                 [*KDHP_V2, "algo.critic.odd=true", "algo.actor.hidden=10"]),
+    **{f"kdhp_odd_actor_{k}": (f"the previous default (algo=kdhp_v2) with an odd critic and {BOUND_OPTIONS[k][0]}",
+                               [*KDHP_V2, "algo.critic.odd=true", *BOUND_OPTIONS[k][1]]) for k in ("jacobian_zero", "clamp")},
     **{f"kdhp_odd_actor_hidden_10_{k}": (f"the previous default (algo=kdhp_v2) with an odd critic, 10 hidden units in the actor and {what}",
                                          [*KDHP_V2, "algo.critic.odd=true", "algo.actor.hidden=10", *o])
-       for k, what, o in (("jacobian_zero", "the clamped actor's exact du/dx in D", ["algo.actor.jacobian_at_bound=zero"]),
-                          ("projected", "the projected straight-through step", ["algo.actor.bound_mode=projected"]),
-                          ("projected_jacobian_zero", "the projected step and the exact du/dx in D",
-                           ["algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=zero"]),
-                          ("clamp", "a plain clamp at the action bound", ["algo.actor.bound_mode=clamp"]))},
+       for k, (what, o) in BOUND_OPTIONS.items()},
     "kdhp_linear_gaussian_3.6": ("the previous default (algo=kdhp_v2) with a linear + Gaussian kernel, sigma 3.6",
                                  [*KDHP_V2, "kernel=linear_gaussian", "kernel.sigma=3.6"]),
     "forgetting_0.999": ("forgetting 0.999", ["algo.critic.forgetting=0.999"]),

@@ -245,11 +245,17 @@ def build_learner(R: int, *, algo: str = KDHP, dtype: str = "float64", capacity:
     return env, agent
 
 
-def time_protocol(env, agent, steps: int) -> np.ndarray:
-    """Seconds of each complete protocol step (policy, env.step_and_maybe_reset, learn, trial bookkeeping)."""
+def time_protocol(env, agent, steps: int, after_step=None) -> np.ndarray:
+    """Seconds of each complete protocol step (policy, env.step_and_maybe_reset, learn, trial bookkeeping);
+    ``after_step()``, if given, runs after each step's time stamp (its cost falls in the next step's interval)."""
     stamps = [time.perf_counter()]
-    run_protocol(env, agent.policy, agent.learner, max_total_steps=steps,
-                 on_step=lambda t, metrics, state: stamps.append(time.perf_counter()))
+
+    def on_step(t, metrics, state):
+        stamps.append(time.perf_counter())
+        if after_step is not None:
+            after_step()
+
+    run_protocol(env, agent.policy, agent.learner, max_total_steps=steps, on_step=on_step)
     return np.diff(np.asarray(stamps))[1:]  # the first interval includes the reset
 
 
@@ -661,14 +667,8 @@ def bench_deferred(args: argparse.Namespace) -> str:
             if mode == "in place":
                 agent.learner._fused = compile_step(agent.learner.loss.fused_step)
             sizes = []
-            stamps = [time.perf_counter()]
-
-            def on_step(t, metrics, state):
-                stamps.append(time.perf_counter())
-                sizes.append(agent.critic.size.clone())
-
-            run_protocol(env, agent.policy, agent.learner, max_total_steps=last + 1, on_step=on_step)
-            dt, grew = np.diff(np.asarray(stamps))[1:], (torch.stack(sizes)[1:] > torch.stack(sizes)[:-1]).any(-1)
+            dt = time_protocol(env, agent, last + 1, after_step=lambda: sizes.append(agent.critic.size.clone()))
+            grew = (torch.stack(sizes)[1:] > torch.stack(sizes)[:-1]).any(-1)
             for w, (a, b) in DEFERRED_WINDOWS.items():
                 times[mode][w].append(1e3 * np.percentile(dt[a:b], [10, 50]))
                 added[w] = float(grew[a:b].float().mean())

@@ -700,7 +700,7 @@ def test_a_deferred_kinv_update_applied_after_the_td_step_equals_the_in_place_on
         deferred.td_step(X[t], Xn[t], Gc[t], D[t], 0.9, mask[t], w, done[t])
         deferred.apply_deferred()
         some, none = some + int(added.any() and not added.all()), none + int(not added.any())
-        assert not deferred._pending.any() and not deferred._pending_v.any()  # nothing left pending
+        assert not deferred._pending_v.any()  # nothing left pending
         for name in ("points", "count", "Kinv", "alpha", "P", "trace"):
             assert torch.equal(getattr(deferred, name), getattr(in_place, name)), (t, name)
     assert some > 5 and none > 5  # steps where some runs added and others not, and steps where none did

@@ -192,9 +192,9 @@ class KernelCritic(nn.Module):
         self.register_buffer("trace", torch.zeros(trace_shape, **fkw), persistent=False)
         self.register_buffer("_just_added", torch.zeros(B, dtype=torch.bool, device=device), persistent=False)
         # K^-1's rank-1 update left by ``ald_step(defer=True)`` for :meth:`apply_deferred`: transient, all zero
-        # (and all False) between learning steps; allocation-sized as Kinv
+        # between learning steps; allocation-sized as Kinv. A learner that added has a nonzero row (its v's
+        # new-slot entry is -1 / sqrt(delta + ridge)), so the row says which learners are pending
         self.register_buffer("_pending_v", torch.zeros(*B, a, **fkw), persistent=False)
-        self.register_buffer("_pending", torch.zeros(B, dtype=torch.bool, device=device), persistent=False)
 
     # ------------------------------------------------------------------ views
     @property
@@ -241,7 +241,7 @@ class KernelCritic(nn.Module):
         buffer, and the allocated slots of K^-1, P and the trace (they grow with the dictionary)."""
         runs = tuple(range(len(self.batch_shape)))
         nb = len(runs)
-        for t in (self.points, self.count, self.alpha, self._fill, self._just_added, self._pending):
+        for t in (self.points, self.count, self.alpha, self._fill, self._just_added):
             yield t, runs
         yield self.Kinv, (*runs, nb, nb + 1)
         yield self._pending_v, (*runs, nb)
@@ -411,16 +411,15 @@ class KernelCritic(nn.Module):
         """Apply the K^-1 update a deferred :meth:`ald_step` left, to the learners that added an element (an
         eager gather, the same rank-1 update as :meth:`add_to_dictionary`'s, and a scatter; a host sync); a
         no-op when none is pending."""
-        pending = self._pending.reshape(-1)
-        runs = pending.nonzero().squeeze(-1)
+        a = self.allocated
+        K, V = self.Kinv.view(-1, a, a), self._pending_v.view(-1, a)
+        runs = V.ne(0).any(-1).nonzero().squeeze(-1)
         if runs.numel() == 0:
             return
-        a, w = self.allocated, int(self.count.max())  # a pending v is zero beyond its new element's slot, < count
-        K, V = self.Kinv.view(-1, a, a), self._pending_v.view(-1, a)
+        w = int(self.count.max())  # a pending v is zero beyond its new element's slot, < count
         v = V[runs, :w]
         K[runs, :w, :w] = K[runs, :w, :w].addcmul_(v.unsqueeze(-1), v.unsqueeze(-2))
         V[runs] = 0.0
-        pending.zero_()
 
     def _ald_accepts(self, delta: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         added = ((delta > self.ald_threshold) | (self.count == 0)) & (self.count < self.capacity)
@@ -436,7 +435,6 @@ class KernelCritic(nn.Module):
         v = torch.where(added.unsqueeze(-1), v * (delta + self.ridge).rsqrt().unsqueeze(-1), 0.0)
         if defer:
             self._pending_v[..., :w].copy_(v)
-            self._pending.copy_(added)
         else:
             self.Kinv[..., :w, :w].addcmul_(v.unsqueeze(-1), v.unsqueeze(-2))
         write = (new_slot & added.unsqueeze(-1)).unsqueeze(-1)
