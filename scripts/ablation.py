@@ -1,6 +1,7 @@
 """Settings tables: KDHP's earlier default (``algo=kdhp_v0``) against the paper's literal settings one
 difference at a time (``--group kdhp``), the learning-rate grid MLP DHP was tuned on (``--group dhp``), and the kernel critic's
-options with the accuracy of the costate they learn (``--group critic``, on any plant: ``--env``).
+options with the accuracy of the costate they learn (``--group critic``, on any plant: ``--env``), and KDHP on an
+emulated rig with each imperfection removed and each alone (``--group rig``, ``--env`` a rig).
 
 Runs each setting of the group as a ``kdhp-train`` experiment (same code path, resumable: rerun to
 continue) under ``--out/<group>/<setting>`` (``--out/<group>/<env>/<setting>`` with ``--env``), then writes
@@ -9,6 +10,7 @@ the table to ``docs/results/<group>_settings.md`` (``<group>_settings_<env>.md``
     python scripts/ablation.py --group kdhp --runs 20 --seed 6000 [--only name1,name2]
     python scripts/ablation.py --group dhp --runs 20 --seed 7000
     python scripts/ablation.py --group critic --env double_cartpole --runs 6 --seed 30000
+    python scripts/ablation.py --group rig --env double_cartpole_real --runs 20 --seed 46000 --compile
 """
 from __future__ import annotations
 
@@ -25,7 +27,7 @@ from torchrl_kdhp.training import ResultsFile, summarize
 
 # group -> name -> (what differs from the group's default, overrides); the kdhp and critic groups' settings are
 # differences from algo=kdhp_v0 (the same settings on every plant) unless they name an algo themselves
-BASE = {"kdhp": ["algo=kdhp_v0"], "critic": ["algo=kdhp_v0"], "dhp": []}
+BASE = {"kdhp": ["algo=kdhp_v0"], "critic": ["algo=kdhp_v0"], "dhp": [], "rig": ["algo=kdhp"]}
 KDHP = {
     "default": ("our earlier default (algo=kdhp_v0)", []),
     "paper": ("all of the paper's literal settings (algo=kdhp_paper)", ["algo=kdhp_paper"]),
@@ -142,9 +144,35 @@ CRITIC = {
     "table5_odd_linear_gaussian": ("Table V's row, odd linear + Gaussian", [*TABLE5, *ODD_LG]),
     "table5_actor_lr_10": ("Table V's row, actor rate 10", [*TABLE5, "algo.actor_lr=10"]),
 }
+# The emulated rig's imperfections (conf/env/<plant>_real.yaml's `real` block), each with the overrides that turn
+# it off; the rig group learns with algo=kdhp on the preset, with each one removed, and with each one alone
+RIG_PARTS = {
+    "mismatch": ("the model mismatch", ["~env.real.mismatch"]),
+    "cart_friction": ("cart friction", ["env.real.cart_viscous=0", "env.real.cart_coulomb=0"]),
+    "joint_friction": ("joint friction", ["env.real.joint_viscous=0", "env.real.joint_coulomb=0"]),
+    "servo_lag": ("the servo's lag", ["env.real.actuator_tau=null"]),
+    "action_noise": ("actuator noise", ["env.real.action_noise_std=0"]),
+    "sensor_noise": ("sensor noise", ["env.real.sensor_noise_std=null"]),
+    "encoders": ("the encoders' quantization", ["env.real.angle_resolution=0", "env.real.position_resolution=0"]),
+    "velocity_differences": ("velocities from finite differences", ["env.real.velocity_from_differences=false"]),
+    "impulses": ("impulses", ["env.real.impulse_rate=0"]),
+}
+ALL_OFF = [o for _, off in RIG_PARTS.values() for o in off]
+RIG = {
+    "preset": ("the rig's preset (algo=kdhp on the rig's measurement)", []),
+    "none": ("every imperfection off (the nominal plant)", ALL_OFF),
+    **{f"without_{k}": (f"the preset without {what}", off) for k, (what, off) in RIG_PARTS.items()},
+    **{f"only_{k}": (f"{what} alone", [o for j, (_, off) in RIG_PARTS.items() if j != k for o in off])
+       for k, (what, _) in RIG_PARTS.items()},
+    **{f"kalman_process_{q}" + (f"_joint_{j}" if j else ""): (
+        f"on a Kalman estimate (env.estimator.kind=kalman), process_std {q} m/s^2" + (f", joint_std {j} rad/s^2" if j else ""),
+        ["env.estimator.kind=kalman", f"env.estimator.process_std={q}", f"env.estimator.joint_std={j or 0.0}"])
+       for q, j in ((0.1, 0), (0.3, 0), (1.0, 0), (3.0, 0), (0.1, 1.0), (0.3, 1.0), (1.0, 1.0))},
+}
 GROUPS = {"kdhp": (KDHP, "KDHP settings: ours against the paper's, one difference at a time"),
           "dhp": (DHP, "MLP DHP: the learning-rate grid its default was chosen on"),
-          "critic": (CRITIC, "The kernel critic's options: learning and the costate they learn")}  # fmt: skip
+          "critic": (CRITIC, "The kernel critic's options: learning and the costate they learn"),
+          "rig": (RIG, "KDHP on an emulated rig: which imperfection stops it learning")}  # fmt: skip
 
 
 def main() -> None:
@@ -163,6 +191,11 @@ def main() -> None:
     suffix = "" if args.env is None else f"_{args.env}"
     table = args.table or Path(f"docs/results/{args.group}_settings{suffix}.md")
     env_override = [] if args.env is None else [f"env={args.env}"]
+    rig = args.env in ("cartpole_real", "double_cartpole_real")
+    if args.group == "rig" and not rig:
+        raise ValueError(f"--group rig needs --env cartpole_real or double_cartpole_real (a rig), got {args.env}")
+    if rig:  # on the rig's measurement, as every setting's records were made, unless the setting names an estimator
+        env_override.append("env.estimator.kind=null")
     unknown = set(args.only.split(",")) - set(settings) if args.only else set()
     if unknown:
         raise ValueError(f"--only names must be among {sorted(settings)}, got {sorted(unknown)}")
@@ -175,7 +208,7 @@ def main() -> None:
         with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
             cfg = compose(config_name="config", overrides=overrides)
         run_experiment(cfg, out / name)
-    costate = args.group == "critic"
+    costate = args.group in ("critic", "rig")
     rows = [
         "| setting | differs from the default | success | avg trials (min-max) | J / J_lqr (finite J) | diverged | dictionary | wall (s) |"
         + (" balanced | costate slope, median | costate slope, smallest | costate corr., smallest |" if costate else ""),

@@ -269,3 +269,144 @@ def test_bad_config_block_is_rejected_naming_the_key():
         bad = compose("config", overrides=["env=cartpole_real", "env.real.actuator_tau=0"])
     with pytest.raises(ValueError, match=r"config key env\.real\.actuator_tau must be"):
         validate(bad)
+
+
+def kalman_gain_by_iteration(A, Q, C, r, iterations=20000):
+    """The Kalman filter's gain by its covariance recursion from P = I, run to its fixed point."""
+    n = A.shape[0]
+    R, P = torch.diag(r**2), torch.eye(n, dtype=F64)
+    for _ in range(iterations):
+        K = P @ C.T @ torch.linalg.inv(C @ P @ C.T + R)
+        P = A @ (P - K @ C @ P) @ A.T + Q  # update, then predict: P is the prediction's covariance
+    return P @ C.T @ torch.linalg.inv(C @ P @ C.T + R)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_estimators_gain_is_the_kalman_filters_steady_state(name):
+    estimator = {"kind": "kalman", "process_std": 0.7, "joint_std": 0.5}
+    env = make_env(f"{name}_real", batch_size=[1], estimator=estimator)
+    (A, B), dt = env.plant.linearize(), env.plant.dt
+    pos = [env.plant.position_index, *env.plant.angle_indices]
+    vel = [env.plant.velocity_index, *env.true_plant.angular_velocity_indices]
+    C = torch.zeros(len(pos), A.shape[0], dtype=F64)
+    C[range(len(pos)), pos] = 1.0
+    G = torch.zeros(A.shape[0], len(pos) - 1, dtype=F64)  # a white angular acceleration on each joint
+    for j, (p, v) in enumerate(zip(pos[1:], vel[1:], strict=True)):
+        G[p, j], G[v, j] = dt**2 / 2, dt
+    Q = 0.7**2 * B @ B.T + 0.5**2 * G @ G.T  # and the cart's realized acceleration, through B
+    imp = env.imperfections  # the encoders' noise: a quantizer's variance res^2 / 12 plus the readout noise
+    res = torch.tensor([imp.position_resolution] + [imp.angle_resolution] * (len(pos) - 1), dtype=F64)
+    r = (res**2 / 12 + torch.tensor(imp.sensor_noise_std, dtype=F64)[pos] ** 2).sqrt()
+    expected = kalman_gain_by_iteration(A, Q, C, r)
+    torch.testing.assert_close(env._gain, expected, rtol=1e-7, atol=1e-9)
+    given = make_env(f"{name}_real", estimator={**estimator, "measurement_std": r.tolist()})
+    torch.testing.assert_close(given._gain, env._gain, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_estimator_is_exact_where_the_rig_is_the_model(name):
+    """All imperfections off: the model's prediction is the true next state, so every estimate is the true
+    state exactly (the encoders' innovation is zero), across failures and resets."""
+    env = make_env(f"{name}_real", batch_size=[5], seed=3, x_limit=0.2, real={}, estimator={"kind": "kalman"})
+    nominal = make_env(name, batch_size=[5], seed=3, x_limit=0.2)
+    torch.manual_seed(0)
+    r1 = nominal.rollout(400, break_when_any_done=False)
+    torch.manual_seed(0)
+    r2 = env.rollout(400, break_when_any_done=False)
+    assert r2["next", "done"].any()
+    for key in ("observation", ("next", "observation"), ("next", "reward"), ("next", "terminated")):
+        assert torch.equal(r1[key], r2[key]), key
+    assert torch.equal(r2["observation"], r2["true_state"])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_estimators_angular_velocities_are_closer_to_the_truth_than_the_encoders_differences(name):
+    """On the preset rig, along one true trajectory (both rigs driven by the same commands, drawn from the same
+    streams), the estimate's angular velocities are nearer the true ones than the differences of the quantized
+    angles (one count per period is 0.13 rad/s). The cart's fine encoder (0.1 mm) leaves its differenced
+    velocity within 0.004 m/s on the single link, where the estimate, whose model misses the servo's lag, is
+    not nearer."""
+    raw = make_env(f"{name}_real", batch_size=[8], seed=5)
+    est = make_env(f"{name}_real", batch_size=[8], seed=5, estimator={"kind": "kalman"})
+    policy = LQRPolicy(raw.plant, R=1e-3, action_bound=raw.action_bound).module
+    obs, _ = raw.reset()["observation"], est.reset()
+    errors = {"raw": [], "est": []}
+    for k in range(600):
+        u = policy(obs)
+        x, obs = raw.advance(u)
+        x_est, estimate = est.advance(u)
+        assert torch.equal(x, x_est)  # the same true trajectory
+        if k >= 100:
+            errors["raw"].append(obs - x)
+            errors["est"].append(estimate - x)
+    assert not raw.failed(x).any()
+    angular = raw.true_plant.angular_velocity_indices
+    rms = {k: torch.stack(v)[..., angular].pow(2).mean(dim=(0, 1)).sqrt() for k, v in errors.items()}
+    assert (rms["est"] < 0.8 * rms["raw"]).all(), rms
+
+
+def test_the_estimator_goes_with_the_replica_and_compiles():
+    env = make_env("double_cartpole_real", batch_size=[4], seed=2, estimator={"kind": "kalman"})
+    twin = make_env("double_cartpole_real", batch_size=[4], seed=2, estimator={"kind": "kalman"}).compile_dynamics()
+    policy = LQRPolicy(env.plant, R=1e-3, action_bound=env.action_bound)
+    a = env.rollout(60, policy, break_when_any_done=False)
+    b = twin.rollout(60, policy, break_when_any_done=False)
+    assert twin._compiled_dynamics is not None
+    for key in ("observation", "true_state", ("next", "reward")):
+        torch.testing.assert_close(b[key], a[key], rtol=0, atol=1e-12)  # generated code rounds differently
+    replica = twin.replica([3])
+    assert replica.estimator == env.estimator and torch.equal(replica._gain, env._gain)
+
+
+@pytest.mark.parametrize(
+    "estimator, message",
+    [
+        ({"kind": "kalman", "process_std": 0.0}, "process_std must be a number > 0"),
+        ({"kind": "kalman", "process_std": -1.0}, "process_std must be a number > 0"),
+        ({"kind": "kalman", "joint_std": -1.0}, "joint_std must be a number >= 0"),
+        ({"kind": "kalman", "measurement_std": [1e-4, -1.0]}, "measurement_std"),
+        ({"kind": "kalman", "measurement_std": [1e-4, 1e-3, 1e-3]}, "measurement_std must have 2 entries"),
+        ({"kind": "luenberger"}, "kind must be one of"),
+        ({"kind": "kalman", "gain": 1.0}, "gain is not an estimator setting"),
+    ],
+)
+def test_bad_estimator_values_raise_naming_the_setting(estimator, message):
+    with pytest.raises(ValueError, match=message):
+        make_env("cartpole_real", estimator=estimator)
+
+
+def test_the_estimators_config_block_is_checked_before_any_work():
+    from hydra import compose, initialize_config_module
+
+    from torchrl_kdhp.experiment import validate
+
+    with initialize_config_module("torchrl_kdhp.conf", version_base=None):
+        validate(compose("config", overrides=["env=double_cartpole_real", "env.estimator.kind=kalman"]))
+        bad = compose("config", overrides=["env=cartpole_real", "env.estimator.kind=kalman", "env.estimator.process_std=0"])
+        short = compose("config", overrides=["env=double_cartpole_real", "env.estimator.kind=kalman",
+                                             "env.estimator.measurement_std=[1e-4,1e-3]"])  # fmt: skip
+        nominal = compose("config", overrides=["env=cartpole", "+env.estimator.kind=kalman"])
+    with pytest.raises(ValueError, match=r"config key env\.estimator\.process_std must be"):
+        validate(bad)
+    with pytest.raises(ValueError, match=r"config key env\.estimator\.measurement_std"):
+        validate(short)
+    with pytest.raises(ValueError, match=r"config key env\.estimator applies only to"):
+        validate(nominal)
+    with pytest.raises(ValueError, match="estimator applies to the emulated rigs"):
+        make_env("cartpole", estimator={"kind": "kalman"})
+
+
+def test_runs_without_an_estimator_keep_the_settings_of_runs_made_before_it_existed():
+    """A rig's ``env.estimator`` with kind null (whatever its other keys) resolves to the settings of a config
+    without the block, so run directories made before it existed still match; a kalman estimator does not."""
+    from hydra import compose, initialize_config_module
+
+    from torchrl_kdhp.experiment import run_settings
+
+    with initialize_config_module("torchrl_kdhp.conf", version_base=None):
+        off = compose("config", overrides=["env=cartpole_real", "algo=kdhp", "env.estimator.kind=null"])
+        before = compose("config", overrides=["env=cartpole_real", "algo=kdhp", "~env.estimator"])
+        on = compose("config", overrides=["env=cartpole_real", "algo=kdhp"])
+    assert off.env.estimator.process_std == 0.3  # the single-link rig's KDHP estimator, turned off
+    assert run_settings(off) == run_settings(before)
+    assert run_settings(on)["env.estimator.kind"] == "kalman" and run_settings(on) != run_settings(before)

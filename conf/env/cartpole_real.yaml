@@ -26,3 +26,14 @@ real:
   delay: 0                  # control periods; 1 already makes this LQR (R = 1e-6) fail (docs/real_plant.md)
   impulse_rate: 0.1         # impulses per s (mean)
   impulse_std: 0.05         # rad/s jump of the pole's angular velocity per impulse (std)
+# The controller's state estimator (torchrl_kdhp.envs.Estimator; not part of the rig): kind null, the policy and
+# the learner see the rig's measurement; kalman, a steady-state Kalman filter's estimate from the encoders'
+# positions, the commands sent and the nominal model (the measured velocities unused). Its process noise: the
+# error of the cart's realized acceleration per period (process_std, m/s^2; the poles feel it too) and each
+# joint's own unmodelled angular acceleration (joint_std, rad/s^2); measurement_std: per measured position
+# (cart, then each angle), null = the encoders' quantization and readout noise above.
+estimator:
+  kind: null                # algo=kdhp sets kalman (conf/algo_env/kdhp_cartpole_real.yaml)
+  process_std: 0.3         # with joint_std 0: chosen on KDHP's tuning runs here and on LQR (docs/real_plant.md)
+  joint_std: 0.0
+  measurement_std: null

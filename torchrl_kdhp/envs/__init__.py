@@ -4,7 +4,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from torchrl_kdhp.envs.pendulum_env import PendulumEnv
-from torchrl_kdhp.envs.real import PRESETS, Imperfections, RealPendulumEnv
+from torchrl_kdhp.envs.real import PRESETS, Estimator, Imperfections, RealPendulumEnv
 from torchrl_kdhp.plants import PLANTS, make_plant
 
 # every env name and the plant it balances; "<plant>_real" is that plant on the emulated rig (envs/real.py)
@@ -19,6 +19,7 @@ def make_env(
     seed: int | None = None,
     *,
     real: Imperfections | Mapping | None = None,
+    estimator: Estimator | Mapping | None = None,
     **overrides,
 ) -> PendulumEnv:
     """Build the balancing environment of a plant by name.
@@ -28,7 +29,9 @@ def make_env(
     (``dt``, ...). ``"cartpole_real"`` and ``"double_cartpole_real"`` give a :class:`RealPendulumEnv`: the
     nominal plant as ``env.plant`` on an emulated rig, whose imperfections are ``real`` (an
     :class:`Imperfections` or a mapping of its fields, e.g. a Hydra ``env.real`` block), by default the
-    name's preset ``PRESETS[name]``.
+    name's preset ``PRESETS[name]``, and an optional ``estimator`` (an :class:`Estimator`, or a mapping as a
+    Hydra ``env.estimator`` block, ``kind`` null or ``kalman``): the controller's state estimator, whose
+    estimate is then the observation.
 
     Examples:
         >>> from torchrl_kdhp import make_env
@@ -47,9 +50,13 @@ def make_env(
             real = PRESETS[name]
         elif not isinstance(real, Imperfections):
             real = Imperfections.from_dict(real)
-        return RealPendulumEnv(plant, imperfections=real, batch_size=batch_size, seed=seed, **env_kwargs)
+        if estimator is not None and not isinstance(estimator, Estimator):
+            estimator = Estimator.from_dict(estimator)
+        return RealPendulumEnv(plant, imperfections=real, estimator=estimator, batch_size=batch_size, seed=seed, **env_kwargs)
     if real is not None:
         raise ValueError(f"real applies to the emulated rigs {sorted(PRESETS)}, not {name!r}")
+    if estimator is not None:
+        raise ValueError(f"estimator applies to the emulated rigs {sorted(PRESETS)}, not {name!r}")
     return PendulumEnv(plant, batch_size=batch_size, seed=seed, **env_kwargs)
 
 
@@ -58,6 +65,6 @@ from torchrl_kdhp.envs.gym import GYM_IDS, GymPendulum, register_gym_envs  # noq
 register_gym_envs()  # gymnasium.make("torchrl_kdhp/CartPole-v0"), ... after import torchrl_kdhp
 
 __all__ = [
-    "ENV_NAMES", "ENV_PLANTS", "GYM_IDS", "GymPendulum", "Imperfections", "PRESETS", "PendulumEnv", "RealPendulumEnv",
+    "ENV_NAMES", "ENV_PLANTS", "GYM_IDS", "GymPendulum", "Estimator", "Imperfections", "PRESETS", "PendulumEnv", "RealPendulumEnv",
     "make_env",
 ]

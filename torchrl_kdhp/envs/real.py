@@ -28,7 +28,9 @@ Signal path of one control period ``k`` (each stage is off by default and then l
    takes a kick ``N(0, impulse_std^2)`` with probability ``impulse_rate * dt`` (an impulse disturbance);
 6. measured: cart position and angles rounded to their encoder resolution, velocities the finite
    differences of those quantized positions over ``dt`` (when ``velocity_from_differences``), plus
-   ``N(0, sensor_noise_std[j]^2)`` on component ``j``.
+   ``N(0, sensor_noise_std[j]^2)`` on component ``j``;
+7. (not the rig: the controller's, when an :class:`Estimator` is given) the observation is a steady-state
+   Kalman filter's estimate from the measured positions, the commands and the nominal model.
 
 Failure (the rig's limit switches) is judged on the true state; the reward is ``-c(observation, u)``,
 the cost a rig can compute from what it measures; the true state is also returned, as ``"true_state"``,
@@ -47,8 +49,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from importlib.resources import files
 
+import numpy as np
 import torch
 from omegaconf import OmegaConf
+from scipy.linalg import solve_discrete_are
 from tensordict import TensorDictBase
 from torchrl.data.tensor_specs import Unbounded
 
@@ -302,6 +306,93 @@ def make_true_plant(nominal: PlantModel, imperfections: Imperfections) -> PlantM
         raise ValueError(f"mismatch.{err}" if str(err).split()[0] in imperfections.mismatch else str(err)) from None
 
 
+@dataclass(frozen=True)
+class Estimator:
+    """The controller's state estimator on a rig: a steady-state Kalman filter on the nominal model.
+
+    Not part of the rig: what a controller on it may run between the encoders and the policy, reading only
+    the nominal model, the commands it sent and the measured positions. Each period it predicts the state
+    from its last estimate ``x_hat`` and the clipped command ``u`` with the nominal model,
+    ``x_pred = f(x_hat, u)`` (``env.plant.step``), and corrects it with the measured positions ``y`` (cart
+    position and angles: the encoders, after their quantization and noise), ``x_hat' = x_pred + L (y - C
+    x_pred)``; the measured velocities (finite differences on the preset rigs) are not read. ``L`` is the
+    steady-state Kalman gain of the nominal model's linearization at the origin ``(A, B)``, with measurement
+    noise ``diag(measurement_std^2)`` and two white process noises for what the estimator does not model,
+    each held over a period: an error in the cart's realized acceleration, which the poles feel too
+    (``process_std`` through ``B``: the servo's lag and noise, cart friction), and an acceleration on each
+    joint alone (``joint_std`` through ``g_j``, ``dt^2 / 2`` on angle ``j`` and ``dt`` on its velocity: the
+    discrete white-noise acceleration model; the mismatch of the poles' dynamics, joint friction,
+    impulses): ``Q = process_std^2 B B^T + joint_std^2 sum_j g_j g_j^T``; it models no delay either. At a
+    reset the estimate is the rig's measurement.
+
+    Args:
+        process_std (float): the error of the cart's realized acceleration per control period, m/s^2, ``> 0``
+            (default 0.3). Larger trusts the encoders more, smaller the model.
+        joint_std (float): each joint's unmodelled angular acceleration per control period, rad/s^2, ``>= 0``
+            (default 0).
+        measurement_std (sequence of float | None): each measured position's noise (cart, m; each angle,
+            rad), each ``> 0``; ``None``: the rig's encoders, ``sqrt(resolution^2 / 12 + sensor_noise_std^2)``
+            per position (a quantization's variance and the readout noise; a rig without either gets 1e-6).
+
+    Examples:
+        >>> Estimator().process_std
+        0.3
+        >>> Estimator(process_std=0)
+        Traceback (most recent call last):
+        ...
+        ValueError: process_std must be a number > 0 (m/s^2), got 0
+    """
+
+    process_std: float = 0.3
+    joint_std: float = 0.0
+    measurement_std: Sequence[float] | None = None
+
+    KINDS = (None, "kalman")  # a config block's kind: null (no estimator) or this filter
+
+    def __post_init__(self) -> None:
+        check("process_std", self.process_std, replace(POSITIVE, allowed="a number > 0 (m/s^2)"))
+        check("joint_std", self.joint_std, replace(NON_NEGATIVE, allowed="a number >= 0 (rad/s^2)"))
+        if self.measurement_std is not None:
+            check("measurement_std", list(self.measurement_std), sequence(POSITIVE))
+            object.__setattr__(self, "measurement_std", tuple(float(s) for s in self.measurement_std))
+
+    @classmethod
+    def from_dict(cls, values: Mapping) -> Estimator | None:
+        """From a config block (a Hydra ``env.estimator``: ``kind`` null or ``kalman``, then the fields); None
+        when ``kind`` is null. An unknown key or kind raises ``ValueError``."""
+        values = dict(values)
+        kind = values.pop("kind", None)
+        if kind not in cls.KINDS:
+            raise ValueError(f"kind must be one of {list(cls.KINDS)}, got {kind!r}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"{unknown[0]} is not an estimator setting; allowed: {['kind', *sorted(known)]}")
+        return None if kind is None else cls(**values)
+
+    def gain(
+        self, plant: PlantModel, positions: Sequence[int], velocities: Sequence[int], encoder_std: Sequence[float]
+    ) -> torch.Tensor:
+        """The steady-state Kalman gain ``L (n, p)`` for the measured ``positions`` of ``plant``'s state (the
+        cart's first, then the angles; their ``velocities`` in the same order), ``encoder_std`` the rig's
+        per-position noise (used when ``measurement_std`` is None)."""
+        A, B = (t.detach().to(torch.float64).cpu().numpy() for t in plant.linearize())
+        n, p = A.shape[0], len(positions)
+        std = self.measurement_std if self.measurement_std is not None else [s if s > 0 else 1e-6 for s in encoder_std]
+        if len(std) != p:
+            raise ValueError(f"measurement_std must have {p} entries (one per measured position), got {len(std)}")
+        C = np.zeros((p, n))
+        C[np.arange(p), list(positions)] = 1.0
+        R = np.diag(np.square(std))
+        G = np.zeros((n, p - 1))  # one unmodelled angular acceleration per joint, held over the period
+        G[list(positions[1:]), np.arange(p - 1)] = plant.dt**2 / 2
+        G[list(velocities[1:]), np.arange(p - 1)] = plant.dt
+        Q = self.process_std**2 * B @ B.T + self.joint_std**2 * G @ G.T
+        P = solve_discrete_are(A.T, C.T, Q, R)  # the prediction's covariance
+        L = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+        return torch.as_tensor(L, dtype=plant.Q.dtype, device=plant.Q.device)
+
+
 class RealPendulumEnv(PendulumEnv):
     """PendulumEnv on an emulated rig: a hidden true plant behind an imperfect actuator and sensors.
 
@@ -312,13 +403,16 @@ class RealPendulumEnv(PendulumEnv):
     second generator per element, seeded from the element's seed, in blocks of ``NOISE_BLOCK`` periods with
     a fixed layout, so turning one imperfection on or off leaves the others' draws unchanged.
 
-    Keys: PendulumEnv's, with ``"observation"`` the measured state and ``"true_state"`` the hidden state.
+    Keys: PendulumEnv's, with ``"observation"`` the measured state (with an ``estimator``, its estimate) and
+    ``"true_state"`` the hidden state.
 
     Args:
         plant (PlantModel): the nominal model.
 
     Keyword Args:
         imperfections (Imperfections): the rig. Default: all off (the nominal env, bitwise).
+        estimator (Estimator | None): the controller's state estimator between the rig's encoders and the
+            observation (:class:`Estimator`); None (default): the observation is the rig's measurement.
         **kwargs: :class:`PendulumEnv`'s (``batch_size``, ``action_bound``, ``seed``, ...).
 
     Examples:
@@ -329,11 +423,16 @@ class RealPendulumEnv(PendulumEnv):
         (torch.Size([4, 3, 4]), False)
     """
 
-    def __init__(self, plant: PlantModel, *, imperfections: Imperfections | None = None, **kwargs) -> None:
+    def __init__(
+        self, plant: PlantModel, *, imperfections: Imperfections | None = None, estimator: Estimator | None = None, **kwargs
+    ) -> None:
         imp = Imperfections() if imperfections is None else imperfections
         if not isinstance(imp, Imperfections):
             raise TypeError(f"imperfections must be an Imperfections, got {type(imp).__name__}")
+        if estimator is not None and not isinstance(estimator, Estimator):
+            raise TypeError(f"estimator must be an Estimator or None, got {type(estimator).__name__}")
         self.imperfections = imp
+        self.estimator = estimator
         true_plant = make_true_plant(plant, imp)
         n = plant.state_dim
         if imp.sensor_noise_std is not None and len(imp.sensor_noise_std) != n:
@@ -353,6 +452,10 @@ class RealPendulumEnv(PendulumEnv):
         self._resolution = torch.tensor(res, dtype=dtype, device=dev)
         std = imp.sensor_noise_std or (0.0,) * n
         self._sensor_std = torch.tensor(std, dtype=dtype, device=dev)
+        self._gain = None  # the estimator's Kalman gain (n, positions)
+        if estimator is not None:
+            encoder = [math.sqrt(r * r / 12 + std[j] ** 2) for r, j in zip(res, pos, strict=True)]
+            self._gain = estimator.gain(self.plant, pos, self._vel, encoder).to(dtype=dtype, device=dev)
         m = plant.action_dim
         self._act = torch.zeros(*B, m, dtype=dtype, device=dev)  # the servo's realized acceleration
         self._delay_line = torch.zeros(*B, imp.delay, m, dtype=dtype, device=dev)  # oldest command first
@@ -486,7 +589,8 @@ class RealPendulumEnv(PendulumEnv):
         that it can be compiled: from the true state ``x``, the measurement ``obs`` the command ``u`` was
         computed from, the servo's ``act``, the delay ``line``, the encoders' ``last_pos`` and this period's
         ``draws`` (None: a rig without noise), ``(x_next, measured, act, line, last_pos, cost, failed)``.
-        It reads only the rig's constants (its plants, imperfections, limits), never its per-element state."""
+        It reads only the rig's constants (its plants, imperfections, limits, the estimator's gain), never its
+        per-element state. With an estimator, ``obs`` is its last estimate and ``measured`` its next."""
         imp, m, n = self.imperfections, self.plant.action_dim, self.plant.state_dim
         u = u.clamp(-self.action_bound, self.action_bound)
         a, act, line = self._actuate(u, act, line, None if draws is None else draws[..., :m])
@@ -499,6 +603,9 @@ class RealPendulumEnv(PendulumEnv):
         sensor = None if draws is None or imp.sensor_noise_std is None else draws[..., m : m + n]
         measured = self._measure(x_next, last_pos, sensor)
         last_pos = self._quantize(x_next[..., self._pos]).detach()
+        if self._gain is not None:  # the estimator: the nominal model's prediction from obs, corrected by the encoders
+            predicted = self.plant.step(obs, u)
+            measured = predicted + (measured[..., self._pos] - predicted[..., self._pos]) @ self._gain.mT
         return x_next, measured, act, line, last_pos, self.plant.cost(obs, u), self.failed(x_next)
 
     def _advance(self, obs: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -544,7 +651,7 @@ class RealPendulumEnv(PendulumEnv):
         call :meth:`seed_elements`), sharing this rig's compiled step (:meth:`_dynamics` reads only those
         constants, so it computes the same for any rig they define; a new batch size compiles once more)."""
         rig = RealPendulumEnv(
-            self.plant, imperfections=self.imperfections, batch_size=batch_size, action_bound=self.action_bound,
+            self.plant, imperfections=self.imperfections, estimator=self.estimator, batch_size=batch_size, action_bound=self.action_bound,
             theta_limit=self.theta_limit, x_limit=self.x_limit, max_steps=self.max_steps if max_steps is None else max_steps,
             dtype=self.dtype, device=self.device,
         )  # fmt: skip

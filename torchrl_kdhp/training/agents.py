@@ -31,17 +31,22 @@ class Agent:
 def build_env(cfg: DictConfig, seeds: Sequence[int], *, name: str | None = None, real: dict | None = None) -> PendulumEnv:
     """The env of ``cfg.env`` with one batch element per run, element ``i`` seeded ``seeds[i]``.
 
-    An emulated rig (``env=cartpole_real``, ...) takes its imperfections from the ``env.real`` block.
-    ``name`` builds another env of the same plant with ``cfg.env``'s limits instead (a rig then takes
-    its preset, or the imperfections ``real``), e.g. the rig a policy learned in simulation is deployed on.
+    An emulated rig (``env=cartpole_real``, ...) takes its imperfections from the ``env.real`` block and the
+    controller's state estimator from ``env.estimator``. ``name`` builds another env of the same plant with
+    ``cfg.env``'s limits instead (a rig then takes its preset, or the imperfections ``real``, and no
+    estimator), e.g. the rig a policy learned in simulation is deployed on.
     """
+    estimator = None
     if name is None:
         block = OmegaConf.select(cfg, "env.real")
         real = None if block is None else OmegaConf.to_container(block)
+        block = OmegaConf.select(cfg, "env.estimator")
+        estimator = None if block is None else OmegaConf.to_container(block)
     env = make_env(
         cfg.env.name if name is None else name,
         batch_size=[len(seeds)],
         real=real,
+        estimator=estimator,
         action_bound=cfg.env.action_bound,
         theta_limit=math.radians(cfg.env.theta_limit_deg),
         x_limit=cfg.env.x_limit,

@@ -15,7 +15,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_kdhp.control import LQRPolicy
-from torchrl_kdhp.envs import ENV_NAMES, ENV_PLANTS, PRESETS, Imperfections
+from torchrl_kdhp.envs import ENV_NAMES, ENV_PLANTS, PRESETS, Estimator, Imperfections
 from torchrl_kdhp.envs.real import make_true_plant
 from torchrl_kdhp.nets import ACTIVATIONS
 from torchrl_kdhp.plants import make_plant
@@ -60,7 +60,8 @@ LATER_DEFAULTS = {"model": {"name": "nominal"}, "algo.actor.max_grad_norm": None
 def result_settings(cfg: DictConfig) -> dict:
     """The resolved config as a dict, without Hydra's block and without ``NEUTRAL_KEYS``: the settings that
     decide a run's results. The settings added later are left out at their defaults (``LATER_DEFAULTS``): runs
-    made before they existed ran as those defaults do, so their directories keep matching."""
+    made before they existed ran as those defaults do, so their directories keep matching; so is a rig's
+    ``env.estimator`` block whose ``kind`` is null (no estimator: its other keys decide nothing)."""
     tree = OmegaConf.to_container(cfg, resolve=True)
     tree.pop("hydra", None)
     for key, default in LATER_DEFAULTS.items():
@@ -70,6 +71,9 @@ def result_settings(cfg: DictConfig) -> dict:
             node = node.get(k) if isinstance(node, dict) else None
         if isinstance(node, dict) and leaf in node and node[leaf] == default:
             node.pop(leaf)
+    env = tree.get("env")
+    if isinstance(env, dict) and isinstance(env.get("estimator"), dict) and env["estimator"].get("kind") is None:
+        env.pop("estimator")  # no estimator (the rig's measurement, as before it existed): its other keys decide nothing
     for key in NEUTRAL_KEYS:
         *parents, leaf = key.split(".")
         node = tree
@@ -93,6 +97,7 @@ class EnvConfig:
     kernel_scale: Any = setting(rule=sequence(POSITIVE))
     lqr_R: float = setting(rule=POSITIVE)
     real: Any = setting(None, rule=NULL | Rule("a mapping of Imperfections' fields", lambda v: isinstance(v, dict)))
+    estimator: Any = setting(None, rule=NULL | Rule("a mapping of kind (null or kalman) and Estimator's fields", lambda v: isinstance(v, dict)))
 
 
 @dataclass
@@ -184,6 +189,7 @@ def check_experiment(cfg: DictConfig) -> None:
     same_plant = [k for k, v in ENV_PLANTS.items() if v == ENV_PLANTS[cfg.env.name]]
     check("config key eval.deploy", OmegaConf.select(cfg, "eval.deploy"), NULL | one_of(same_plant))
     _check_real(cfg, plant)
+    _check_estimator(cfg, plant)
 
 
 def check_lqr_weight(key: str, R: float, plant) -> None:
@@ -211,3 +217,19 @@ def _check_real(cfg: DictConfig, plant) -> None:
         raise type(err)(f"config key env.real.{err}") from None
     if imp.sensor_noise_std is not None:
         check("config key env.real.sensor_noise_std", list(imp.sensor_noise_std), sequence(NON_NEGATIVE, plant.state_dim))
+
+
+def _check_estimator(cfg: DictConfig, plant) -> None:
+    """``env.estimator`` (a rig's only) must build an :class:`Estimator` and its gain (each error names the key)."""
+    block = OmegaConf.select(cfg, "env.estimator")
+    if block is None:
+        return
+    if cfg.env.name not in PRESETS:
+        raise ValueError(f"config key env.estimator applies only to env.name in {sorted(PRESETS)}, got {cfg.env.name!r}")
+    try:
+        est = Estimator.from_dict(OmegaConf.to_container(block))
+    except (ValueError, TypeError) as err:
+        raise type(err)(f"config key env.estimator.{err}") from None
+    if est is not None and est.measurement_std is not None:
+        p = 1 + len(plant.angle_indices)
+        check("config key env.estimator.measurement_std", list(est.measurement_std), sequence(POSITIVE, p))
