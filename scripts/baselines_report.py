@@ -32,6 +32,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from torchrl_kdhp.training.results import frozen_policy_diverged
+
 BEGIN, END = "<!-- baselines_report: begin -->", "<!-- baselines_report: end -->"
 PLANTS = {  # env.name -> the heading of its table, in the order of the tables
     "cartpole": "single link, nominal plant",
@@ -205,7 +207,8 @@ def per_success(g: Group) -> float | None:
 
 
 def ratio(r: dict) -> float:
-    return r["J"] / r["J_lqr"] if r["J"] is not None and math.isfinite(r["J"]) else math.inf
+    """J / J_lqr, inf where the frozen policy diverged (J not finite, or over 1e6 times LQR's: no meaningful J)."""
+    return math.inf if r["J"] is None or frozen_policy_diverged(r) else r["J"] / r["J_lqr"]
 
 
 def meets(ok: list[dict]) -> str:

@@ -31,8 +31,8 @@ real:
 # error of the cart's realized acceleration per period (process_std, m/s^2; the poles feel it too) and each
 # joint's own unmodelled angular acceleration (joint_std, rad/s^2); measurement_std: per measured position
 # (cart, then each angle), null = the encoders' quantization and readout noise above.
-estimator:
-  kind: null                # algo=kdhp sets kalman (conf/algo_env/kdhp_double_cartpole_real.yaml)
+estimator:                # the controller's state estimator (torchrl_kdhp.envs.Estimator)
+  kind: null                # null: the rig's measurement; kalman: the estimate (algo=kdhp sets it: conf/algo_env/kdhp_double_cartpole_real.yaml)
   process_std: 0.3         # with joint_std 1.0: chosen on KDHP's tuning runs here and on LQR (docs/real_plant.md)
-  joint_std: 1.0
-  measurement_std: null
+  joint_std: 1.0            # rad/s^2: each joint's own unmodelled angular acceleration per period
+  measurement_std: null     # per measured position (cart m, each angle rad); null: the encoders' quantization and noise

@@ -26,6 +26,10 @@ experiment:
       \"KDHP, earlier default\": `algo=kdhp_v0` (RLS-TD(0), the same settings on every plant, on the
       measurement). \"DHP, on a Kalman estimate\" and \"LQR, on a Kalman estimate\": those rows with the same
       estimator (`env.estimator.kind=kalman`; DHP and LQR default to the rig's measurement)."
+    - "The estimator's rows (and the KDHP row, now on it) ran on cd1c4fb, KDHP's and LQR's with README.md and
+      docs/ uncommitted (cd1c4fb-dirty; the code was cd1c4fb's). DHP on the estimate: 3 of its 51 successful
+      runs' frozen policies cost 9 to 30 (under the 1e6 x LQR bound that counts a policy as diverged) and make
+      its mean J; its median J is 0.02088 (J / J_lqr 1.08)."
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 46, trials_max: 82, trials_mean: 61.8, success: 40}}
     - {name: "DHP, on a Kalman estimate", overrides: [algo=dhp, env.estimator.kind=kalman],

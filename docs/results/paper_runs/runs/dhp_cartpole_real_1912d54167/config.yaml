@@ -1,0 +1,170 @@
+env:
+  name: cartpole_real
+  action_bound: 10.0
+  theta_limit_deg: 12.0
+  x_limit: 0.5
+  max_steps: 10000
+  actor_scale:
+  - 0.2
+  - 0.2
+  - 0.05
+  - 0.25
+  kernel_scale:
+  - 0.2
+  - 0.2
+  - 0.1
+  - 0.5
+  lqr_R: 1.0e-06
+  real:
+    mismatch:
+      pole_mass: 0.12
+      half_length: 0.235
+    cart_viscous: 0.5
+    cart_coulomb: 0.05
+    joint_viscous: 0.05
+    joint_coulomb: 0.02
+    actuator_tau: 0.01
+    action_noise_std: 0.05
+    sensor_noise_std:
+    - 0.0001
+    - 0.0
+    - 0.0002
+    - 0.0
+    angle_resolution: 0.002617993877991494
+    position_resolution: 0.0001
+    velocity_from_differences: true
+    delay: 0
+    impulse_rate: 0.1
+    impulse_std: 0.05
+  estimator:
+    kind: kalman
+    process_std: 0.3
+    joint_std: 0.0
+    measurement_std: null
+kernel:
+  name: gaussian
+  sigma: 1.8
+algo:
+  actor:
+    hidden: 5
+    activation: sigmoid
+    init_range: 0.5
+    odd: true
+    bound_mode: straight_through
+    scale_inputs: true
+    lr_warmup: 0
+    max_grad_norm: null
+    exploration_std: null
+    jacobian_at_bound: straight_through
+  name: dhp
+  algorithm: dhp
+  actor_lr: 3.0
+  critic_lr: 0.1
+  critic:
+    hidden: 5
+    activation: sigmoid
+    init_range: 0.5
+    scale_inputs: true
+model:
+  name: nominal
+runs: 100
+seed: 8000
+max_trials: 200
+max_total_steps: null
+shrink: 0.1
+gamma: 0.95
+dtype: float64
+threads: 1
+compile: false
+resume: true
+log_every: 500
+logger: csv
+progress: false
+checkpoint: true
+eval:
+  states: 20
+  seed: 20140101
+  balance_steps: 2000
+  batch_runs: 10
+  max_wait_s: 60.0
+  deploy: null
+  check_every: null
+  validate_impulses:
+    rate: 0.5
+    std: 0.05
+experiment:
+  name: table4
+  title: 'Table IV: DHP and KDHP learning online on the emulated real plant (single
+    link, scheme 2)'
+  paper_columns:
+  - trials_min
+  - trials_max
+  - trials_mean
+  - success
+  subsets:
+  - 10
+  - 100
+  notes:
+  - 'Scheme 2: every run learns online on the emulated rig (`env=cartpole_real`, docs/real_plant.md)
+    and its frozen policy is tested on the rig. The rig''s runs depend on their batch
+    through the encoders'' quantization (README), so the first 10 of these runs are
+    not a 10-run experiment''s.'
+  - 'KDHP: our default, `algo=kdhp` (on this rig RLS-TD(0.6) on a Kalman estimate
+    of the state, `env.estimator.kind=kalman`: `conf/algo_env/kdhp_cartpole_real.yaml`,
+    docs/real_plant.md); "KDHP, on the rig''s measurement": the same without the estimator
+    (`env.estimator.kind=null`), the default before; "KDHP, earlier default": `algo=kdhp_v0`
+    (RLS-TD(0), the same settings on every plant, on the measurement). "DHP, on a
+    Kalman estimate" and "LQR, on a Kalman estimate": those rows with the same estimator
+    (`env.estimator.kind=kalman`; DHP and LQR default to the rig''s measurement).'
+  cells:
+  - name: DHP
+    overrides:
+    - algo=dhp
+    paper:
+      trials_min: 46
+      trials_max: 82
+      trials_mean: 61.8
+      success: 40
+  - name: DHP, on a Kalman estimate
+    overrides:
+    - algo=dhp
+    - env.estimator.kind=kalman
+    paper:
+      trials_min: 46
+      trials_max: 82
+      trials_mean: 61.8
+      success: 40
+  - name: KDHP
+    overrides:
+    - algo=kdhp
+    paper:
+      trials_min: 31
+      trials_max: 68
+      trials_mean: 44.3
+      success: 70
+  - name: KDHP, on the rig's measurement
+    overrides:
+    - algo=kdhp
+    - env.estimator.kind=null
+    paper:
+      trials_min: 31
+      trials_max: 68
+      trials_mean: 44.3
+      success: 70
+  - name: KDHP, earlier default
+    overrides:
+    - algo=kdhp_v0
+    paper:
+      trials_min: 31
+      trials_max: 68
+      trials_mean: 44.3
+      success: 70
+  - name: LQR
+    overrides:
+    - algo=lqr
+    paper: {}
+  - name: LQR, on a Kalman estimate
+    overrides:
+    - algo=lqr
+    - env.estimator.kind=kalman
+    paper: {}
