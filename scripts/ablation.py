@@ -255,6 +255,9 @@ def main() -> None:
         f"times LQR's (no meaningful J; left out of "
         f"J / J_lqr).\n\n"
     )
+    if rig:
+        header += ("On a rig every setting runs on the rig's measurement (`env.estimator.kind=null`) unless it names an "
+                   "estimator.\n\n")
     if costate:
         header += (
             "The costate columns compare each successful run's final critic with the exact costate 2 P x of its "
