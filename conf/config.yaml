@@ -30,6 +30,7 @@ eval:                    # frozen-policy test of each finished run (J, as the RE
   batch_runs: 10         # finished runs wait to be tested together (a test costs the same for 1 or 100 runs) ...
   max_wait_s: 60.0       # ... until this many wait, or this long after the first; all at the end
   deploy: null           # scheme 1: also test each frozen policy on this env (e.g. cartpole_real, its preset)
+  deploy_estimator: null # scheme 1 on a rig: the controller's state estimator there, an env.estimator block ({kind: kalman, process_std: 0.3, joint_std: 0.0}); null: the rig's measurement
   check_every: null      # while learning, every N interaction steps (and at a run's end): the baselines' success check (every test state balanced for env.max_steps frozen steps); records steps_to_frozen_success. null: off. Off-policy baselines check every algo.eval_every (this must be null or equal)
   validate_impulses:     # scheme 1's acceptance also needs every test state balanced under these impulses
     rate: 0.5            # impulses per s on the nominal model

@@ -17,6 +17,7 @@ import torchrl_kdhp.training.online as online
 from torchrl_kdhp import make_env
 from torchrl_kdhp.algorithms import ALGORITHMS, build_agent
 from torchrl_kdhp.critics import KernelCritic
+from torchrl_kdhp.envs import Estimator
 from torchrl_kdhp.experiment import run_experiment, validate
 from torchrl_kdhp.training import ResultsFile, build_env, run_protocol, summarize
 from torchrl_kdhp.training.evaluate import steps_balanced
@@ -348,6 +349,23 @@ def test_scheme_1_deploys_the_frozen_policy_on_the_rig(tmp_path):
     assert record["J_deploy"] == record["J_lqr_deploy"] != record["J"]  # LQR itself, on the rig's dynamics
     with pytest.raises(ValueError, match="config key eval.deploy must be null or one of"):
         validate(config("eval.deploy=double_cartpole_real"))
+
+
+def test_scheme_1_deploys_on_the_rig_with_the_controllers_estimator_when_asked(tmp_path):
+    common = ("algo=lqr", "runs=1", "env.max_steps=100", "eval.balance_steps=300", "eval.states=2", "eval.deploy=cartpole_real")
+    cfg = config(*common, "eval.deploy_estimator={kind: kalman, process_std: 0.3}")
+    test = FrozenTest(cfg, build_env(cfg, [cfg.seed]))
+    assert test.deploy.estimator == Estimator(process_std=0.3) and not hasattr(test.env, "estimator")  # the nominal env: none
+    assert FrozenTest(config(*common), build_env(cfg, [cfg.seed])).deploy.estimator is None
+    run_experiment(cfg, tmp_path / "estimate")
+    run_experiment(config(*common), tmp_path / "measurement")
+    on_estimate, on_measurement = (ResultsFile(tmp_path / d / "results.jsonl").read()[0] for d in ("estimate", "measurement"))
+    assert on_estimate["J_deploy"] == on_estimate["J_lqr_deploy"]  # LQR itself, on the rig through the estimator
+    assert on_estimate["J"] == on_measurement["J"] and on_estimate["J_deploy"] != on_measurement["J_deploy"]
+    with pytest.raises(ValueError, match=r"config key eval\.deploy_estimator applies only to a rig"):
+        validate(config("eval.deploy_estimator={kind: kalman}"))
+    with pytest.raises(ValueError, match=r"config key eval\.deploy_estimator\.process_std must be"):
+        validate(config("eval.deploy=cartpole_real", "eval.deploy_estimator={kind: kalman, process_std: -1}"))
 
 
 def test_scheme_1_rejects_a_policy_that_falls_under_disturbances(tmp_path):

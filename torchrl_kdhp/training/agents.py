@@ -28,15 +28,17 @@ class Agent:
     model: nn.Module | None = None
 
 
-def build_env(cfg: DictConfig, seeds: Sequence[int], *, name: str | None = None, real: dict | None = None) -> PendulumEnv:
+def build_env(
+    cfg: DictConfig, seeds: Sequence[int], *, name: str | None = None, real: dict | None = None, estimator: dict | None = None
+) -> PendulumEnv:
     """The env of ``cfg.env`` with one batch element per run, element ``i`` seeded ``seeds[i]``.
 
     An emulated rig (``env=cartpole_real``, ...) takes its imperfections from the ``env.real`` block and the
     controller's state estimator from ``env.estimator``. ``name`` builds another env of the same plant with
-    ``cfg.env``'s limits instead (a rig then takes its preset, or the imperfections ``real``, and no
-    estimator), e.g. the rig a policy learned in simulation is deployed on.
+    ``cfg.env``'s limits instead (a rig then takes its preset, or the imperfections ``real``, and the estimator
+    ``estimator``, a mapping as an ``env.estimator`` block, or none), e.g. the rig a policy learned in
+    simulation is deployed on.
     """
-    estimator = None
     if name is None:
         block = OmegaConf.select(cfg, "env.real")
         real = None if block is None else OmegaConf.to_container(block)

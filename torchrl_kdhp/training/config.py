@@ -54,7 +54,7 @@ NEUTRAL_KEYS = ("runs", "threads", "progress", "resume", "log_every", "logger", 
 # a run's settings at that default (dotted keys are nested ones)
 LATER_DEFAULTS = {"model": {"name": "nominal"}, "algo.actor.max_grad_norm": None, "algo.actor.exploration_std": None,
                   "algo.actor.jacobian_at_bound": "straight_through", "algo.critic.actor_after": 0,
-                  "algo.actor.lr_warmup": 0}
+                  "algo.actor.lr_warmup": 0, "eval.deploy_estimator": None}
 
 
 def result_settings(cfg: DictConfig) -> dict:
@@ -118,6 +118,7 @@ class EvalConfig:
     batch_runs: int = setting(rule=POSITIVE_INT)
     max_wait_s: float = setting(rule=NON_NEGATIVE)
     deploy: Any = setting(None, rule=NULL | one_of(ENV_NAMES))  # and of the same plant: check_experiment
+    deploy_estimator: Any = setting(None, rule=NULL | Rule("a mapping of kind (null or kalman) and Estimator's fields", lambda v: isinstance(v, dict)))
     check_every: Any = setting(None, rule=NULL | POSITIVE_INT)  # an off-policy baseline: its algo.eval_every
     validate_impulses: ImpulsesConfig = nested(ImpulsesConfig)
 
@@ -220,16 +221,18 @@ def _check_real(cfg: DictConfig, plant) -> None:
 
 
 def _check_estimator(cfg: DictConfig, plant) -> None:
-    """``env.estimator`` (a rig's only) must build an :class:`Estimator` and its gain (each error names the key)."""
-    block = OmegaConf.select(cfg, "env.estimator")
-    if block is None:
-        return
-    if cfg.env.name not in PRESETS:
-        raise ValueError(f"config key env.estimator applies only to env.name in {sorted(PRESETS)}, got {cfg.env.name!r}")
-    try:
-        est = Estimator.from_dict(OmegaConf.to_container(block))
-    except (ValueError, TypeError) as err:
-        raise type(err)(f"config key env.estimator.{err}") from None
-    if est is not None and est.measurement_std is not None:
-        p = 1 + len(plant.angle_indices)
-        check("config key env.estimator.measurement_std", list(est.measurement_std), sequence(POSITIVE, p))
+    """``env.estimator`` and ``eval.deploy_estimator`` (a rig's only: ``env.name``'s, ``eval.deploy``'s) must build
+    an :class:`Estimator` and its gain (each error names the key)."""
+    for key, rig in (("env.estimator", cfg.env.name), ("eval.deploy_estimator", OmegaConf.select(cfg, "eval.deploy"))):
+        block = OmegaConf.select(cfg, key)
+        if block is None:
+            continue
+        if rig not in PRESETS:
+            raise ValueError(f"config key {key} applies only to a rig ({sorted(PRESETS)}), got {rig!r}")
+        try:
+            est = Estimator.from_dict(OmegaConf.to_container(block))
+        except (ValueError, TypeError) as err:
+            raise type(err)(f"config key {key}.{err}") from None
+        if est is not None and est.measurement_std is not None:
+            p = 1 + len(plant.angle_indices)
+            check(f"config key {key}.measurement_std", list(est.measurement_std), sequence(POSITIVE, p))

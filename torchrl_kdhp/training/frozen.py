@@ -6,7 +6,7 @@ import time
 from collections.abc import Callable
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from torchrl_kdhp.control import LQRPolicy
 from torchrl_kdhp.envs import ENV_PLANTS, PendulumEnv
@@ -31,7 +31,9 @@ class FrozenTest:
         self.lqr = LQRPolicy(env.plant, R=cfg.env.lqr_R, action_bound=env.action_bound)
         self.lqr_result = self.evaluate(self.lqr.module, ())
         deploy = cfg.eval.deploy
-        self.deploy = None if deploy is None else build_env(cfg, [cfg.eval.seed], name=deploy)
+        estimator = OmegaConf.select(cfg, "eval.deploy_estimator")  # the controller's estimator on that rig, if any
+        estimator = None if estimator is None else OmegaConf.to_container(estimator)
+        self.deploy = None if deploy is None else build_env(cfg, [cfg.eval.seed], name=deploy, estimator=estimator)
         self.lqr_deploy = None if self.deploy is None else self.evaluate(self.lqr.module, (), self.deploy)
         self.disturbed = None
         if self.deploy is not None:
