@@ -222,7 +222,7 @@ def _check_real(cfg: DictConfig, plant) -> None:
 
 def _check_estimator(cfg: DictConfig, plant) -> None:
     """``env.estimator`` and ``eval.deploy_estimator`` (a rig's only: ``env.name``'s, ``eval.deploy``'s) must build
-    an :class:`Estimator` and its gain (each error names the key)."""
+    an :class:`Estimator`, with one ``measurement_std`` per measured position when given (each error names the key)."""
     for key, rig in (("env.estimator", cfg.env.name), ("eval.deploy_estimator", OmegaConf.select(cfg, "eval.deploy"))):
         block = OmegaConf.select(cfg, key)
         if block is None:
