@@ -1,0 +1,10 @@
+- env=double_cartpole_real
+- algo=sac
+- seed=0
+- runs=1
+- algo.step_budget=60000
+- algo.eval_every=1000
+- threads=1
+- progress=false
+- checkpoint=false
+- env.estimator.kind=kalman
