@@ -56,6 +56,11 @@ def measure(name: str, runs: int, steps: int, changes: dict, estimator: dict | N
     }
 
 
+def _fields(items: list[str]) -> dict:
+    """``FIELD=VALUE`` arguments as a mapping, each value read as YAML."""
+    return {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in items)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20)
@@ -65,8 +70,8 @@ def main() -> None:
     parser.add_argument("--estimator", nargs="*", default=None, metavar="FIELD=VALUE",
                         help="the rigs' state estimator (torchrl_kdhp.envs.Estimator), e.g. kind=kalman process_std=1.0")
     args = parser.parse_args()
-    changes = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.set)}
-    estimator = None if args.estimator is None else {k: yaml.safe_load(v) for k, v in (i.split("=", 1) for i in args.estimator)}
+    changes = _fields(args.set)
+    estimator = None if args.estimator is None else _fields(args.estimator)
     torch.set_num_threads(1)
     print("| env | failed runs | J | max abs theta (deg) | max abs x (m) | rms theta after 10 s (deg) | max abs u (m/s^2) "
           "| observation's rms error after 10 s, velocities |")
