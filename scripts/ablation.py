@@ -169,6 +169,8 @@ RIG = {
         f"on a Kalman estimate (env.estimator.kind=kalman), process_std {q} m/s^2" + (f", joint_std {j} rad/s^2" if j else ""),
         ["env.estimator.kind=kalman", f"env.estimator.process_std={q}", f"env.estimator.joint_std={j or 0.0}"])
        for q, j in ((0.1, 0), (0.3, 0), (1.0, 0), (3.0, 0), (0.1, 1.0), (0.3, 1.0), (1.0, 1.0))},
+    "kalman_servo_model": ("on the Kalman estimate (the rig's estimator settings), the estimator modelling the rig's servo lag",
+                           ["env.estimator.kind=kalman", "env.estimator.actuator_tau=${env.real.actuator_tau}"]),
     "kalman_without_servo_lag": ("on the Kalman estimate (the rig's estimator settings), the preset without the servo's lag",
                                  ["env.estimator.kind=kalman", *RIG_PARTS["servo_lag"][1]]),
 }

@@ -7,7 +7,7 @@ from importlib.resources import files
 
 import pytest
 import torch
-from omegaconf import OmegaConf
+from omegaconf import OmegaConf, open_dict
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs, step_mdp
 
@@ -320,6 +320,26 @@ def test_the_estimator_is_exact_where_the_rig_is_the_model(name):
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_the_estimator_that_models_the_servo_is_exact_where_the_servo_is_the_rigs_only_imperfection(name):
+    """The servo's lag alone, and an estimator assuming the servo's own time constant: its servo state follows
+    the rig's hidden one from the commands alone and its prediction is the true next state, so every estimate
+    is the true state exactly; an estimator assuming an ideal servo (or another time constant) is not exact."""
+    real = {"actuator_tau": 0.01}
+    exact = make_env(f"{name}_real", batch_size=[5], seed=3, x_limit=0.2, real=real,
+                     estimator={"kind": "kalman", "actuator_tau": 0.01})  # fmt: skip
+    torch.manual_seed(0)
+    r = exact.rollout(400, break_when_any_done=False)
+    assert r["next", "done"].any()
+    assert torch.equal(r["observation"], r["true_state"]) and torch.equal(exact._act_hat, exact._act)
+    for tau in (None, 0.02):
+        other = make_env(f"{name}_real", batch_size=[5], seed=3, x_limit=0.2, real=real,
+                         estimator={"kind": "kalman", "actuator_tau": tau})  # fmt: skip
+        torch.manual_seed(0)
+        r = other.rollout(50, break_when_any_done=False)
+        assert (r["observation"] - r["true_state"]).abs().amax() > 1e-6, tau
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_the_estimators_angular_velocities_are_closer_to_the_truth_than_the_encoders_differences(name):
     """On the preset rig, along one true trajectory (both rigs driven by the same commands, drawn from the same
     streams), the estimate's angular velocities are nearer the true ones than the differences of the quantized
@@ -356,6 +376,7 @@ def test_the_estimator_goes_with_the_replica_and_compiles():
         torch.testing.assert_close(b[key], a[key], rtol=0, atol=1e-12)  # generated code rounds differently
     replica = twin.replica([3])
     assert replica.estimator == env.estimator and torch.equal(replica._gain, env._gain)
+    assert replica._gain is twin._gain  # the parent's, not solved again
 
 
 @pytest.mark.parametrize(
@@ -366,6 +387,7 @@ def test_the_estimator_goes_with_the_replica_and_compiles():
         ({"kind": "kalman", "joint_std": -1.0}, "joint_std must be a number >= 0"),
         ({"kind": "kalman", "measurement_std": [1e-4, -1.0]}, "measurement_std"),
         ({"kind": "kalman", "measurement_std": [1e-4, 1e-3, 1e-3]}, "measurement_std must have 2 entries"),
+        ({"kind": "kalman", "actuator_tau": 0.0}, "actuator_tau must be null or a number > 0"),
         ({"kind": "luenberger"}, "kind must be one of"),
         ({"kind": "kalman", "gain": 1.0}, "gain is not an estimator setting"),
     ],
@@ -407,6 +429,11 @@ def test_runs_without_an_estimator_keep_the_settings_of_runs_made_before_it_exis
         off = compose("config", overrides=["env=cartpole_real", "algo=kdhp", "env.estimator.kind=null"])
         before = compose("config", overrides=["env=cartpole_real", "algo=kdhp", "~env.estimator"])
         on = compose("config", overrides=["env=cartpole_real", "algo=kdhp"])
+        before_tau = compose("config", overrides=["env=cartpole_real", "algo=kdhp"])
+        servo = compose("config", overrides=["env=cartpole_real", "algo=kdhp", "env.estimator.actuator_tau=0.01"])
+    with open_dict(before_tau):  # a run made before the key existed (Hydra's ~key does not delete a null value)
+        del before_tau.env.estimator["actuator_tau"]
     assert off.env.estimator.process_std == 0.3  # the single-link rig's KDHP estimator, turned off
     assert run_settings(off) == run_settings(before)
     assert run_settings(on)["env.estimator.kind"] == "kalman" and run_settings(on) != run_settings(before)
+    assert run_settings(on) == run_settings(before_tau) != run_settings(servo)  # an ideal servo: as before the key

@@ -31,9 +31,11 @@ real:
 # positions, the commands sent and the nominal model (the measured velocities unused). Its process noise: the
 # error of the cart's realized acceleration per period (process_std, m/s^2; the poles feel it too) and each
 # joint's own unmodelled angular acceleration (joint_std, rad/s^2); measurement_std: per measured position
-# (cart, then each angle), null = the encoders' quantization and readout noise above.
+# (cart, then each angle), null = the encoders' quantization and readout noise above; actuator_tau, the servo's
+# lag as the controller assumes it (the estimator predicts with the lagged acceleration instead of the command).
 estimator:                # the controller's state estimator (torchrl_kdhp.envs.Estimator)
   kind: null                # null: the rig's measurement; kalman: the estimate (algo=kdhp sets it: conf/algo_env/kdhp_cartpole_real.yaml)
   process_std: 0.3         # with joint_std 0: chosen on KDHP's tuning runs here and on LQR (docs/real_plant.md)
   joint_std: 0.0            # rad/s^2: each joint's own unmodelled angular acceleration per period
   measurement_std: null     # per measured position (cart m, each angle rad); null: the encoders' quantization and noise
+  actuator_tau: null        # s: the servo time constant the estimator models (its own servo state, driven by the commands); null: an ideal servo

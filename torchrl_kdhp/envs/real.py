@@ -322,8 +322,11 @@ class Estimator:
     (``process_std`` through ``B``: the servo's lag and noise, cart friction), and an acceleration on each
     joint alone (``joint_std`` through ``g_j``, ``dt^2 / 2`` on angle ``j`` and ``dt`` on its velocity: the
     discrete white-noise acceleration model; the mismatch of the poles' dynamics, joint friction,
-    impulses): ``Q = process_std^2 B B^T + joint_std^2 sum_j g_j g_j^T``; it models no delay either. At a
-    reset the estimate is the rig's measurement.
+    impulses): ``Q = process_std^2 B B^T + joint_std^2 sum_j g_j g_j^T``. With ``actuator_tau`` it also
+    models a first-order servo of that time constant: it keeps its own estimate of the servo's realized
+    acceleration, driven by the commands alone (the rig's servo state stays hidden), and predicts with the
+    period's mean of it instead of the command (the rig's own lag formula, :func:`_servo_lag`); the gain is
+    unchanged. It models no delay. At a reset the estimate is the rig's measurement and its servo at rest.
 
     Args:
         process_std (float): the error of the cart's realized acceleration per control period, m/s^2, ``> 0``
@@ -333,6 +336,8 @@ class Estimator:
         measurement_std (sequence of float | None): each measured position's noise (cart, m; each angle,
             rad), each ``> 0``; ``None``: the rig's encoders, ``sqrt(resolution^2 / 12 + sensor_noise_std^2)``
             per position (a quantization's variance and the readout noise; a rig without either gets 1e-6).
+        actuator_tau (float | None): the servo's time constant the estimator assumes, s, ``> 0``; ``None``
+            (default): an ideal servo, the prediction uses the command itself.
 
     Examples:
         >>> Estimator().process_std
@@ -346,6 +351,7 @@ class Estimator:
     process_std: float = 0.3
     joint_std: float = 0.0
     measurement_std: Sequence[float] | None = None
+    actuator_tau: float | None = None
 
     KINDS = (None, "kalman")  # a config block's kind: null (no estimator) or this filter
 
@@ -355,6 +361,7 @@ class Estimator:
         if self.measurement_std is not None:
             check("measurement_std", list(self.measurement_std), sequence(POSITIVE))
             object.__setattr__(self, "measurement_std", tuple(float(s) for s in self.measurement_std))
+        check("actuator_tau", self.actuator_tau, NULL | replace(POSITIVE, allowed="a number > 0 (s)"))
 
     @classmethod
     def from_dict(cls, values: Mapping) -> Estimator | None:
@@ -391,6 +398,15 @@ class Estimator:
         P = solve_discrete_are(A.T, C.T, Q, R)  # the prediction's covariance
         L = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
         return torch.as_tensor(L, dtype=plant.Q.dtype, device=plant.Q.device)
+
+
+def _servo_lag(u: torch.Tensor, act: torch.Tensor, tau: float, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """A first-order servo of time constant ``tau`` under the command ``u`` held for one period ``dt``, from
+    its realized acceleration ``act``: the period's exact mean of the realized acceleration (what the plant
+    receives) and its value at the period's end, ``act' = e^(-dt/tau) act + (1 - e^(-dt/tau)) u``."""
+    decay = math.exp(-dt / tau)
+    mean = u + (act - u) * (tau / dt) * (1.0 - decay)
+    return mean, decay * act + (1.0 - decay) * u
 
 
 class RealPendulumEnv(PendulumEnv):
@@ -458,6 +474,7 @@ class RealPendulumEnv(PendulumEnv):
             self._gain = estimator.gain(self.plant, pos, self._vel, encoder).to(dtype=dtype, device=dev)
         m = plant.action_dim
         self._act = torch.zeros(*B, m, dtype=dtype, device=dev)  # the servo's realized acceleration
+        self._act_hat = torch.zeros(*B, m, dtype=dtype, device=dev)  # the estimator's servo (its actuator_tau)
         self._delay_line = torch.zeros(*B, imp.delay, m, dtype=dtype, device=dev)  # oldest command first
         self._last_pos = torch.zeros(*B, len(pos), dtype=dtype, device=dev)  # quantized, for differences
         self._obs = torch.zeros(*B, n, dtype=dtype, device=dev)  # the latest measurement
@@ -550,6 +567,7 @@ class RealPendulumEnv(PendulumEnv):
         x = self._state
         col = mask.unsqueeze(-1)
         self._act = torch.where(col, 0.0, self._act)
+        self._act_hat = torch.where(col, 0.0, self._act_hat)
         self._delay_line = torch.where(col.unsqueeze(-1), 0.0, self._delay_line)
         # the encoders' previous reading: as if the initial velocity had held for one period
         before = self._quantize(x[..., self._pos] - self.plant.dt * x[..., self._vel])
@@ -576,21 +594,20 @@ class RealPendulumEnv(PendulumEnv):
             line = torch.cat((line, u.detach().unsqueeze(-2)), dim=-2)
             u, line = line[..., 0, :], line[..., 1:, :]
         if imp.actuator_tau is not None:
-            decay = math.exp(-dt / imp.actuator_tau)
-            mean = u + (act - u) * (imp.actuator_tau / dt) * (1.0 - decay)  # exact mean of the lag over the period
-            act = (decay * act + (1.0 - decay) * u).detach()
-            u = mean
+            u, act = _servo_lag(u, act, imp.actuator_tau, dt)
+            act = act.detach()
         if noise is not None and imp.action_noise_std:
             u = u + imp.action_noise_std * noise
         return u, act, line
 
-    def _dynamics(self, x, obs, u, act, line, last_pos, draws):
+    def _dynamics(self, x, obs, u, act, act_hat, line, last_pos, draws):
         """One control period of the rig as a function of tensors (the module docstring's signal path), so
         that it can be compiled: from the true state ``x``, the measurement ``obs`` the command ``u`` was
-        computed from, the servo's ``act``, the delay ``line``, the encoders' ``last_pos`` and this period's
-        ``draws`` (None: a rig without noise), ``(x_next, measured, act, line, last_pos, cost, failed)``.
-        It reads only the rig's constants (its plants, imperfections, limits, the estimator's gain), never its
-        per-element state. With an estimator, ``obs`` is its last estimate and ``measured`` its next."""
+        computed from, the servo's ``act``, the estimator's servo ``act_hat``, the delay ``line``, the
+        encoders' ``last_pos`` and this period's ``draws`` (None: a rig without noise), ``(x_next, measured,
+        act, act_hat, line, last_pos, cost, failed)``. It reads only the rig's constants (its plants,
+        imperfections, limits, the estimator and its gain), never its per-element state. With an estimator,
+        ``obs`` is its last estimate and ``measured`` its next."""
         imp, m, n = self.imperfections, self.plant.action_dim, self.plant.state_dim
         u = u.clamp(-self.action_bound, self.action_bound)
         a, act, line = self._actuate(u, act, line, None if draws is None else draws[..., :m])
@@ -604,21 +621,25 @@ class RealPendulumEnv(PendulumEnv):
         measured = self._measure(x_next, last_pos, sensor)
         last_pos = self._quantize(x_next[..., self._pos]).detach()
         if self._gain is not None:  # the estimator: the nominal model's prediction from obs, corrected by the encoders
-            predicted = self.plant.step(obs, u)
+            applied, tau = u, self.estimator.actuator_tau
+            if tau is not None:  # its own servo model, driven by the commands
+                applied, act_hat = _servo_lag(u, act_hat, tau, self.plant.dt)
+                act_hat = act_hat.detach()
+            predicted = self.plant.step(obs, applied)
             measured = predicted + (measured[..., self._pos] - predicted[..., self._pos]) @ self._gain.mT
-        return x_next, measured, act, line, last_pos, self.plant.cost(obs, u), self.failed(x_next)
+        return x_next, measured, act, act_hat, line, last_pos, self.plant.cost(obs, u), self.failed(x_next)
 
     def _advance(self, obs: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Draw this period's noise and run :meth:`_dynamics` from the rig's state (compiled after
         :meth:`compile_dynamics`, unless a gradient is asked for); keep the next state. Returns ``(x_next,
         measured, cost, failed)``."""
         draws = self._draw() if self.imperfections.stochastic else None
-        args = (self._state, obs, u, self._act, self._delay_line, self._last_pos, draws)
+        args = (self._state, obs, u, self._act, self._act_hat, self._delay_line, self._last_pos, draws)
         if self._compiled_dynamics is not None and not (torch.is_grad_enabled() and (obs.requires_grad or u.requires_grad)):
             out = call_compiled(self, "_compiled_dynamics", self._dynamics, *args)
         else:
             out = self._dynamics(*args)
-        x_next, measured, self._act, self._delay_line, self._last_pos, cost, failed = out
+        x_next, measured, self._act, self._act_hat, self._delay_line, self._last_pos, cost, failed = out
         self._state, self._obs = x_next.detach(), measured.detach()
         return x_next, measured, cost, failed
 
@@ -647,14 +668,16 @@ class RealPendulumEnv(PendulumEnv):
         return x_next, measured
 
     def replica(self, batch_size: Sequence[int], *, max_steps: int | None = None) -> RealPendulumEnv:
-        """A fresh rig of the same plants, imperfections and limits with ``batch_size`` elements (unseeded:
-        call :meth:`seed_elements`), sharing this rig's compiled step (:meth:`_dynamics` reads only those
-        constants, so it computes the same for any rig they define; a new batch size compiles once more)."""
+        """A fresh rig of the same plants, imperfections, estimator (its gain too) and limits with ``batch_size``
+        elements (unseeded: call :meth:`seed_elements`), sharing this rig's compiled step (:meth:`_dynamics`
+        reads only those constants, so it computes the same for any rig they define; a new batch size compiles
+        once more)."""
         rig = RealPendulumEnv(
-            self.plant, imperfections=self.imperfections, estimator=self.estimator, batch_size=batch_size, action_bound=self.action_bound,
+            self.plant, imperfections=self.imperfections, batch_size=batch_size, action_bound=self.action_bound,
             theta_limit=self.theta_limit, x_limit=self.x_limit, max_steps=self.max_steps if max_steps is None else max_steps,
             dtype=self.dtype, device=self.device,
         )  # fmt: skip
+        rig.estimator, rig._gain = self.estimator, self._gain  # the same estimator, without solving for its gain again
         rig._compiled_dynamics = self._compiled_dynamics
         return rig
 
