@@ -80,6 +80,13 @@ CRITIC = {
                                  [*KDHP_V2, f"algo.actor.exploration_std={e}"]) for e in (0.2, 0.5)},
     **{f"kdhp_actor_max_grad_norm_{g}": (f"the previous default (algo=kdhp_v2) with each run's actor gradient norm at most {g}",
                                          [*KDHP_V2, f"algo.actor.max_grad_norm={g}"]) for g in (0.01, 0.03)},
+    **{f"kdhp_max_grad_norm_{g}": (f"our default (algo=kdhp) with each run's actor gradient norm at most {g}",
+                                   ["algo=kdhp", f"algo.actor.max_grad_norm={g}"]) for g in (0.03,)},
+    **{f"kdhp_projected_max_grad_norm_{g}": (
+        f"our default (algo=kdhp) with the projected straight-through step, the straight-through du/dx in D and each "
+        f"run's actor gradient norm at most {g}",
+        ["algo=kdhp", "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=straight_through",
+         f"algo.actor.max_grad_norm={g}"]) for g in (0.03,)},
     "kdhp_bounded_trace": ("the previous default (algo=kdhp_v2) with a trace that cannot grow", [*KDHP_V2, "algo.critic.bounded_trace=true"]),
     "kdhp_actor_clamp": ("the previous default (algo=kdhp_v2) with a plain clamp at the action bound (no gradient beyond it)",
                          [*KDHP_V2, "algo.actor.bound_mode=clamp"]),

@@ -401,13 +401,18 @@ def test_the_estimators_config_block_is_checked_before_any_work():
     from hydra import compose, initialize_config_module
 
     from torchrl_kdhp.experiment import validate
+    from torchrl_kdhp.training.agents import build_env
 
     with initialize_config_module("torchrl_kdhp.conf", version_base=None):
         validate(compose("config", overrides=["env=double_cartpole_real", "env.estimator.kind=kalman"]))
+        servo = compose("config", overrides=["env=double_cartpole_real", "env.estimator.kind=kalman",
+                                             "env.estimator.actuator_tau=${env.real.actuator_tau}"])  # fmt: skip
         bad = compose("config", overrides=["env=cartpole_real", "env.estimator.kind=kalman", "env.estimator.process_std=0"])
         short = compose("config", overrides=["env=double_cartpole_real", "env.estimator.kind=kalman",
                                              "env.estimator.measurement_std=[1e-4,1e-3]"])  # fmt: skip
         nominal = compose("config", overrides=["env=cartpole", "+env.estimator.kind=kalman"])
+    validate(servo)  # an interpolation, resolved: the rig's own servo constant
+    assert build_env(servo, [0]).estimator.actuator_tau == PRESETS["double_cartpole_real"].actuator_tau
     with pytest.raises(ValueError, match=r"config key env\.estimator\.process_std must be"):
         validate(bad)
     with pytest.raises(ValueError, match=r"config key env\.estimator\.measurement_std"):

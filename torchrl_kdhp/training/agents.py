@@ -41,9 +41,9 @@ def build_env(
     """
     if name is None:
         block = OmegaConf.select(cfg, "env.real")
-        real = None if block is None else OmegaConf.to_container(block)
+        real = None if block is None else OmegaConf.to_container(block, resolve=True)
         block = OmegaConf.select(cfg, "env.estimator")
-        estimator = None if block is None else OmegaConf.to_container(block)
+        estimator = None if block is None else OmegaConf.to_container(block, resolve=True)
     env = make_env(
         cfg.env.name if name is None else name,
         batch_size=[len(seeds)],

@@ -230,7 +230,7 @@ def _check_estimator(cfg: DictConfig, plant) -> None:
         if rig not in PRESETS:
             raise ValueError(f"config key {key} applies only to a rig ({sorted(PRESETS)}), got {rig!r}")
         try:
-            est = Estimator.from_dict(OmegaConf.to_container(block))
+            est = Estimator.from_dict(OmegaConf.to_container(block, resolve=True))
         except (ValueError, TypeError) as err:
             raise type(err)(f"config key {key}.{err}") from None
         if est is not None and est.measurement_std is not None:

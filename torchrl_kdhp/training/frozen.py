@@ -32,7 +32,7 @@ class FrozenTest:
         self.lqr_result = self.evaluate(self.lqr.module, ())
         deploy = cfg.eval.deploy
         estimator = OmegaConf.select(cfg, "eval.deploy_estimator")  # the controller's estimator on that rig, if any
-        estimator = None if estimator is None else OmegaConf.to_container(estimator)
+        estimator = None if estimator is None else OmegaConf.to_container(estimator, resolve=True)
         self.deploy = None if deploy is None else build_env(cfg, [cfg.eval.seed], name=deploy, estimator=estimator)
         self.lqr_deploy = None if self.deploy is None else self.evaluate(self.lqr.module, (), self.deploy)
         self.disturbed = None
