@@ -178,6 +178,13 @@ RIG = {
        for q, j in ((0.1, 0), (0.3, 0), (1.0, 0), (3.0, 0), (0.1, 1.0), (0.3, 1.0), (1.0, 1.0))},
     "kalman_servo_model": ("on the Kalman estimate (the rig's estimator settings), the estimator modelling the rig's servo lag",
                            ["env.estimator.kind=kalman", "env.estimator.actuator_tau=${env.real.actuator_tau}"]),
+    **{f"kalman_max_grad_norm_{g}": (f"on the Kalman estimate (the rig's estimator settings), each run's actor gradient norm at most {g}",
+                                     ["env.estimator.kind=kalman", f"algo.actor.max_grad_norm={g}"]) for g in (0.03,)},
+    **{f"kalman_projected_max_grad_norm_{g}": (
+        f"on the Kalman estimate (the rig's estimator settings), the projected straight-through step, the straight-through "
+        f"du/dx in D and each run's actor gradient norm at most {g}",
+        ["env.estimator.kind=kalman", "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=straight_through",
+         f"algo.actor.max_grad_norm={g}"]) for g in (0.03,)},
     "kalman_without_servo_lag": ("on the Kalman estimate (the rig's estimator settings), the preset without the servo's lag",
                                  ["env.estimator.kind=kalman", *RIG_PARTS["servo_lag"][1]]),
 }
