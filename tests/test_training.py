@@ -306,6 +306,23 @@ def test_kdhp_takes_each_plants_settings_and_the_command_line_still_wins():
         assert previous.kernel.sigma == 3.6
 
 
+@pytest.mark.parametrize("env", ["cartpole", "cartpole_real", "double_cartpole", "double_cartpole_real"])
+def test_kdhp_bounds_its_actors_step_on_every_plant_and_the_previous_default_keeps_its_name(env):
+    from torchrl_kdhp.experiment import run_settings
+
+    now, before = config(f"env={env}"), config("algo=kdhp_v3", f"env={env}")
+    assert now.algo.actor.max_grad_norm == 0.03 and now.algo.actor.bound_mode == "projected"
+    assert now.algo.actor.jacobian_at_bound == "straight_through"
+    # algo=kdhp_v3 is today's algo=kdhp without the bound and the projection (the double link's exact du/dx back)
+    double = env.startswith("double")
+    undo = ["algo.actor.max_grad_norm=null", "algo.actor.bound_mode=straight_through",
+            f"algo.actor.jacobian_at_bound={'zero' if double else 'straight_through'}"]  # fmt: skip
+    expected = run_settings(config(f"env={env}", *undo))
+    got = run_settings(before)
+    assert got.pop("algo.name") == "kdhp_v3" and expected.pop("algo.name") == "kdhp"
+    assert got == expected
+
+
 def test_every_per_plant_settings_file_names_an_algo_and_an_env():
     # Hydra skips an optional file whose name matches no choice: a misspelt one would be ignored silently
     from importlib.resources import files

@@ -10,11 +10,17 @@
 # policies kept 99.5% of the test states balanced with process_std 0.3 (J / J_lqr 1.043 and 1.052 on the two
 # sets of 20), against 87% on the rig's measurement (2.004 and 1.214); process_std 0.1 kept 90% (both sets), 1.0
 # 89% (seeds 40000-40019).
-# env.estimator.kind=null gives the previous default (the rig's measurement).
+# env.estimator.kind=null gives the rig's measurement.
+# Since then the bounded, projected actor step of the other plants (each run's actor gradient norm at most 0.03):
+# on the 40 tuning runs (40000-40039) it changes nothing measured here (40 of 40, 7.2 and 7.5 trials with it and
+# without it, algo=kdhp_v3; docs/results/critic_trace.md, "A bound on each run's actor step").
 algo:
   critic:
     trace_decay: 0.6
     forgetting: 1.0
+  actor:
+    bound_mode: projected
+    max_grad_norm: 0.03
 env:
   estimator:
     kind: kalman            # process_std 0.3: conf/env/cartpole_real.yaml

@@ -21,8 +21,11 @@ experiment:
       frozen policy is tested on the rig. The rig's runs depend on their batch through the encoders'
       quantization (README), so the first 10 of these runs are not a 10-run experiment's."
     - "KDHP: our default, `algo=kdhp` (on this rig RLS-TD(0.6) on a Kalman estimate of the state,
-      `env.estimator.kind=kalman`: `conf/algo_env/kdhp_cartpole_real.yaml`, docs/real_plant.md); \"KDHP, on the
-      rig's measurement\": the same without the estimator (`env.estimator.kind=null`), the default before;
+      `env.estimator.kind=kalman`, and each run's actor gradient norm bounded at 0.03 with the projected
+      straight-through step: `conf/algo_env/kdhp_cartpole_real.yaml`, docs/real_plant.md); \"KDHP, without the
+      actor-step bound\": the same without the bound and the projection (`algo=kdhp_v3`; its runs were made as
+      `algo=kdhp`, the default then); \"KDHP, on the rig's measurement\": that without the estimator
+      (`env.estimator.kind=null`), the default before it;
       \"KDHP, earlier default\": `algo=kdhp_v0` (RLS-TD(0), the same settings on every plant, on the
       measurement). \"DHP, on a Kalman estimate\" and \"LQR, on a Kalman estimate\": those rows with the same
       estimator (`env.estimator.kind=kalman`; DHP and LQR default to the rig's measurement)."
@@ -35,7 +38,9 @@ experiment:
     - {name: "DHP, on a Kalman estimate", overrides: [algo=dhp, env.estimator.kind=kalman],
        paper: {trials_min: 46, trials_max: 82, trials_mean: 61.8, success: 40}}
     - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 31, trials_max: 68, trials_mean: 44.3, success: 70}}
-    - {name: "KDHP, on the rig's measurement", overrides: [algo=kdhp, env.estimator.kind=null],
+    - {name: "KDHP, without the actor-step bound", overrides: [algo=kdhp, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through],
+       paper: {trials_min: 31, trials_max: 68, trials_mean: 44.3, success: 70}}
+    - {name: "KDHP, on the rig's measurement", overrides: [algo=kdhp, env.estimator.kind=null, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through],
        paper: {trials_min: 31, trials_max: 68, trials_mean: 44.3, success: 70}}
     - {name: "KDHP, earlier default", overrides: [algo=kdhp_v0], paper: {trials_min: 31, trials_max: 68, trials_mean: 44.3, success: 70}}
     - {name: LQR, overrides: [algo=lqr], paper: {}}

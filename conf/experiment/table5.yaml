@@ -16,10 +16,13 @@ experiment:
   paper_columns: [trials_min, trials_max, trials_mean, success]
   notes:
     - "KDHP: our default, `algo=kdhp`: on this plant sigma 3.6, P0 = 100 I, ALD threshold 0.05, RLS-TD(0.8), an odd
-      critic (antisymmetrized Gaussian), a 10-unit actor and the clamped actor's exact du/dx in the critic's D
-      (`algo.actor.jacobian_at_bound=zero`; `conf/algo_env/kdhp_double_cartpole.yaml`,
+      critic (antisymmetrized Gaussian), a 10-unit actor and each run's actor gradient norm bounded at 0.03 with
+      the projected straight-through step (`conf/algo_env/kdhp_double_cartpole.yaml`,
       `algo_env_kernel/kdhp_double_cartpole_gaussian.yaml`), chosen on seeds 30000-30079
-      (docs/results/critic_trace.md). \"KDHP, straight-through du/dx\": the same with the straight-through du/dx
+      (docs/results/critic_trace.md: the bound and the projection 80 of 80 there, against 72 of 80 without them).
+      \"KDHP, without the actor-step bound\": the default before (`algo=kdhp_v3`; its runs were made as
+      `algo=kdhp`): no bound, the straight-through step and the clamped actor's exact du/dx in the critic's D
+      (`algo.actor.jacobian_at_bound=zero`). \"KDHP, straight-through du/dx\": that with the straight-through du/dx
       (the default of cf0db78 for a while, not released). The exact du/dx was chosen on the tuning seeds (72 of 80
       and no run non-finite, against 71 of 80 and 5) before its row here ran: on these seeds it learns in 88 of 100
       runs, none stopped non-finite, and the straight-through variant in 93, 4 of its failures stopped non-finite. \"KDHP, previous default\": that without the odd critic and
@@ -44,11 +47,13 @@ experiment:
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 56, trials_max: 143, trials_mean: 95.2, success: 31}}
     - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
-    - {name: "KDHP, straight-through du/dx", overrides: [algo=kdhp, algo.actor.jacobian_at_bound=straight_through],
+    - {name: "KDHP, without the actor-step bound", overrides: [algo=kdhp, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through, algo.actor.jacobian_at_bound=zero],
        paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
-    - {name: "KDHP, previous default", overrides: [algo=kdhp, algo.critic.odd=false, algo.actor.hidden=5, algo.actor.jacobian_at_bound=straight_through],
+    - {name: "KDHP, straight-through du/dx", overrides: [algo=kdhp, algo.actor.jacobian_at_bound=straight_through, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through],
        paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
-    - {name: "KDHP, the default before", overrides: [algo=kdhp, algo.critic.trace_decay=0.6, algo.critic.odd=false, algo.actor.hidden=5, algo.actor.jacobian_at_bound=straight_through],
+    - {name: "KDHP, previous default", overrides: [algo=kdhp, algo.critic.odd=false, algo.actor.hidden=5, algo.actor.jacobian_at_bound=straight_through, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through],
+       paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
+    - {name: "KDHP, the default before", overrides: [algo=kdhp, algo.critic.trace_decay=0.6, algo.critic.odd=false, algo.actor.hidden=5, algo.actor.jacobian_at_bound=straight_through, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through],
        paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
     - {name: "KDHP, earlier default + Table V settings",
        overrides: [algo=kdhp_v0, kernel.sigma=3.6, algo.critic.p0=100.0, algo.critic.ald_threshold=0.05],
