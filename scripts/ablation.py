@@ -19,6 +19,7 @@ import math
 from pathlib import Path
 
 from hydra import compose, initialize_config_module
+from omegaconf import OmegaConf
 
 from torchrl_kdhp.experiment import run_experiment
 
@@ -27,7 +28,10 @@ from torchrl_kdhp.training import ResultsFile, summarize
 
 # group -> name -> (what differs from the group's default, overrides); the kdhp and critic groups' settings are
 # differences from algo=kdhp_v0 (the same settings on every plant) unless they name an algo themselves
-BASE = {"kdhp": ["algo=kdhp_v0"], "critic": ["algo=kdhp_v0"], "dhp": [], "rig": ["algo=kdhp"]}
+# "@<algo>" in an override list: that named algo config's settings under algo=kdhp's name on the setting's plant
+# (the overrides that turn today's algo=kdhp into it: how the runs made while they were algo=kdhp's default are
+# named; see as_kdhp)
+BASE = {"kdhp": ["algo=kdhp_v0"], "critic": ["algo=kdhp_v0"], "dhp": [], "rig": ["@kdhp_v3"]}
 KDHP = {
     "default": ("our earlier default (algo=kdhp_v0)", []),
     "paper": ("all of the paper's literal settings (algo=kdhp_paper)", ["algo=kdhp_paper"]),
@@ -51,7 +55,7 @@ ODD_LG = ["kernel=linear_gaussian", "algo.critic.odd=true"]
 # algo=kdhp_v2's settings under algo=kdhp's name, as the runs made with them before it had its own name (the
 # double link's settings before its odd critic, 10-unit actor and exact du/dx; elsewhere algo=kdhp's): the base of
 # the kdhp_* settings below, each measured as a difference from that default
-KDHP_V2 = ["algo=kdhp", "algo.critic.odd=false", "algo.actor.hidden=5", "algo.actor.jacobian_at_bound=straight_through"]
+KDHP_V2 = ["@kdhp_v2"]
 # the actor's options at its action bound, by the name they give a setting: (what they are, their overrides)
 BOUND_OPTIONS = {
     "jacobian_zero": ("the clamped actor's exact du/dx in D", ["algo.actor.jacobian_at_bound=zero"]),
@@ -80,12 +84,13 @@ CRITIC = {
                                  [*KDHP_V2, f"algo.actor.exploration_std={e}"]) for e in (0.2, 0.5)},
     **{f"kdhp_actor_max_grad_norm_{g}": (f"the previous default (algo=kdhp_v2) with each run's actor gradient norm at most {g}",
                                          [*KDHP_V2, f"algo.actor.max_grad_norm={g}"]) for g in (0.01, 0.03)},
-    **{f"kdhp_max_grad_norm_{g}": (f"our default (algo=kdhp) with each run's actor gradient norm at most {g}",
-                                   ["algo=kdhp", f"algo.actor.max_grad_norm={g}"]) for g in (0.03,)},
+    "kdhp_v3": ("the previous default (algo=kdhp_v3: no bound on the actor's step)", ["@kdhp_v3"]),
+    **{f"kdhp_max_grad_norm_{g}": (f"the previous default (algo=kdhp_v3) with each run's actor gradient norm at most {g}",
+                                   ["@kdhp_v3", f"algo.actor.max_grad_norm={g}"]) for g in (0.03,)},
     **{f"kdhp_projected_max_grad_norm_{g}": (
-        f"our default (algo=kdhp) with the projected straight-through step, the straight-through du/dx in D and each "
-        f"run's actor gradient norm at most {g}",
-        ["algo=kdhp", "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=straight_through",
+        f"the previous default (algo=kdhp_v3) with the projected straight-through step, the straight-through du/dx in D "
+        f"and each run's actor gradient norm at most {g}" + (" (algo=kdhp since then)" if g == 0.03 else ""),
+        ["@kdhp_v3", "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=straight_through",
          f"algo.actor.max_grad_norm={g}"]) for g in (0.03,)},
     "kdhp_bounded_trace": ("the previous default (algo=kdhp_v2) with a trace that cannot grow", [*KDHP_V2, "algo.critic.bounded_trace=true"]),
     "kdhp_actor_clamp": ("the previous default (algo=kdhp_v2) with a plain clamp at the action bound (no gradient beyond it)",
@@ -220,12 +225,12 @@ def main() -> None:
         raise ValueError(f"--only names must be among {sorted(settings)}, got {sorted(unknown)}")
     names = [n for n in settings if args.only is None or n in args.only.split(",")]
     for name in names:
-        own = settings[name][1]
-        base = [] if any(o.startswith("algo=") for o in own) else BASE[args.group]
-        overrides = [f"runs={args.runs}", f"seed={args.seed}", "threads=1", "progress=false", *env_override,
-                     *(["compile=true"] if args.compile else []), *base, *own]
         with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
-            cfg = compose(config_name="config", overrides=overrides)
+            own = expand(settings[name][1], args.env)
+            base = [] if any(o.startswith("algo=") for o in own) else expand(BASE[args.group], args.env)
+            overrides = [f"runs={args.runs}", f"seed={args.seed}", "threads=1", "progress=false", *env_override,
+                         *(["compile=true"] if args.compile else []), *base, *own]
+            cfg = compose(config_name="config", overrides=last_wins(overrides))
         run_experiment(cfg, out / name)
     costate = args.group in ("critic", "rig")
     rows = [
@@ -286,6 +291,50 @@ def main() -> None:
     table.parent.mkdir(parents=True, exist_ok=True)
     table.write_text(header + "\n".join(rows) + "\n")
     print(table.read_text())
+
+
+def as_kdhp(named: str, env: str | None) -> list[str]:
+    """The overrides that turn ``algo=kdhp`` into ``algo=<named>`` on ``env`` (None: the config's default plant)
+    under algo=kdhp's name: ``algo=kdhp`` and each ``algo.*`` key whose value differs. Runs made while those
+    settings were algo=kdhp's default have that name in their records, so their directories keep matching.
+    Composes inside an initialized Hydra config module."""
+    plant = [] if env is None else [f"env={env}"]
+    flat = lambda cfg: _flatten(OmegaConf.to_container(cfg.algo, resolve=True), "algo.")  # noqa: E731
+    now, then = flat(compose("config", overrides=["algo=kdhp", *plant])), flat(compose("config", overrides=[f"algo={named}", *plant]))
+    if set(now) != set(then):
+        raise ValueError(f"algo={named} has other keys than algo=kdhp: {sorted(set(now) ^ set(then))}")
+    return ["algo=kdhp"] + [f"{k}={_yaml(v)}" for k, v in then.items() if k != "algo.name" and v != now[k]]
+
+
+def expand(overrides: list[str], env: str | None) -> list[str]:
+    """``overrides`` with each ``@<algo>`` replaced by :func:`as_kdhp`'s overrides on ``env``."""
+    return [o for item in overrides for o in (as_kdhp(item[1:], env) if item.startswith("@") else [item])]
+
+
+def last_wins(overrides: list[str]) -> list[str]:
+    """One override per key, the last one's value (a setting's own overrides after its base's), in first-seen order."""
+    keyed: dict[str, str] = {}
+    for o in overrides:
+        keyed[o.split("=", 1)[0]] = o
+    return list(keyed.values())
+
+
+def _flatten(tree: dict, prefix: str) -> dict:
+    out = {}
+    for k, v in tree.items():
+        out.update(_flatten(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+    return out
+
+
+def _yaml(value) -> str:
+    """A value as a Hydra override writes it."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, list):
+        return "[" + ",".join(_yaml(v) for v in value) + "]"
+    return str(value)
 
 
 def _smallest(records: list[dict], key: str) -> list[float] | None:

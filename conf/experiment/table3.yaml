@@ -23,7 +23,7 @@ experiment:
       settings of `algo=kdhp_v1` (its runs were made as `algo=kdhp algo.critic.trace_decay=0.6`, the same
       settings under the name they had then); \"KDHP, earlier default\": `algo=kdhp_v0`, the same settings on
       every plant (RLS-TD(0), no forgetting), the default before the per-plant settings."
-    - "The KDHP row's commit reads 12715aa-dirty: the same command, resuming the rows before it, had rewritten
+    - "The row \"KDHP, without the actor-step bound\" has commit 12715aa-dirty: the same command, resuming the rows before it, had rewritten
       their config.yaml files (the same settings, in another key order); the code was 12715aa's."
     - "\"KDHP, LSTD critic\": the earlier default with the exact vector LSTD critic (`algo=kdhp_v0
       algo.critic.td_mode=lstd algo.critic.capacity=100`) instead of the bootstrap RLS-TD one. With RLS-TD(0.6)

@@ -33,6 +33,8 @@ experiment:
       docs/ uncommitted (cd1c4fb-dirty; the code was cd1c4fb's). DHP on the estimate: 3 of its 51 successful
       runs' frozen policies cost 9 to 30 (under the 1e6 x LQR bound that counts a policy as diverged) and make
       its mean J; its median J is 0.02088 (J / J_lqr 1.08)."
+    - "The KDHP row (the actor-step bound) has commit 6ede327-dirty: scripts/ablation.py was being edited while it
+      ran; the library's code and configs were 6ede327's."
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 46, trials_max: 82, trials_mean: 61.8, success: 40}}
     - {name: "DHP, on a Kalman estimate", overrides: [algo=dhp, env.estimator.kind=kalman],

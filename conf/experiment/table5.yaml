@@ -38,7 +38,7 @@ experiment:
       its limit: their actors' cart-velocity gain has the wrong sign, and the critic's costate is several times
       smaller than the exact one of the linearized closed loop (the costate columns of
       docs/results/critic_settings_double_cartpole.md)."
-    - "The KDHP row's commit reads 49aec25-dirty: the same command, resuming the DHP row before it, had rewritten
+    - "The row \"KDHP, previous default\" has commit 49aec25-dirty: the same command, resuming the DHP row before it, had rewritten
       that row's config.yaml (the same settings, in another key order); the code was 49aec25's."
     - "DHP row: the single link's settings; none of 12 settings tried on seeds 11000-11004 learned (actor rates
       0.03 to 1, critic rates 0.03 to 0.3, gamma 0.8 to 0.95, a 20-unit critic, a smaller critic init, a tanh
