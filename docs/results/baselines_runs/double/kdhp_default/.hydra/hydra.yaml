@@ -1,6 +1,6 @@
 hydra:
   run:
-    dir: /tmp/runs/chk_double_kdhp_s19b
+    dir: /tmp/bl/double_kdhp_default
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}
@@ -110,17 +110,17 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.run.dir=/tmp/runs/chk_double_kdhp_s19b
+    - hydra.run.dir=/tmp/bl/double_kdhp_default
     - hydra.mode=RUN
     task:
-    - threads=1
-    - progress=false
     - algo=kdhp
     - env=double_cartpole
     - runs=100
     - seed=12000
     - compile=true
     - eval.check_every=100
+    - threads=1
+    - progress=false
   job:
     name: cli
     chdir: false
@@ -161,7 +161,7 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /tmp/runs/chk_double_kdhp_s19b
+    output_dir: /tmp/bl/double_kdhp_default
     choices:
       model: nominal
       algo: kdhp

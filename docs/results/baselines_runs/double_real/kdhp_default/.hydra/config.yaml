@@ -47,6 +47,7 @@ env:
     process_std: 0.3
     joint_std: 1.0
     measurement_std: null
+    actuator_tau: null
 kernel:
   name: gaussian
   sigma: 3.6
@@ -56,12 +57,12 @@ algo:
     activation: sigmoid
     init_range: 0.5
     odd: true
-    bound_mode: straight_through
+    bound_mode: projected
     scale_inputs: true
     lr_warmup: 0
-    max_grad_norm: null
+    max_grad_norm: 0.03
     exploration_std: null
-    jacobian_at_bound: zero
+    jacobian_at_bound: straight_through
   name: kdhp
   algorithm: kdhp
   actor_lr: 30.0
@@ -103,6 +104,7 @@ eval:
   batch_runs: 10
   max_wait_s: 60.0
   deploy: null
+  deploy_estimator: null
   check_every: 100
   validate_impulses:
     rate: 0.5

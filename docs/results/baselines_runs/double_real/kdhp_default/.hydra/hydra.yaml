@@ -1,6 +1,6 @@
 hydra:
   run:
-    dir: docs/results/baselines_runs/double_real/kdhp_default
+    dir: /tmp/bl/double_real_kdhp_default
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}
@@ -110,7 +110,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.run.dir=docs/results/baselines_runs/double_real/kdhp_default
+    - hydra.run.dir=/tmp/bl/double_real_kdhp_default
     - hydra.mode=RUN
     task:
     - threads=1
@@ -161,7 +161,7 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/docs/results/baselines_runs/double_real/kdhp_default
+    output_dir: /tmp/bl/double_real_kdhp_default
     choices:
       model: nominal
       algo: kdhp

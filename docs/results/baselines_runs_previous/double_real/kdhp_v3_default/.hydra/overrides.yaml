@@ -1,0 +1,8 @@
+- threads=1
+- progress=false
+- algo=kdhp
+- env=double_cartpole_real
+- runs=100
+- seed=12000
+- compile=true
+- eval.check_every=100
