@@ -11,6 +11,7 @@ defaults:
 runs: 10                 # independent runs; run i is seeded seed + i
 seed: 0                     # run i is seeded seed + i (the tables use 5000, tuning used others)
 max_trials: 200          # trials per run (Sec. IV)
+success_trials: 1        # successful trials a run learns through before it finishes (1: Sec. IV, a run stops at its first; more: it learns on from fresh initial states; the record's trials and steps stay the first success's, learned_trials and learned_steps count all)
 max_total_steps: null    # optional cap on control periods for the whole batch
 shrink: 0.1              # finished runs leave the learner's batch when the runs still learning are at most this fraction of it (the others learn exactly as before; two runs stay at least; with compile=true one graph serves every batch: docs/benchmarks.md; null: never)
 gamma: 0.95              # discount (Sec. IV-A)

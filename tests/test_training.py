@@ -89,6 +89,41 @@ def test_finished_runs_stop_learning():
         assert torch.equal(agent.critic.alpha[i], alpha)
 
 
+def test_a_run_learns_on_past_its_first_success_when_asked_and_its_record_keeps_the_first(tmp_path):
+    # success_trials=3: up to the first success every run learns exactly as with the protocol's 1 (runs are
+    # independent, and the first success's trials and steps are recorded), then it learns on: its trials go on
+    # until it has balanced three of them, and its learned tensors move on from where the protocol's run ended
+    cfg = config("env.max_steps=100")
+    seeds = [0, 1, 2, 3]
+    states, actors = {}, {}
+    for k in (1, 3):
+        env = build_env(cfg, seeds)
+        agent = build_agent(cfg, env, seeds)
+        states[k] = run_protocol(env, agent.policy, agent.learner, max_trials=200, success_trials=k)
+        actors[k] = [p.detach().clone() for p in agent.actor.parameters()]
+    one, three = states[1], states[3]
+    assert bool(one.success.all()) and bool(three.success.all())
+    assert torch.equal(three.success_trials, one.trials) and torch.equal(three.success_steps, one.steps)
+    assert torch.equal(one.success_trials, one.trials) and torch.equal(one.success_steps, one.steps)
+    for i in range(len(seeds)):
+        n = len(one.trial_lengths[i])
+        assert three.trial_lengths[i][:n] == one.trial_lengths[i]
+        assert three.trial_lengths[i][-1] == 100 and sum(t == 100 for t in three.trial_lengths[i]) == 3
+        assert int(three.trials[i]) == len(three.trial_lengths[i]) and int(three.steps[i]) == sum(three.trial_lengths[i])
+    assert int(three.successes.min()) == 3 and bool((three.steps >= one.steps + 200).all())
+    assert all(not torch.equal(p, q) for p, q in zip(actors[1], actors[3]))
+    with pytest.raises(ValueError, match=r"success_trials must be an integer in \[1, max_trials=2\], got 3"):
+        run_protocol(env, agent.policy, agent.learner, max_trials=2, success_trials=3)
+    # the experiment's records: trials and steps of the first success, learned_trials and learned_steps of all
+    run_experiment(config("env.max_steps=100", "runs=2", "success_trials=2", "eval.states=3", "checkpoint=false"), tmp_path)
+    records = sorted(ResultsFile(tmp_path / "results.jsonl").read(), key=lambda r: r["run"])
+    for r, i in zip(records, range(2)):
+        assert r["success"] and (r["trials"], r["steps"]) == (int(one.trials[i]), int(one.steps[i]))
+        assert r["learned_trials"] == len(r["trial_lengths"]) and r["learned_steps"] == sum(r["trial_lengths"])
+        assert r["learned_steps"] >= r["steps"] + 100
+    assert "learned in all, past the first success" in (tmp_path / "summary.md").read_text()
+
+
 @pytest.mark.parametrize("overrides", [("algo=kdhp",), ("algo=dhp",), ("algo=adhdp",), ("algo=kdhp", "model=learned"),
                                        ("algo=kdhp", "compile=true")])
 def test_finished_runs_leave_the_batch_and_the_others_learn_as_in_the_whole_batch(overrides):
@@ -260,6 +295,9 @@ def test_an_experiment_whose_batch_shrinks_writes_the_records_and_checkpoints_of
         ("eval.balance_steps=10", "eval.balance_steps"),
         ("gamma=1", "gamma"),  # the frozen test's J is discounted: no horizon for gamma = 1
         ("gamma=0.99 eval.balance_steps=300", "eval.balance_steps"),  # 0.99^T < 1e-6 needs T >= 1375
+        ("success_trials=0", "success_trials"),
+        ("max_trials=5 success_trials=6", "success_trials"),  # more successes than trials
+        ("algo=ddpg success_trials=2", "success_trials"),  # a baseline has no trials: its first check ends it
     ],
 )
 def test_bad_config_is_rejected_before_training(tmp_path, override, key):

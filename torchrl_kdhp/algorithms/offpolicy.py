@@ -94,6 +94,10 @@ class OffPolicy(Algorithm):
         if every is not None and every != a.eval_every:  # a baseline's check is its success: one interval
             raise ValueError(f"config key eval.check_every must be null or algo.eval_every ({a.eval_every}) for "
                              f"algo={a.name}, whose success is that check; got {every}")  # fmt: skip
+        if cfg.get("success_trials", 1) != 1:  # no trials: a baseline stops at its first successful check
+            raise ValueError(f"config key success_trials must be 1 for algo={a.name}, which learns in episodes "
+                             f"until its first successful frozen check, not in the protocol's trials; got "
+                             f"{cfg.success_trials}")  # fmt: skip
 
     def settings(self, cfg: DictConfig) -> dict:
         return {"step_budget": cfg.algo.step_budget}

@@ -54,7 +54,8 @@ NEUTRAL_KEYS = ("runs", "threads", "progress", "resume", "log_every", "logger", 
 # a run's settings at that default (dotted keys are nested ones)
 LATER_DEFAULTS = {"model": {"name": "nominal"}, "algo.actor.max_grad_norm": None, "algo.actor.exploration_std": None,
                   "algo.actor.jacobian_at_bound": "straight_through", "algo.critic.actor_after": 0,
-                  "algo.actor.lr_warmup": 0, "eval.deploy_estimator": None, "env.estimator.actuator_tau": None}
+                  "algo.actor.lr_warmup": 0, "eval.deploy_estimator": None, "env.estimator.actuator_tau": None,
+                  "success_trials": 1}
 
 
 def result_settings(cfg: DictConfig) -> dict:
@@ -148,6 +149,7 @@ class ExperimentConfig:
     runs: int = setting(rule=POSITIVE_INT)
     seed: int = setting(rule=NON_NEGATIVE_INT)
     max_trials: int = setting(rule=POSITIVE_INT)
+    success_trials: int = setting(1, rule=POSITIVE_INT)  # absent in run directories from before it: 1
     max_total_steps: Any = setting(None, rule=NULL | POSITIVE_INT)
     shrink: Any = setting(None, rule=NULL | number(0, 1, low_open=True, high_open=True))
     # the frozen test's cost is discounted: 1 is excluded (its sum has no horizon)
@@ -176,6 +178,9 @@ def check_experiment(cfg: DictConfig) -> None:
     if missing is not None:
         raise ValueError(f"config key logger={cfg.logger!r} needs the {missing} package, which is not installed: "
                          f"pip install 'torchrl-kdhp[{cfg.logger}]' (or logger=csv, the default)")  # fmt: skip
+    success_trials = cfg.get("success_trials", 1)
+    check("config key success_trials", success_trials,
+          replace(integer(1, cfg.max_trials), allowed=f"an integer in [1, max_trials={cfg.max_trials}]"))
     T = horizon_for(cfg.gamma)  # the frozen test's J sums the discounted cost this far
     check("config key eval.balance_steps", cfg.eval.balance_steps,
           replace(integer(T), allowed=f"an integer >= {T} (gamma^T < 1e-6 for gamma={cfg.gamma})"))

@@ -110,8 +110,11 @@ class OnlineExperiment:
                 run=self.todo[i],
                 seed=self.seeds[i],
                 success=bool(state.success[i]),
-                trials=int(state.trials[i]),
-                steps=int(state.steps[i]),
+                # the protocol's measure: the first success's trials and steps (a run may learn on past it)
+                trials=int(state.trials[i] if state.success_trials[i] < 0 else state.success_trials[i]),
+                steps=int(state.steps[i] if state.success_steps[i] < 0 else state.success_steps[i]),
+                learned_trials=int(state.trials[i]),
+                learned_steps=int(state.steps[i]),
                 wall_s=float(state.wall_s[i]),
                 act_ms=1e3 * float(state.act_s[i]) / max(int(state.steps[i]), 1),
                 dict_size=None if sizes is None else int(sizes[j]),
@@ -193,6 +196,7 @@ class OnlineExperiment:
         try:
             run_protocol(
                 self.env, agent.policy, agent.learner, max_trials=cfg.max_trials, max_total_steps=cfg.max_total_steps,
+                success_trials=cfg.get("success_trials", 1),
                 on_finished=self.queue.add, on_step=self.log, shrink=cfg.get("shrink"),
                 on_shrink=lambda state: self.queue.flush(),  # their tests need their policies, still in the batch
             )  # fmt: skip

@@ -234,7 +234,9 @@ class ProtocolState:
     """Per-run counters, each ``(R,)``: trials ended, interaction steps, current trial length, outcome, the
     step at which the run's learning diverged (``-1``: it did not) and, per run, the parts that diverged then
     (``diverged_parts``: ``"actor"``, ``"critic"``, ``"model"``), and ``act_s``, the wall time of the policy's
-    calls while the run learned (one call acts for all the learning runs)."""
+    calls while the run learned (one call acts for all the learning runs). ``successes`` counts a run's
+    successful trials; ``success_trials`` and ``success_steps`` are its trials and steps at its first success
+    (``-1`` before it): the protocol's measure, where a run learns on past its first success."""
 
     trials: torch.Tensor
     steps: torch.Tensor
@@ -244,6 +246,9 @@ class ProtocolState:
     wall_s: torch.Tensor
     diverged_step: torch.Tensor
     act_s: torch.Tensor
+    successes: torch.Tensor | None = None
+    success_trials: torch.Tensor | None = None
+    success_steps: torch.Tensor | None = None
     trial_lengths: list[list[int]] = field(default_factory=list)
     diverged_parts: list[list[str]] = field(default_factory=list)
     rows: torch.Tensor | None = None
@@ -279,6 +284,7 @@ def run_protocol(
     *,
     max_trials: int = 200,
     max_total_steps: int | None = None,
+    success_trials: int = 1,
     on_finished: Callable[[torch.Tensor, ProtocolState], None] | None = None,
     on_step: Callable[[int, dict[str, torch.Tensor], ProtocolState], None] | None = None,
     shrink: float | None = None,
@@ -288,8 +294,9 @@ def run_protocol(
 
     A trial ends when the env terminates (a pole or the cart out of its limits: failure) or truncates
     (``env.max_steps`` steps balanced: success); the env resets that run on its own and learning carries
-    on into its next trial. A run finishes at its first successful trial or after ``max_trials`` trials;
-    from then on it no longer learns (its mask is False) while the others go on. ``max_total_steps`` caps
+    on into its next trial. A run finishes at its first successful trial (its ``success_trials``-th with
+    ``success_trials > 1``: it learns on past its first, from the next trials' fresh initial states) or after
+    ``max_trials`` trials; from then on it no longer learns (its mask is False) while the others go on. ``max_total_steps`` caps
     the loop (runs still going then count as unsuccessful). A run whose learned tensors diverge (inf, NaN, or
     past :func:`~torchrl_kdhp.nets.divergence_bound`: ``learner.diverged_parts()``, checked after every step)
     finishes there, unsuccessful, with the step in ``diverged_step`` and the parts that diverged (actor, critic,
@@ -301,6 +308,9 @@ def run_protocol(
         learner: the learning step, or ``None`` for a fixed policy (LQR).
         max_trials: trials per run. Default 200 (Sec. IV).
         max_total_steps: optional cap on control periods.
+        success_trials: the successful trials a run learns through before it finishes. Default 1 (Sec. IV:
+            a run stops at its first). A run is successful from its first; ``state.success_trials`` and
+            ``state.success_steps`` keep its trials and steps then, ``state.trials`` and ``state.steps`` go on.
         on_finished: called with the indices of the runs that just finished (and the state), as they
             finish: the place to evaluate, record and checkpoint them.
         on_step: called after every step with the step index, the learner's metrics and the state.
@@ -323,6 +333,8 @@ def run_protocol(
         raise ValueError(f"env.batch_size must be (R,), got {tuple(env.batch_size)}")
     if max_trials < 1:
         raise ValueError(f"max_trials must be >= 1, got {max_trials}")
+    if not 1 <= success_trials <= max_trials:
+        raise ValueError(f"success_trials must be an integer in [1, max_trials={max_trials}], got {success_trials}")
     if shrink is not None and not 0 < shrink < 1:
         raise ValueError(f"shrink must be None or a fraction in (0, 1), got {shrink}")
     R, dev = env.batch_size[0], env.device
@@ -338,6 +350,9 @@ def run_protocol(
         wall_s=zeros(torch.float64),
         diverged_step=torch.full((R,), -1, dtype=torch.int64, device=dev),
         act_s=zeros(torch.float64),
+        successes=zeros(torch.int64),
+        success_trials=torch.full((R,), -1, dtype=torch.int64, device=dev),
+        success_steps=torch.full((R,), -1, dtype=torch.int64, device=dev),
         trial_lengths=[[] for _ in range(R)],
         diverged_parts=[[] for _ in range(R)],
     )
@@ -397,8 +412,12 @@ def run_protocol(
             state.trials += ended
             state.trial_length[ended] = 0
             won = truncated & active
-            newly = won | (ended & (state.trials >= max_trials))
+            first = won & ~state.success
+            state.success_trials[first] = state.trials[first]
+            state.success_steps[first] = state.steps[first]
+            state.successes += won
             state.success |= won
+            newly = (won & (state.successes >= success_trials)) | (ended & (state.trials >= max_trials))
             if bool(newly.any()):
                 state.finished |= newly
                 state.wall_s[newly] = time.perf_counter() - start

@@ -23,7 +23,9 @@ class RunRecord:
         success: whether the run learned to balance (a trial of ``env.max_steps`` steps; an off-policy
             baseline: a frozen check that keeps every test state within the limits).
         trials: trials used (the successful one's index when successful; a baseline: episodes ended).
-        steps: interaction steps used.
+        steps: interaction steps used (when successful: up to the end of the first successful trial).
+        learned_trials, learned_steps: the online protocol's trials and steps the run learned in all: those
+            of ``trials`` and ``steps`` unless it learned on past its first success (``success_trials > 1``).
         J, J_theta, balanced, drift: the frozen final policy's test
             (:func:`~torchrl_kdhp.training.evaluate.evaluate_policy`); ``J_lqr`` and ``J_theta_lqr``: LQR's
             on the same states.
@@ -82,6 +84,8 @@ class RunRecord:
     balanced_lqr_deploy: float | None = None
     model_error_F: float | None = None
     model_error_G: float | None = None
+    learned_trials: int | None = None
+    learned_steps: int | None = None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -248,6 +252,9 @@ def summarize(records: Sequence[dict]) -> dict:
             steps_to_frozen_success_median=statistics.median(met) if met else None,
             steps_to_frozen_success_mean=_mean(met),
         )
+    if any(r.get("learned_steps", r["steps"]) != r["steps"] for r in ok):  # learned on past the first success
+        summary.update(learned_trials_mean=_mean([r["learned_trials"] for r in ok]),
+                       learned_steps_mean=_mean([r["learned_steps"] for r in ok]))
     if any(r.get("J_deploy") is not None for r in records):  # scheme 1: frozen policies deployed on eval.deploy
         accepted = [r for r in records if r.get("accepted") and not frozen_policy_diverged(r)]
         summary.update(
@@ -300,6 +307,9 @@ def summary_markdown(summary: dict, *, title: str, settings: dict | None = None)
         ("acting policy's time per control step (ms; one call for the batch's learning runs), mean",
          _fmt(s.get("act_ms_mean"), 3)),
     ]
+    if "learned_steps_mean" in s:
+        rows += [("trials and interaction steps learned in all, past the first success (success_trials), mean over "
+                  "successful runs", f"{_fmt(s['learned_trials_mean'], 3)}, {_fmt(s['learned_steps_mean'], 6)}")]
     if "frozen_checked" in s:
         every = ", ".join(f"{e:,}" for e in s["frozen_check_every"])
         rows += [
