@@ -28,12 +28,12 @@ algo:
     activation: sigmoid
     init_range: 0.5
     odd: true
-    bound_mode: straight_through
+    bound_mode: projected
     scale_inputs: true
     lr_warmup: 0
-    max_grad_norm: null
+    max_grad_norm: 0.03
     exploration_std: null
-    jacobian_at_bound: zero
+    jacobian_at_bound: straight_through
   name: kdhp
   algorithm: kdhp
   actor_lr: 30.0
