@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import statistics
 from pathlib import Path
 
 from hydra import compose, initialize_config_module
@@ -89,10 +90,17 @@ CRITIC = {
                                    ["@kdhp_v3", f"algo.actor.max_grad_norm={g}"]) for g in (0.03,)},
     **{f"kdhp_projected_max_grad_norm_{g}": (
         f"the previous default (algo=kdhp_v3) with the projected straight-through step, the straight-through du/dx in D "
-        f"and each run's actor gradient norm at most {g}" + (" (algo=kdhp since then)" if g == 0.03 else ""),
+        f"and each run's actor gradient norm at most {g}" + (" (algo=kdhp_v4: algo=kdhp's until its bounded forgetting)" if g == 0.03 else ""),
         ["@kdhp_v3", "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=straight_through",
          f"algo.actor.max_grad_norm={g}"]) for g in (0.03,)},
     "kdhp_bounded_trace": ("the previous default (algo=kdhp_v2) with a trace that cannot grow", [*KDHP_V2, "algo.critic.bounded_trace=true"]),
+    # learning on past the first success (success_trials): what a balanced 10,000-step trial does to the critic
+    "kdhp_v4": ("the previous default (algo=kdhp_v4: on the single link the forgetting unbounded)", ["algo=kdhp_v4"]),
+    **{f"kdhp_v4_forgetting_1.0{s}": (f"the previous default (algo=kdhp_v4) without forgetting{w}", ["algo=kdhp_v4", "algo.critic.forgetting=1.0", *o])
+       for s, w, o in (("", "", []), ("_success_trials_3", ", learning on to its third successful trial", ["success_trials=3"]))},
+    **{f"{a}_success_trials_{k}": (f"{what} learning on to its {nth} successful trial", [*base, f"success_trials={k}"])
+       for a, what, base in (("kdhp", "our default (algo=kdhp)", ["algo=kdhp"]), ("kdhp_v4", "the previous default (algo=kdhp_v4)", ["algo=kdhp_v4"]))
+       for k, nth in ((3, "third"), (10, "tenth"))},
     "kdhp_actor_clamp": ("the previous default (algo=kdhp_v2) with a plain clamp at the action bound (no gradient beyond it)",
                          [*KDHP_V2, "algo.actor.bound_mode=clamp"]),
     "kdhp_actor_jacobian_zero": ("the previous default (algo=kdhp_v2) with the clamped actor's exact du/dx in the critic's D",
@@ -190,6 +198,11 @@ RIG = {
         f"du/dx in D and each run's actor gradient norm at most {g}",
         ["env.estimator.kind=kalman", "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=straight_through",
          f"algo.actor.max_grad_norm={g}"]) for g in (0.03,)},
+    "kalman_projected_max_grad_norm_0.03_success_trials_3": (
+        "on the Kalman estimate (the rig's estimator settings), the projected straight-through step, the straight-through "
+        "du/dx in D and each run's actor gradient norm at most 0.03 (algo=kdhp on the rig), learning on to its third successful trial",
+        ["env.estimator.kind=kalman", "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=straight_through",
+         "algo.actor.max_grad_norm=0.03", "success_trials=3"]),
     "kalman_without_servo_lag": ("on the Kalman estimate (the rig's estimator settings), the preset without the servo's lag",
                                  ["env.estimator.kind=kalman", *RIG_PARTS["servo_lag"][1]]),
 }
@@ -233,17 +246,21 @@ def main() -> None:
             cfg = compose(config_name="config", overrides=last_wins(overrides))
         run_experiment(cfg, out / name)
     costate = args.group in ("critic", "rig")
+    # a setting that learns on past its first success: the trials it learned in all, and the runs stopped non-finite
+    learn_on = any(o.startswith("success_trials=") for n in names for o in settings[n][1])
     rows = [
         "| setting | differs from the default | success | avg trials (min-max) | J / J_lqr (finite J) | diverged | dictionary | wall (s) |"
-        + (" balanced | costate slope, median | costate slope, smallest | costate corr., smallest |" if costate else ""),
-        "| --- | --- | --- | --- | --- | --- | --- | --- |" + (" --- | --- | --- | --- |" if costate else ""),
+        + (" balanced | costate slope, median | costate slope, smallest | costate corr., smallest |" if costate else "")
+        + (" trials learned in all, mean | runs stopped non-finite |" if learn_on else ""),
+        "| --- | --- | --- | --- | --- | --- | --- | --- |" + (" --- | --- | --- | --- |" if costate else "")
+        + (" --- | --- |" if learn_on else ""),
     ]
     for name in names:  # the settings asked for (--only), in the group's order
         what = settings[name][0]
         path = out / name / "results.jsonl"
         records = ResultsFile(path).read() if path.exists() else []
         if len(records) < args.runs:
-            rows.append(f"| {name} | {what} | not run | | | | | |" + (" | | | |" if costate else ""))
+            rows.append(f"| {name} | {what} | not run | | | | | |" + (" | | | |" if costate else "") + (" | |" if learn_on else ""))
             continue
         s = summarize(records)
         trials = "-" if not s["trials_min"] else f"{s['trials_mean']:.1f} ({s['trials_min']}-{s['trials_max']})"
@@ -257,6 +274,9 @@ def main() -> None:
             balanced = "-" if math.isnan(s["balanced_mean"]) else f"{s['balanced_mean']:.3f}"
             row += f" {balanced} | {_components(s['costate_slope_median'])} | "
             row += f"{_components(_smallest(ok, 'costate_slope'))} | {_components(_smallest(ok, 'costate_corr'))} |"
+        if learn_on:
+            learned = statistics.mean(r.get("learned_trials") or r["trials"] for r in records)
+            row += f" {learned:.1f} | {s['nonfinite_runs']} |"
         rows.append(row)
     plant = "Single-link pendulum" if args.env is None else f"`env={args.env}`"
     env_arg = "" if args.env is None else f" --env {args.env}"
@@ -280,6 +300,12 @@ def main() -> None:
     if rig:
         header += ("On a rig every setting runs on the rig's measurement (`env.estimator.kind=null`) unless it names an "
                    "estimator.\n\n")
+    if learn_on:
+        header += ("A setting with `success_trials=k` learns on past its first success until it has balanced k trials "
+                   "(or used `max_trials`): success and trials are the first success's, the protocol's measure; J, "
+                   "balanced and the costate are the final policy's and critic's. \"trials learned in all\": every "
+                   "trial a run learned in, mean over the runs; \"runs stopped non-finite\": runs whose learned "
+                   "weights diverged (stopped there) or are inf or NaN at the end.\n\n")
     if costate:
         header += (
             "The costate columns compare each successful run's final critic with the exact costate 2 P x of its "
@@ -343,7 +369,7 @@ def _smallest(records: list[dict], key: str) -> list[float] | None:
 
 
 def _components(values: list[float] | None) -> str:
-    return "-" if values is None else " / ".join(f"{v:.2f}" for v in values)
+    return "-" if values is None else " / ".join(f"{v:.2f}" if abs(v) < 1e3 else f"{v:.1e}" for v in values)
 
 
 if __name__ == "__main__":

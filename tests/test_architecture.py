@@ -68,7 +68,7 @@ def test_each_module_imports_only_the_layers_below_it(path):
 @pytest.mark.parametrize("part", ["training", "baselines", "objectives", "experiment", "cli"])
 def test_no_module_below_the_registry_tests_an_algorithm_name(part):
     # the loops, the losses and the experiment get an agent or ask the Algorithm; none compares cfg.algo.name
-    names = set(ALGORITHMS) | {"kdhp_v0", "kdhp_v1", "kdhp_v2", "kdhp_v3", "kdhp_paper", "dhp_paper"}
+    names = set(ALGORITHMS) | {"kdhp_v0", "kdhp_v1", "kdhp_v2", "kdhp_v3", "kdhp_v4", "kdhp_paper", "dhp_paper"}
     paths = [PACKAGE / f"{part}.py"] if (PACKAGE / f"{part}.py").exists() else sorted((PACKAGE / part).rglob("*.py"))
     for path in paths:
         found = {n.value for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, ast.Constant) and n.value in names}

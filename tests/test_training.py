@@ -352,12 +352,27 @@ def test_kdhp_bounds_its_actors_step_on_every_plant_and_the_previous_default_kee
     assert now.algo.actor.max_grad_norm == 0.03 and now.algo.actor.bound_mode == "projected"
     assert now.algo.actor.jacobian_at_bound == "straight_through"
     # algo=kdhp_v3 is today's algo=kdhp without the bound and the projection (the double link's exact du/dx back)
+    # and without the bounded forgetting
     double = env.startswith("double")
-    undo = ["algo.actor.max_grad_norm=null", "algo.actor.bound_mode=straight_through",
+    undo = ["algo.actor.max_grad_norm=null", "algo.actor.bound_mode=straight_through", "algo.critic.bounded_forgetting=false",
             f"algo.actor.jacobian_at_bound={'zero' if double else 'straight_through'}"]  # fmt: skip
     expected = run_settings(config(f"env={env}", *undo))
     got = run_settings(before)
     assert got.pop("algo.name") == "kdhp_v3" and expected.pop("algo.name") == "kdhp"
+    assert got == expected
+
+
+@pytest.mark.parametrize("env", ["cartpole", "cartpole_real", "double_cartpole", "double_cartpole_real"])
+def test_kdhp_bounds_its_forgetting_and_the_default_before_keeps_its_name(env):
+    from torchrl_kdhp.experiment import run_settings
+
+    now, before = config(f"env={env}"), config("algo=kdhp_v4", f"env={env}")
+    # forgetting below 1 (the single link's) is bounded; where nothing is forgotten there is nothing to bound
+    assert now.algo.critic.bounded_forgetting == (now.algo.critic.forgetting < 1)
+    assert (env == "cartpole") == (now.algo.critic.forgetting < 1)
+    expected = run_settings(config(f"env={env}", "algo.critic.bounded_forgetting=false"))
+    got = run_settings(before)
+    assert got.pop("algo.name") == "kdhp_v4" and expected.pop("algo.name") == "kdhp"
     assert got == expected
 
 

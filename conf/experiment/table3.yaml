@@ -15,9 +15,14 @@ experiment:
   title: "Table III: DHP and KDHP in 100 runs (single link, simulated data)"
   paper_columns: [trials_min, trials_max, trials_mean, success]
   notes:
-    - "KDHP: our default, `algo=kdhp` (on this plant RLS-TD(0.8) with forgetting 0.999 and each run's actor
-      gradient norm bounded at 0.03 with the projected straight-through step, `conf/algo_env/kdhp_cartpole.yaml`);
-      \"KDHP, without the actor-step bound\": the same without the bound and the projection, the settings of
+    - "KDHP: our default, `algo=kdhp` (on this plant RLS-TD(0.8) with forgetting 0.999, bounded: trace(P) at most
+      P0 per dictionary element, and each run's actor gradient norm bounded at 0.03 with the projected
+      straight-through step, `conf/algo_env/kdhp_cartpole.yaml`); \"KDHP, without bounded forgetting\": the
+      default before, the settings of `algo=kdhp_v4` (its runs were made as `algo=kdhp`; the row's overrides give
+      the same settings); \"KDHP, learning on to its third success\": the default learning on past its first
+      successful trial until it has balanced three (`success_trials=3`): its success and trials are the first
+      success's, as the other rows', its J, balanced and costate the final policy's and critic's;
+      \"KDHP, without the actor-step bound\": that without the bound and the projection, the settings of
       `algo=kdhp_v3` (its runs were made as `algo=kdhp`, the default then; the row's overrides give the same
       settings); \"KDHP, previous default\": that with RLS-TD(0.6), the
       settings of `algo=kdhp_v1` (its runs were made as `algo=kdhp algo.critic.trace_decay=0.6`, the same
@@ -32,8 +37,10 @@ experiment:
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 10, trials_max: 44, trials_mean: 25.3, success: 67}}
     - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
-    - {name: "KDHP, without the actor-step bound", overrides: [algo=kdhp, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
-    - {name: "KDHP, previous default", overrides: [algo=kdhp, algo.critic.trace_decay=0.6, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
+    - {name: "KDHP, learning on to its third success", overrides: [algo=kdhp, success_trials=3], paper: {}}
+    - {name: "KDHP, without bounded forgetting", overrides: [algo=kdhp, algo.critic.bounded_forgetting=false], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
+    - {name: "KDHP, without the actor-step bound", overrides: [algo=kdhp, algo.critic.bounded_forgetting=false, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
+    - {name: "KDHP, previous default", overrides: [algo=kdhp, algo.critic.bounded_forgetting=false, algo.critic.trace_decay=0.6, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
     - {name: "KDHP, earlier default", overrides: [algo=kdhp_v0], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
     - {name: "KDHP, LSTD critic", overrides: [algo=kdhp_v0, algo.critic.td_mode=lstd, algo.critic.capacity=100], paper: {}}
     - {name: LQR, overrides: [algo=lqr], paper: {}}

@@ -22,7 +22,10 @@ experiment:
       quantization (README), so the first 10 of these runs are not a 10-run experiment's."
     - "KDHP: our default, `algo=kdhp` (on this rig RLS-TD(0.6) on a Kalman estimate of the state,
       `env.estimator.kind=kalman`, and each run's actor gradient norm bounded at 0.03 with the projected
-      straight-through step: `conf/algo_env/kdhp_cartpole_real.yaml`, docs/real_plant.md); \"KDHP, without the
+      straight-through step: `conf/algo_env/kdhp_cartpole_real.yaml`, docs/real_plant.md); \"KDHP, learning on
+      to its third success\": the default learning on past its first successful trial until it has balanced three
+      (`success_trials=3`): its success and trials are the first success's, its J, balanced and costate the final
+      policy's and critic's; \"KDHP, without the
       actor-step bound\": the same without the bound and the projection (`algo=kdhp_v3`; its runs were made as
       `algo=kdhp`, the default then); \"KDHP, on the rig's measurement\": that without the estimator
       (`env.estimator.kind=null`), the default before it;
@@ -40,6 +43,7 @@ experiment:
     - {name: "DHP, on a Kalman estimate", overrides: [algo=dhp, env.estimator.kind=kalman],
        paper: {trials_min: 46, trials_max: 82, trials_mean: 61.8, success: 40}}
     - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 31, trials_max: 68, trials_mean: 44.3, success: 70}}
+    - {name: "KDHP, learning on to its third success", overrides: [algo=kdhp, success_trials=3], paper: {}}
     - {name: "KDHP, without the actor-step bound", overrides: [algo=kdhp, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through],
        paper: {trials_min: 31, trials_max: 68, trials_mean: 44.3, success: 70}}
     - {name: "KDHP, on the rig's measurement", overrides: [algo=kdhp, env.estimator.kind=null, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through],

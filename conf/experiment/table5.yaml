@@ -20,6 +20,9 @@ experiment:
       the projected straight-through step (`conf/algo_env/kdhp_double_cartpole.yaml`,
       `algo_env_kernel/kdhp_double_cartpole_gaussian.yaml`), chosen on seeds 30000-30079
       (docs/results/critic_trace.md: the bound and the projection 80 of 80 there, against 72 of 80 without them).
+      \"KDHP, learning on to its third success\": the default learning on past its first successful trial
+      until it has balanced three (`success_trials=3`): its success and trials are the first success's, its J,
+      balanced and costate the final policy's and critic's.
       \"KDHP, without the actor-step bound\": the default before (`algo=kdhp_v3`; its runs were made as
       `algo=kdhp`): no bound, the straight-through step and the clamped actor's exact du/dx in the critic's D
       (`algo.actor.jacobian_at_bound=zero`). \"KDHP, straight-through du/dx\": that with the straight-through du/dx
@@ -47,6 +50,7 @@ experiment:
   cells:
     - {name: DHP, overrides: [algo=dhp], paper: {trials_min: 56, trials_max: 143, trials_mean: 95.2, success: 31}}
     - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
+    - {name: "KDHP, learning on to its third success", overrides: [algo=kdhp, success_trials=3], paper: {}}
     - {name: "KDHP, without the actor-step bound", overrides: [algo=kdhp, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through, algo.actor.jacobian_at_bound=zero],
        paper: {trials_min: 29, trials_max: 115, trials_mean: 67.5, success: 53}}
     - {name: "KDHP, straight-through du/dx", overrides: [algo=kdhp, algo.actor.jacobian_at_bound=straight_through, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through],

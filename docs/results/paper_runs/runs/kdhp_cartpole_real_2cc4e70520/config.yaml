@@ -1,0 +1,212 @@
+env:
+  name: cartpole_real
+  action_bound: 10.0
+  theta_limit_deg: 12.0
+  x_limit: 0.5
+  max_steps: 10000
+  actor_scale:
+  - 0.2
+  - 0.2
+  - 0.05
+  - 0.25
+  kernel_scale:
+  - 0.2
+  - 0.2
+  - 0.1
+  - 0.5
+  lqr_R: 1.0e-06
+  real:
+    mismatch:
+      pole_mass: 0.12
+      half_length: 0.235
+    cart_viscous: 0.5
+    cart_coulomb: 0.05
+    joint_viscous: 0.05
+    joint_coulomb: 0.02
+    actuator_tau: 0.01
+    action_noise_std: 0.05
+    sensor_noise_std:
+    - 0.0001
+    - 0.0
+    - 0.0002
+    - 0.0
+    angle_resolution: 0.002617993877991494
+    position_resolution: 0.0001
+    velocity_from_differences: true
+    delay: 0
+    impulse_rate: 0.1
+    impulse_std: 0.05
+  estimator:
+    kind: kalman
+    process_std: 0.3
+    joint_std: 0.0
+    measurement_std: null
+    actuator_tau: null
+kernel:
+  name: gaussian
+  sigma: 1.8
+algo:
+  actor:
+    hidden: 5
+    activation: sigmoid
+    init_range: 0.5
+    odd: true
+    bound_mode: projected
+    scale_inputs: true
+    lr_warmup: 0
+    max_grad_norm: 0.03
+    exploration_std: null
+    jacobian_at_bound: straight_through
+  name: kdhp
+  algorithm: kdhp
+  actor_lr: 30.0
+  critic:
+    capacity: 300
+    ald_threshold: 0.01
+    forgetting: 1.0
+    bounded_forgetting: false
+    trace_decay: 0.6
+    growth: zero
+    bounded_trace: false
+    p0: 1.0
+    td_mode: bootstrap
+    odd: false
+    scale_inputs: true
+    dictionary: online
+    prebuilt_samples: 2000
+    actor_after: 0
+model:
+  name: nominal
+runs: 100
+seed: 8000
+max_trials: 200
+success_trials: 3
+max_total_steps: null
+shrink: 0.1
+gamma: 0.95
+dtype: float64
+threads: 1
+compile: true
+resume: true
+log_every: 500
+logger: csv
+progress: false
+checkpoint: true
+eval:
+  states: 20
+  seed: 20140101
+  balance_steps: 2000
+  batch_runs: 10
+  max_wait_s: 60.0
+  deploy: null
+  deploy_estimator: null
+  check_every: null
+  validate_impulses:
+    rate: 0.5
+    std: 0.05
+experiment:
+  name: table4
+  title: 'Table IV: DHP and KDHP learning online on the emulated real plant (single
+    link, scheme 2)'
+  paper_columns:
+  - trials_min
+  - trials_max
+  - trials_mean
+  - success
+  subsets:
+  - 10
+  - 100
+  notes:
+  - 'Scheme 2: every run learns online on the emulated rig (`env=cartpole_real`, docs/real_plant.md)
+    and its frozen policy is tested on the rig. The rig''s runs depend on their batch
+    through the encoders'' quantization (README), so the first 10 of these runs are
+    not a 10-run experiment''s.'
+  - 'KDHP: our default, `algo=kdhp` (on this rig RLS-TD(0.6) on a Kalman estimate
+    of the state, `env.estimator.kind=kalman`, and each run''s actor gradient norm
+    bounded at 0.03 with the projected straight-through step: `conf/algo_env/kdhp_cartpole_real.yaml`,
+    docs/real_plant.md); "KDHP, learning on to its third success": the default learning
+    on past its first successful trial until it has balanced three (`success_trials=3`):
+    its success and trials are the first success''s, its J, balanced and costate the
+    final policy''s and critic''s; "KDHP, without the actor-step bound": the same
+    without the bound and the projection (`algo=kdhp_v3`; its runs were made as `algo=kdhp`,
+    the default then); "KDHP, on the rig''s measurement": that without the estimator
+    (`env.estimator.kind=null`), the default before it; "KDHP, earlier default": `algo=kdhp_v0`
+    (RLS-TD(0), the same settings on every plant, on the measurement). "DHP, on a
+    Kalman estimate" and "LQR, on a Kalman estimate": those rows with the same estimator
+    (`env.estimator.kind=kalman`; DHP and LQR default to the rig''s measurement).'
+  - 'The estimator''s rows (and the KDHP row, now on it) ran on cd1c4fb, KDHP''s and
+    LQR''s with README.md and docs/ uncommitted (cd1c4fb-dirty; the code was cd1c4fb''s).
+    DHP on the estimate: 3 of its 51 successful runs'' frozen policies cost 9 to 30
+    (under the 1e6 x LQR bound that counts a policy as diverged) and make its mean
+    J; its median J is 0.02088 (J / J_lqr 1.08).'
+  - 'The KDHP row (the actor-step bound) has commit 6ede327-dirty: scripts/ablation.py
+    was being edited while it ran; the library''s code and configs were 6ede327''s.'
+  cells:
+  - name: DHP
+    overrides:
+    - algo=dhp
+    paper:
+      trials_min: 46
+      trials_max: 82
+      trials_mean: 61.8
+      success: 40
+  - name: DHP, on a Kalman estimate
+    overrides:
+    - algo=dhp
+    - env.estimator.kind=kalman
+    paper:
+      trials_min: 46
+      trials_max: 82
+      trials_mean: 61.8
+      success: 40
+  - name: KDHP
+    overrides:
+    - algo=kdhp
+    paper:
+      trials_min: 31
+      trials_max: 68
+      trials_mean: 44.3
+      success: 70
+  - name: KDHP, learning on to its third success
+    overrides:
+    - algo=kdhp
+    - success_trials=3
+    paper: {}
+  - name: KDHP, without the actor-step bound
+    overrides:
+    - algo=kdhp
+    - algo.actor.max_grad_norm=null
+    - algo.actor.bound_mode=straight_through
+    paper:
+      trials_min: 31
+      trials_max: 68
+      trials_mean: 44.3
+      success: 70
+  - name: KDHP, on the rig's measurement
+    overrides:
+    - algo=kdhp
+    - env.estimator.kind=null
+    - algo.actor.max_grad_norm=null
+    - algo.actor.bound_mode=straight_through
+    paper:
+      trials_min: 31
+      trials_max: 68
+      trials_mean: 44.3
+      success: 70
+  - name: KDHP, earlier default
+    overrides:
+    - algo=kdhp_v0
+    paper:
+      trials_min: 31
+      trials_max: 68
+      trials_mean: 44.3
+      success: 70
+  - name: LQR
+    overrides:
+    - algo=lqr
+    paper: {}
+  - name: LQR, on a Kalman estimate
+    overrides:
+    - algo=lqr
+    - env.estimator.kind=kalman
+    paper: {}
