@@ -50,6 +50,26 @@ def test_linear_quadratic_optimum_is_the_discounted_riccati_value():
     torch.testing.assert_close(opt.actions[:, :10], u_star[:, :10], rtol=1e-2, atol=1e-3 * u_star.abs().max().item())
 
 
+def test_the_greedy_policy_of_the_lq_value_is_the_clipped_riccati_feedback():
+    # scripts/greedy_costate.py's greedy policy zeroes dc/du + gamma lambda(x')^T G within the bound; on a linear
+    # plant with the discounted Riccati value's costate 2 P x it must be the optimal feedback -K x, clipped (the
+    # stage cost plus the value is a convex quadratic in u)
+    spec = importlib.util.spec_from_file_location("greedy_costate", Path(__file__).parents[1] / "scripts" / "greedy_costate.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    A, B = make_plant("cartpole").linearize()
+    plant = LinearPlant(A, B, r=0.01)
+    gamma = 0.9
+    K, P = (torch.from_numpy(T) for T in lqr_gain(A.numpy(), B.numpy(), plant.Q.numpy(), plant.R.numpy(), gamma))
+    x = 20 * plant.sample_initial_state((64,), generator=torch.Generator().manual_seed(5))
+    unclipped = -x @ K.mT
+    bound = float(unclipped.abs().median())  # about half the states saturate
+    u = script.greedy(plant, lambda y: 2 * y @ P, bound, gamma, iters=60)(x)
+    expected = unclipped.clamp(-bound, bound)
+    assert 10 < int((unclipped.abs() > bound).sum()) < 54
+    torch.testing.assert_close(u, expected, rtol=0, atol=1e-9 * bound)
+
+
 def test_nonlinear_optimum_is_within_bounds_consistent_and_below_lqr():
     plant = make_plant("cartpole")
     x0 = plant.sample_initial_state((4,), generator=torch.Generator().manual_seed(7))
