@@ -101,6 +101,9 @@ CRITIC = {
     **{f"{a}_success_trials_{k}": (f"{what} learning on to its {nth} successful trial", [*base, f"success_trials={k}"])
        for a, what, base in (("kdhp", "our default (algo=kdhp)", ["algo=kdhp"]), ("kdhp_v4", "the previous default (algo=kdhp_v4)", ["algo=kdhp_v4"]))
        for k, nth in ((3, "third"), (10, "tenth"))},
+    **{f"kdhp_actor_lr_{lr}{s}": (f"our default (algo=kdhp) with the actor's rate {lr}{w}", ["algo=kdhp", f"algo.actor_lr={lr}", *o])
+       for lr in (60, 100)
+       for s, w, o in (("", "", []), ("_success_trials_10", ", learning on to its tenth successful trial", ["success_trials=10"]))},
     **{f"kdhp_today_exploration_0.5{s}": (f"our default (algo=kdhp) with exploration noise 0.5 m/s^2 while learning{w}",
                                           ["algo=kdhp", "algo.actor.exploration_std=0.5", *o])
        for s, w, o in (("", "", []), ("_success_trials_10", ", learning on to its tenth successful trial", ["success_trials=10"]))},
