@@ -122,6 +122,9 @@ def test_a_run_learns_on_past_its_first_success_when_asked_and_its_record_keeps_
         assert r["learned_trials"] == len(r["trial_lengths"]) and r["learned_steps"] == sum(r["trial_lengths"])
         assert r["learned_steps"] >= r["steps"] + 100
     assert "learned in all, past the first success" in (tmp_path / "summary.md").read_text()
+    # records that did not learn on (an off-policy baseline's have no learned_* values) get no such row
+    assert "learned_steps_mean" not in summarize([dict(r, learned_trials=None, learned_steps=None) for r in records])
+    assert "learned_steps_mean" not in summarize([dict(r, learned_trials=r["trials"], learned_steps=r["steps"]) for r in records])
 
 
 @pytest.mark.parametrize("overrides", [("algo=kdhp",), ("algo=dhp",), ("algo=adhdp",), ("algo=kdhp", "model=learned"),

@@ -252,7 +252,7 @@ def summarize(records: Sequence[dict]) -> dict:
             steps_to_frozen_success_median=statistics.median(met) if met else None,
             steps_to_frozen_success_mean=_mean(met),
         )
-    if any(r.get("learned_steps", r["steps"]) != r["steps"] for r in ok):  # learned on past the first success
+    if any(r.get("learned_steps") not in (None, r["steps"]) for r in ok):  # learned on past the first success
         summary.update(learned_trials_mean=_mean([r["learned_trials"] for r in ok]),
                        learned_steps_mean=_mean([r["learned_steps"] for r in ok]))
     if any(r.get("J_deploy") is not None for r in records):  # scheme 1: frozen policies deployed on eval.deploy
