@@ -69,10 +69,13 @@ def main() -> None:
         row = {"run": i, "seed": seed, "balanced": records[i]["balanced"], "radius": radius(actor, nominal.plant),
                "on_env": failures(env, policy, states, cfg), "on_nominal": failures(nominal, policy, states, cfg)}  # fmt: skip
         result["failing"].append(row)
-        limits = sorted({f["limit"] for f in row["on_env"]})
-        print(f"run {i} (seed {seed}): radius {row['radius']:.5f}; loses {len(row['on_env'])} states on {cfg.env.name} "
-              f"({', '.join(limits)}; steps {min(f['step'] for f in row['on_env'])}-{max(f['step'] for f in row['on_env'])}), "
-              f"{len(row['on_nominal'])} on {nominal_name}", flush=True)  # fmt: skip
+        lost = row["on_env"]
+        how = "" if not lost else (f" ({', '.join(sorted({f['limit'] for f in lost}))}; steps "
+                                   f"{min(f['step'] for f in lost)}-{max(f['step'] for f in lost)})")  # fmt: skip
+        # none lost here, where the record says some: an eager rerun of a compiled test, a marginal state's last bits
+        print(f"run {i} (seed {seed}): radius {row['radius']:.5f}; loses {len(lost)} states on {cfg.env.name}{how} "
+              f"(the record: {round((1 - row['balanced']) * len(states))}), {len(row['on_nominal'])} on {nominal_name}",
+              flush=True)  # fmt: skip
     for i in passing:
         actor, _ = load_agent(args.run_dir, i)
         result["passing_radius"].append(radius(actor, build_env(cfg, [int(cfg.seed) + i], name=nominal_name).plant))
