@@ -32,7 +32,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from torchrl_kdhp.training.results import frozen_policy_diverged
+from torchrl_kdhp.training.results import frozen_policy_diverged, j_opt_path
 
 BEGIN, END = "<!-- baselines_report: begin -->", "<!-- baselines_report: end -->"
 PLANTS = {  # env.name -> the heading of its table, in the order of the tables
@@ -123,8 +123,7 @@ def j_opt_of(cfg, j_opt_dir: Path | None) -> float | None:
     within the bound, on the env's plant, a rig's true plant without its noise), or None where not computed."""
     if j_opt_dir is None:
         return None
-    key = f"{cfg.env.name}_g{cfg.gamma}_s{cfg.eval.states}_seed{cfg.eval.seed}_b{cfg.env.action_bound}_ilqr"
-    path = j_opt_dir / f"{key}.json"
+    path = j_opt_path(cfg, j_opt_dir)
     return json.loads(path.read_text())["J_opt"] if path.exists() else None
 
 

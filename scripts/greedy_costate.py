@@ -33,6 +33,7 @@ from torchrl_kdhp.control import LQRPolicy, closed_loop_costate
 from torchrl_kdhp.experiment import load_agent, run_config
 from torchrl_kdhp.training import build_env
 from torchrl_kdhp.training.evaluate import horizon_for, rollout_cost, test_states
+from torchrl_kdhp.training.results import j_opt_path
 
 KINDS = ("learned", "rescaled", "exact", "lqr")
 
@@ -95,8 +96,7 @@ def measure(run_dir: Path, run: int, j_opt_dir: Path) -> dict:
         "exact": lambda x: 2 * x @ P,
         "lqr": lambda x: 2 * x @ P_lqr,
     }
-    key = f"{cfg.env.name}_g{cfg.gamma}_s{cfg.eval.states}_seed{cfg.eval.seed}_b{cfg.env.action_bound}_ilqr"
-    J_opt = json.loads((j_opt_dir / f"{key}.json").read_text())["J_opt"]
+    J_opt = json.loads(j_opt_path(cfg, j_opt_dir).read_text())["J_opt"]
     policies = {"actor": lambda x: actor.act(x).detach()} | {k: greedy(plant, c, bound, gamma) for k, c in costates.items()}
     out = {"run_dir": str(run_dir), "run": run, "seed": seed, "slope": s.tolist(), "exact_available": bool(ok)}
     for name, policy in policies.items():

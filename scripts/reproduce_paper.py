@@ -46,6 +46,7 @@ from torchrl_kdhp.experiment import code_commit, run_config, run_experiment, run
 from torchrl_kdhp.training import ResultsFile, build_env, summarize
 from torchrl_kdhp.training.config import result_settings
 from torchrl_kdhp.training.evaluate import test_states
+from torchrl_kdhp.training.results import j_opt_path
 
 TABLES = ("table1", "table2", "table3", "table4", "table5", "kernels")
 TARGETS = {  # our goals for KDHP (README); the table says whether each is met
@@ -100,8 +101,7 @@ def run_dir(out: Path, cfg: DictConfig) -> Path:
 
 def j_opt(cfg: DictConfig, out: Path) -> dict:
     """J_opt over the experiment's test states (cached): the optimum on the env's plant (a rig's true plant)."""
-    key = f"{cfg.env.name}_g{cfg.gamma}_s{cfg.eval.states}_seed{cfg.eval.seed}_b{cfg.env.action_bound}_ilqr"
-    path = out / "j_opt" / f"{key}.json"
+    path = j_opt_path(cfg, out / "j_opt")
     if path.exists():
         return json.loads(path.read_text())
     torch.set_num_threads(1)

@@ -207,6 +207,13 @@ def _median_components(lists: Sequence[list[float] | None]) -> list[float] | Non
 DIVERGED_COST_RATIO = 1e6
 
 
+def j_opt_path(cfg, j_opt_dir: str | Path) -> Path:
+    """The file of ``scripts/reproduce_paper.py``'s J_opt cache (the optimum over control sequences within the
+    bound from the test states) for ``cfg``'s plant, discount, test states and bound, under ``j_opt_dir``."""
+    key = f"{cfg.env.name}_g{cfg.gamma}_s{cfg.eval.states}_seed{cfg.eval.seed}_b{cfg.env.action_bound}_ilqr"
+    return Path(j_opt_dir) / f"{key}.json"
+
+
 def frozen_policy_diverged(record: dict) -> bool:
     """Whether a run's frozen policy diverged from some test state: ``J`` is not finite, or over
     ``DIVERGED_COST_RATIO`` times LQR's ``J`` on the same states (the state has grown by orders of magnitude)."""
