@@ -16,6 +16,13 @@ from torchrl_kdhp.training.protocol import OnlineLearner
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 
+def config_block(cfg: DictConfig, key: str) -> dict | None:
+    """The block at the dotted ``key`` of ``cfg`` as a plain mapping, its interpolations resolved (e.g. an
+    estimator's ``actuator_tau: ${env.real.actuator_tau}``), or None where the key is absent or null."""
+    block = OmegaConf.select(cfg, key)
+    return None if block is None else OmegaConf.to_container(block, resolve=True)
+
+
 @dataclass
 class Agent:
     """What the protocol runs: the acting policy, its learner (None for LQR) and what to checkpoint: the actor,
@@ -40,10 +47,7 @@ def build_env(
     simulation is deployed on.
     """
     if name is None:
-        block = OmegaConf.select(cfg, "env.real")
-        real = None if block is None else OmegaConf.to_container(block, resolve=True)
-        block = OmegaConf.select(cfg, "env.estimator")
-        estimator = None if block is None else OmegaConf.to_container(block, resolve=True)
+        real, estimator = config_block(cfg, "env.real"), config_block(cfg, "env.estimator")
     env = make_env(
         cfg.env.name if name is None else name,
         batch_size=[len(seeds)],

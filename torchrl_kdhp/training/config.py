@@ -20,6 +20,7 @@ from torchrl_kdhp.envs.real import make_true_plant
 from torchrl_kdhp.nets import ACTIVATIONS
 from torchrl_kdhp.plants import make_plant
 from torchrl_kdhp.models import MODEL_NETWORKS
+from torchrl_kdhp.training.agents import config_block
 from torchrl_kdhp.training.evaluate import horizon_for
 from torchrl_kdhp.training.results import LOGGERS, missing_logger_package
 from torchrl_kdhp.validation import (
@@ -229,13 +230,13 @@ def _check_estimator(cfg: DictConfig, plant) -> None:
     """``env.estimator`` and ``eval.deploy_estimator`` (a rig's only: ``env.name``'s, ``eval.deploy``'s) must build
     an :class:`Estimator`, with one ``measurement_std`` per measured position when given (each error names the key)."""
     for key, rig in (("env.estimator", cfg.env.name), ("eval.deploy_estimator", OmegaConf.select(cfg, "eval.deploy"))):
-        block = OmegaConf.select(cfg, key)
+        block = config_block(cfg, key)
         if block is None:
             continue
         if rig not in PRESETS:
             raise ValueError(f"config key {key} applies only to a rig ({sorted(PRESETS)}), got {rig!r}")
         try:
-            est = Estimator.from_dict(OmegaConf.to_container(block, resolve=True))
+            est = Estimator.from_dict(block)
         except (ValueError, TypeError) as err:
             raise type(err)(f"config key {key}.{err}") from None
         if est is not None and est.measurement_std is not None:

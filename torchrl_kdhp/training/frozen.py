@@ -6,11 +6,11 @@ import time
 from collections.abc import Callable
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from torchrl_kdhp.control import LQRPolicy
 from torchrl_kdhp.envs import ENV_PLANTS, PendulumEnv
-from torchrl_kdhp.training.agents import build_env
+from torchrl_kdhp.training.agents import build_env, config_block
 from torchrl_kdhp.training.evaluate import Policy, balances_all, evaluate_policy, per_run, steps_balanced, test_states
 
 
@@ -31,8 +31,7 @@ class FrozenTest:
         self.lqr = LQRPolicy(env.plant, R=cfg.env.lqr_R, action_bound=env.action_bound)
         self.lqr_result = self.evaluate(self.lqr.module, ())
         deploy = cfg.eval.deploy
-        estimator = OmegaConf.select(cfg, "eval.deploy_estimator")  # the controller's estimator on that rig, if any
-        estimator = None if estimator is None else OmegaConf.to_container(estimator, resolve=True)
+        estimator = config_block(cfg, "eval.deploy_estimator")  # the controller's estimator on that rig, if any
         self.deploy = None if deploy is None else build_env(cfg, [cfg.eval.seed], name=deploy, estimator=estimator)
         self.lqr_deploy = None if self.deploy is None else self.evaluate(self.lqr.module, (), self.deploy)
         self.disturbed = None
