@@ -32,6 +32,18 @@ TD_MODES = ("bootstrap", "lstd")
 GROWTHS = ("zero", "krls")
 
 
+def symmetric_matvec(M: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``M x`` for symmetric ``M (*B, w, w)`` (the critic's ``K^-1`` and ``P``) and ``x (*B, w)``: ``(*B, w)``.
+
+    Eagerly a batched matmul. In a compiled step, the same product as ``x^T M`` (the sum over ``M``'s rows of
+    ``x_j M[j, :]``): Inductor vectorizes that reduction along each row, where ``M @ x`` became a dot product
+    per row ending in a horizontal sum of the vector lanes (measured in docs/benchmarks.md). The two sum in
+    other orders, so they agree to rounding, not bitwise."""
+    if torch.compiler.is_compiling():
+        return (x.unsqueeze(-1) * M).sum(-2)
+    return (M @ x.unsqueeze(-1)).squeeze(-1)
+
+
 class KernelCritic(nn.Module):
     """Batched kernel critic: lambda(x) = sum_i alpha_i k(x, x_i), eq. (7).
 
@@ -336,7 +348,7 @@ class KernelCritic(nn.Module):
         """delta (eq. 12) and the coefficients c = K^-1 k (eq. 11) over the leading ``width`` slots,
         ``(*B,)`` and ``(*B, width)``."""
         k = self.features(x, width)  # k_{t-1}(x_t)
-        c = (self.Kinv[..., :width, :width] @ k.unsqueeze(-1)).squeeze(-1)  # eq. (11)
+        c = symmetric_matvec(self.Kinv[..., :width, :width], k)  # eq. (11)
         delta = self.kernel.diag(x.unsqueeze(-2)).squeeze(-1) - (k * c).sum(-1)  # eq. (12)
         return delta, c
 
@@ -500,21 +512,27 @@ class KernelCritic(nn.Module):
         if self.bounded_forgetting:  # constant-trace RLS: trace(P) over the filled slots <= p0 per slot
             B = self.count.shape  # the batch from a tensor: a compiled step stays dynamic in it
             budget = self.p0 * filled.sum(-1)
-            total = (new.diagonal(dim1=-2, dim2=-1) * filled).sum(-1)
+            # the new diagonal by the same arithmetic as ``new``'s, from P's diagonal: a compiled step then
+            # makes one pass over P (it computed ``new``, summed its diagonal, then scaled it: three)
+            diag = P.diagonal(dim1=-2, dim2=-1)
+            if minus is not None:
+                diag = torch.addcmul(diag, minus, minus, value=-1.0)
+            total = (diag / rows.squeeze(-1) * filled).sum(-1)
             over = total > budget if mask is None else (total > budget) & mask
             shrink = torch.where(over, budget / total.clamp_min(torch.finfo(total.dtype).tiny), 1.0)
             new = new * torch.where(filled > 0, shrink.view(*B, 1), 1.0).unsqueeze(-1)  # the padding keeps p0
         P.copy_(new)
 
-    def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None) -> None:
+    def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor | None:
         """RLS with one d x d P shared by the n outputs (eqs. 15-17 with D = 0), then the forgetting, on the
-        leading ``phi.shape[-1]`` slots (the rest of P and alpha is untouched padding)."""
+        leading ``phi.shape[-1]`` slots (the rest of P and alpha is untouched padding). Returns the eligibility
+        trace with this step's gains (:meth:`_eligibility`; None at ``trace_decay = 0``), for :meth:`_decay_trace`."""
         w = phi.shape[-1]
         P, alpha = self.P[..., :w, :w], self.alpha[..., :w, :]
         if self.growth == "krls":
             g, v = self._krls_gain(phi, P)
         else:
-            Pphi = (P @ phi.unsqueeze(-1)).squeeze(-1)  # P_t k(x_t)
+            Pphi = symmetric_matvec(P, phi)  # P_t k(x_t)
             denom = self.forgetting + (phi * Pphi).sum(-1)  # eq. (15) denominator
             v = Pphi * denom.rsqrt().unsqueeze(-1)  # P k k^T P / denom = v v^T, kept exactly symmetric
             g = Pphi / denom.unsqueeze(-1)  # eq. (15) gain
@@ -522,6 +540,7 @@ class KernelCritic(nn.Module):
             v = torch.where(mask.unsqueeze(-1), v, 0.0)
             g = torch.where(mask.unsqueeze(-1), g, 0.0)
             err = torch.where(mask.unsqueeze(-1), err, 0.0)
+        E = None
         if self.trace_decay == 0:
             alpha.add_(g.unsqueeze(-1) * err.unsqueeze(-2))  # eq. (16)
         else:  # RLS-TD(lambda): the gain kron I_n enters the trace, alpha_i += E_i err
@@ -529,6 +548,7 @@ class KernelCritic(nn.Module):
             E = self._eligibility((g.unsqueeze(-1).unsqueeze(-1) * self._eye_n).reshape(*g.shape[:-1], w * n, n))
             alpha.add_((E @ err.unsqueeze(-1)).view(*g.shape[:-1], w, n))
         self._forget(mask, w, minus=v)  # eq. (17) (eagerly in place: no (w, w) temporary), then P /= mu
+        return E
 
     def _newest_slot(self, w: int) -> torch.Tensor:
         """bool ``(*B, w)``: the slot of each learner's newest dictionary element (its last filled one)."""
@@ -562,8 +582,9 @@ class KernelCritic(nn.Module):
     def _lstd_step(
         self, phi: torch.Tensor, phi_next: torch.Tensor | None, D: torch.Tensor | None, gamma: float,
         err: torch.Tensor, mask: torch.Tensor | None,
-    ) -> None:
-        """Exact recursive LSTD of the vector TD equation, rank-n Woodbury update of P = A^-1.
+    ) -> torch.Tensor | None:
+        """Exact recursive LSTD of the vector TD equation, rank-n Woodbury update of P = A^-1; returns the
+        eligibility trace with this step's features (None without ``phi_next``, or at ``trace_decay = 0``).
 
         theta = vec(alpha^T) (slot-major, index i n + j for slot i, output j), features
         Phi(x) = k(x)^T kron I_n (n x dn), V^T = Phi(x) - gamma D^T Phi(x'). Runs on the leading
@@ -590,8 +611,10 @@ class KernelCritic(nn.Module):
             Dt = self._eye_n if D is None else D.mT.unsqueeze(-2)
             Vt = Vt - gamma * phi_next.unsqueeze(-2).unsqueeze(-1) * Dt
         Vt = Vt.reshape(*B, n, N)
+        E = None
         if phi_next is not None:  # RLS-TD(lambda): the trace of the features takes their place in the gain
             PhiT = self._eligibility(PhiT if mask is None else torch.where(mask.view(*B, 1, 1), PhiT, 0.0))
+            E = PhiT if self.trace_decay > 0 else None
         PU = P @ PhiT  # (*B, N, n)
         S = self.forgetting * self._eye_n + Vt @ PU  # eq. (15) denominator, n x n
         Gt = torch.linalg.solve(S.mT, PU.mT)  # gain G^T = (P U S^-1)^T, (n, N)
@@ -606,6 +629,7 @@ class KernelCritic(nn.Module):
         self.alpha[..., :w, :].add_(Kinv @ step if krls else step)  # "krls": theta holds K alpha
         P.view(-1, N, N).baddbmm_(Gt.mT.reshape(-1, N, n), VtP.reshape(-1, n, N), alpha=-1.0)  # eq. (17)
         block.copy_(torch.where(added.view(*B, 1, 1), grown, P) if krls else P)
+        return E
 
     def _krls_lstd_growth(
         self, P: torch.Tensor, PU: torch.Tensor, Vt: torch.Tensor, VtP: torch.Tensor, Gt: torch.Tensor,
@@ -798,20 +822,21 @@ class KernelCritic(nn.Module):
         back = lam_next.squeeze(-2) if D is None else (lam_next @ D).squeeze(-2)  # D^T lambda(x_{t+1})
         err = grad_cost + gamma * back - lam  # eq. (16) residual
         if self.td_mode == "bootstrap":
-            self._shared_rls_step(phi, err, mask)  # its forgetting included
+            E = self._shared_rls_step(phi, err, mask)  # its forgetting included
         else:
-            self._lstd_step(phi, phi_next, D, gamma, err, mask)
+            E = self._lstd_step(phi, phi_next, D, gamma, err, mask)
             self._forget(mask, w)
-        if self.trace_decay > 0:
-            self._decay_trace(D, gamma, mask, done, w)
+        if E is not None:
+            self._decay_trace(E, D, gamma, mask, done)
         return err
 
-    def _decay_trace(self, D: torch.Tensor | None, gamma: float, mask: torch.Tensor | None,
-                     done: torch.Tensor | None, w: int) -> None:
-        """``E <- gamma lambda E D_t^T`` for the next step (cleared where ``done``); learners not in ``mask``
-        keep theirs."""
-        n, B = self.out_dim, self.count.shape
-        E = self.trace[..., : w * n, :]
+    def _decay_trace(self, E: torch.Tensor, D: torch.Tensor | None, gamma: float, mask: torch.Tensor | None,
+                     done: torch.Tensor | None) -> None:
+        """The trace for the next step, ``gamma lambda E D_t^T`` from this step's ``E (*B, w n, n)``
+        (:meth:`_eligibility`'s), cleared where ``done``; learners not in ``mask`` keep theirs. The one write of
+        the trace buffer in a step (its leading ``w n`` rows)."""
+        B = self.count.shape
+        old = self.trace[..., : E.shape[-2], :]
         turned = E if D is None else E @ D.mT
         if self.bounded_trace and D is not None:  # |E D^T| <= |E|: D may turn the trace, not grow it
             before, after = E.square().sum((-2, -1)), turned.square().sum((-2, -1))
@@ -820,17 +845,17 @@ class KernelCritic(nn.Module):
         decayed = gamma * self.trace_decay * turned
         if done is not None:
             decayed = torch.where(done.view(*B, 1, 1), 0.0, decayed)
-        if mask is not None:
-            decayed = torch.where(mask.view(*B, 1, 1), decayed, E)
-        E.copy_(decayed)
+        if mask is not None:  # a learner not in the mask added nothing: its E is its trace
+            decayed = torch.where(mask.view(*B, 1, 1), decayed, old)
+        old.copy_(decayed)
 
     def _eligibility(self, U: torch.Tensor) -> torch.Tensor:
-        """Add this step's ``U (*B, w n, n)`` to the trace and return the trace (``U`` itself at lambda = 0)."""
+        """The trace with this step's ``U (*B, w n, n)`` added (``U`` itself at lambda = 0), out of place: the
+        buffer is written once, by :meth:`_decay_trace` (a compiled step's in-place add to the buffer's leading
+        rows rewrote the whole buffer, every step)."""
         if self.trace_decay == 0:
             return U
-        E = self.trace[..., : U.shape[-2], :]
-        E.add_(U)
-        return E
+        return self.trace[..., : U.shape[-2], :] + U
 
     def __getitem__(self, run: int) -> KernelCritic:
         """Run ``run``'s critic alone (``batch_shape == ()``), a copy of its dictionary, weights, P and trace:
