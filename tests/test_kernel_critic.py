@@ -9,7 +9,7 @@ import pytest
 import torch
 from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 
-from torchrl_kdhp.critics import KernelCritic
+from torchrl_kdhp.critics import KernelCritic, blocks
 from torchrl_kdhp.kernels import GaussianKernel, LinearKernel, PolynomialKernel
 
 F64 = torch.float64
@@ -893,3 +893,77 @@ def test_bounded_trace_turns_but_never_grows():
             critic.td_update(x[0], 0.9 * x[0], x[0], D=contracting, gamma=0.9)
         runs.append(critic.alpha.clone())
     assert torch.equal(*runs)
+
+
+# ------------------------------------------------------ per-run block kernels
+needs_blocks = pytest.mark.skipif(not blocks.available(), reason="the block kernels could not be built here (no C compiler)")
+
+
+@needs_blocks
+def test_block_kernels_equal_the_dense_products_on_each_runs_block_and_leave_the_rest():
+    # M x and ((P - v v^T) / rows) shrink on each run's leading n x n block, against the dense formulas; the
+    # padding (every entry outside a run's block) bitwise untouched; n = 0 leaves a run as it is
+    R, a, w = 5, 12, 9
+    g = _gen(40)
+    n = torch.tensor([0, 3, 9, 5, 1])
+    A = torch.randn(R, a, a, generator=g, dtype=F64)
+    M = A + A.mT
+    x = torch.randn(R, w, generator=g, dtype=F64)
+    v = torch.randn(R, w, generator=g, dtype=F64)
+    rows = 0.9 + 0.1 * torch.rand(R, w, generator=g, dtype=F64)
+    shrink = 0.5 + torch.rand(R, generator=g, dtype=F64)
+    y = blocks.block_symv(M, x, n)
+    P = M.clone()
+    blocks.block_rank1_scale_(P, v, rows, shrink, n)
+    for r in range(R):
+        k = int(n[r])
+        want = torch.zeros(w, dtype=F64)
+        want[:k] = M[r, :k, :k] @ x[r, :k]
+        torch.testing.assert_close(y[r], want, rtol=1e-14, atol=1e-14 * float(M.abs().max() * x.abs().max()) * w)
+        block = ((M[r, :k, :k] - torch.outer(v[r, :k], v[r, :k])) / rows[r, :k, None]) * shrink[r]
+        torch.testing.assert_close(P[r, :k, :k], block, rtol=0, atol=0)  # the same operations, element by element
+        outside = torch.ones(a, a, dtype=torch.bool)
+        outside[:k, :k] = False
+        assert torch.equal(P[r][outside], M[r][outside])
+    with pytest.raises(ValueError, match="beyond the vectors"):
+        blocks.block_rank1_scale_(P, v, rows, shrink, torch.tensor([0, 3, 10, 5, 1]))
+    with pytest.raises(TypeError, match="float64"):
+        blocks.block_symv(M.float(), x.float(), n)
+
+
+def _learn_stream(critic: KernelCritic, steps: int, seed: int) -> None:
+    """ALD and RLS-TD steps of a batch of learners whose dictionaries grow at different rates (their states
+    spread more or less widely), some learners masked out and some trajectories ending on each step."""
+    g = _gen(seed)
+    R = critic.batch_shape[0]
+    spread = (0.1 + 0.15 * torch.arange(R, dtype=F64)).unsqueeze(-1)
+    for _ in range(steps):
+        x = spread * torch.randn(R, critic.in_dim, generator=g, dtype=F64)
+        xn = x + 0.1 * torch.randn(R, critic.in_dim, generator=g, dtype=F64)
+        D = torch.eye(critic.in_dim, dtype=F64) + 0.05 * torch.randn(R, critic.in_dim, critic.in_dim, generator=g, dtype=F64)
+        mask, done = torch.rand(R, generator=g) > 0.2, torch.rand(R, generator=g) > 0.95
+        critic.add_to_dictionary(x, mask=mask)
+        critic.td_update(x, xn, torch.randn(R, critic.in_dim, generator=g, dtype=F64), D, gamma=0.95, mask=mask, done=done)
+
+
+@needs_blocks
+@pytest.mark.parametrize("settings", [{}, {"forgetting": 0.99}, {"forgetting": 0.99, "bounded_forgetting": True, "trace_decay": 0.8},
+                                      {"trace_decay": 0.6, "p0": 100.0}, {"forgetting": 1.0, "bounded_forgetting": True}])
+def test_a_batch_learns_on_its_runs_blocks_what_it_learns_on_the_batchs_widest(settings):
+    # the block kernels (each run's own dictionary) against the dense code (the batch's widest block) on learners
+    # whose dictionaries differ in size: the same dictionaries exactly, the weights, K^-1 and P to rounding
+    made = []
+    for native in (True, False):
+        critic = _critic(in_dim=4, out_dim=4, capacity=80, batch_shape=(4,), **settings)
+        critic._native = native
+        _learn_stream(critic, 150, seed=41)
+        made.append(critic)
+    blocked, dense = made
+    assert blocked._blocks() and not dense._blocks()
+    sizes = blocked.count
+    assert torch.equal(sizes, dense.count) and len(set(sizes.tolist())) == 4 and int(sizes.min()) < int(sizes.max()) // 2
+    assert torch.equal(blocked.points, dense.points)
+    for name in ("alpha", "Kinv", "P"):
+        ours, ref = getattr(blocked, name), getattr(dense, name)
+        err = float((ours - ref).abs().max() / ref.abs().max())
+        assert err <= 1e-12, f"{name}: relative difference {err:.2e}"

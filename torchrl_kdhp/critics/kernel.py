@@ -20,6 +20,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from torchrl_kdhp.critics import blocks
 from torchrl_kdhp.kernels import Kernel
 from torchrl_kdhp.nets import adopt_runs_, in_order
 from torchrl_kdhp.validation import (
@@ -207,6 +208,7 @@ class KernelCritic(nn.Module):
         # between learning steps; allocation-sized as Kinv. A learner that added has a nonzero row (its v's
         # new-slot entry is -1 / sqrt(delta + ridge)), so the row says which learners are pending
         self.register_buffer("_pending_v", torch.zeros(*B, a, **fkw), persistent=False)
+        self._native = blocks.available()  # the per-run block kernels (:meth:`_blocks`)
 
     # ------------------------------------------------------------------ views
     @property
@@ -259,6 +261,14 @@ class KernelCritic(nn.Module):
         yield self._pending_v, (*runs, nb)
         yield self.P, (*runs, nb, nb + 1)
         yield self.trace, (*runs, nb)
+
+    def _blocks(self, kinv: bool = False) -> bool:
+        """Whether a step runs the per-run block kernels (:mod:`torchrl_kdhp.critics.blocks`) on ``P`` (``kinv``:
+        on ``K^-1``): where they were built, for a batch of more than one learner (one learner's block is the whole
+        width), float64 on the CPU, ``P`` one shared (slots x slots) matrix ("bootstrap"; ``K^-1`` in either mode),
+        and not while ``torch.export`` traces (an exported program cannot call them)."""
+        return (self._native and (kinv or self.td_mode == "bootstrap") and self.count.numel() > 1
+                and self.Kinv.dtype == torch.float64 and self.Kinv.device.type == "cpu" and not torch.compiler.is_exporting())
 
     def _refresh_fill(self) -> None:
         """``_fill (*B, d)``: 1.0 in the slots that hold a dictionary element, 0.0 elsewhere."""
@@ -348,7 +358,10 @@ class KernelCritic(nn.Module):
         """delta (eq. 12) and the coefficients c = K^-1 k (eq. 11) over the leading ``width`` slots,
         ``(*B,)`` and ``(*B, width)``."""
         k = self.features(x, width)  # k_{t-1}(x_t)
-        c = symmetric_matvec(self.Kinv[..., :width, :width], k)  # eq. (11)
+        if self._blocks(kinv=True):
+            c = blocks.block_symv(self.Kinv, k, self.count)  # eq. (11), each learner on its own filled block
+        else:
+            c = symmetric_matvec(self.Kinv[..., :width, :width], k)  # eq. (11)
         delta = self.kernel.diag(x.unsqueeze(-2)).squeeze(-1) - (k * c).sum(-1)  # eq. (12)
         return delta, c
 
@@ -493,6 +506,16 @@ class KernelCritic(nn.Module):
         5 ms at 100 runs and 146 slots); eagerly, P is updated and divided in place."""
         reps = self.reps
         P = self.P[..., : width * reps, : width * reps]
+        if self._blocks():  # each run's own block, in one pass: the same arithmetic as the dense code below
+            if minus is None and self.forgetting == 1.0:
+                return
+            learning = self._fill[..., :width] > 0 if mask is None else (self._fill[..., :width] > 0) & mask.unsqueeze(-1)
+            forgets = self.forgetting != 1.0
+            rows = torch.where(learning, torch.full_like(P[..., 0], self.forgetting), 1.0) if forgets else torch.ones_like(P[..., 0])
+            shrink = self._shrink(P, minus, rows, mask) if forgets and self.bounded_forgetting else torch.ones_like(P[..., 0, 0])
+            n = self.count if mask is None else torch.where(mask, self.count, 0)
+            blocks.block_rank1_scale_(self.P, torch.zeros_like(rows) if minus is None else minus, rows, shrink, n)
+            return
         in_place = not self.bounded_forgetting and not torch.compiler.is_compiling()
         if minus is not None and (in_place or self.forgetting == 1.0):
             P.addcmul_(minus.unsqueeze(-1), minus.unsqueeze(-2), value=-1.0)
@@ -511,17 +534,25 @@ class KernelCritic(nn.Module):
         new = base / rows
         if self.bounded_forgetting:  # constant-trace RLS: trace(P) over the filled slots <= p0 per slot
             B = self.count.shape  # the batch from a tensor: a compiled step stays dynamic in it
-            budget = self.p0 * filled.sum(-1)
-            # the new diagonal by the same arithmetic as ``new``'s, from P's diagonal: a compiled step then
-            # makes one pass over P (it computed ``new``, summed its diagonal, then scaled it: three)
-            diag = P.diagonal(dim1=-2, dim2=-1)
-            if minus is not None:
-                diag = torch.addcmul(diag, minus, minus, value=-1.0)
-            total = (diag / rows.squeeze(-1) * filled).sum(-1)
-            over = total > budget if mask is None else (total > budget) & mask
-            shrink = torch.where(over, budget / total.clamp_min(torch.finfo(total.dtype).tiny), 1.0)
+            shrink = self._shrink(P, minus, rows.squeeze(-1), mask, filled)
             new = new * torch.where(filled > 0, shrink.view(*B, 1), 1.0).unsqueeze(-1)  # the padding keeps p0
         P.copy_(new)
+
+    def _shrink(self, P: torch.Tensor, minus: torch.Tensor | None, rows: torch.Tensor, mask: torch.Tensor | None,
+                filled: torch.Tensor | None = None) -> torch.Tensor:
+        """Bounded forgetting's scale of each learner's filled block, ``(*B,)``: trace(P) over the filled slots after
+        the update, ``((P - v v^T) / rows)``'s diagonal (``P``, ``minus = v`` and ``rows (*B, N)`` over the same
+        leading slots), brought down to at most ``p0`` per filled slot; 1 where it is below, or not learning. Summed
+        from P's diagonal by the same arithmetic as the update's (a compiled step then makes one pass over P; it
+        computed the new block, summed its diagonal, then scaled it: three)."""
+        filled = self._fill[..., : rows.shape[-1]] if filled is None else filled
+        budget = self.p0 * filled.sum(-1)
+        diag = P.diagonal(dim1=-2, dim2=-1)
+        if minus is not None:
+            diag = torch.addcmul(diag, minus, minus, value=-1.0)
+        total = (diag / rows * filled).sum(-1)
+        over = total > budget if mask is None else (total > budget) & mask
+        return torch.where(over, budget / total.clamp_min(torch.finfo(total.dtype).tiny), 1.0)
 
     def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor | None:
         """RLS with one d x d P shared by the n outputs (eqs. 15-17 with D = 0), then the forgetting, on the
@@ -532,7 +563,7 @@ class KernelCritic(nn.Module):
         if self.growth == "krls":
             g, v = self._krls_gain(phi, P)
         else:
-            Pphi = symmetric_matvec(P, phi)  # P_t k(x_t)
+            Pphi = blocks.block_symv(self.P, phi, self.count) if self._blocks() else symmetric_matvec(P, phi)  # P_t k(x_t)
             denom = self.forgetting + (phi * Pphi).sum(-1)  # eq. (15) denominator
             v = Pphi * denom.rsqrt().unsqueeze(-1)  # P k k^T P / denom = v v^T, kept exactly symmetric
             g = Pphi / denom.unsqueeze(-1)  # eq. (15) gain

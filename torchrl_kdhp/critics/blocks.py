@@ -1,0 +1,183 @@
+"""Per-run block kernels of the batched kernel critic: each run's ``K^-1`` and ``P`` touched on its filled block only.
+
+A batch of kernel critics keeps every run's ``K^-1`` and ``P`` in one ``(*B, a, a)`` buffer, and a tensor program
+works on the leading block of the batch's widest dictionary: a run whose dictionary holds ``n`` elements in a
+batch whose widest holds ``w`` reads and writes ``w^2`` entries for its ``n^2``. In Table III's runs (100 runs,
+dictionaries of about 55, the widest 132) that is five times the traffic, and the step is bound by it. These two
+kernels loop over each run's own block:
+
+- :func:`block_symv`: ``y = M x`` on each run's leading ``n_r x n_r`` block of a symmetric ``M`` (``K^-1`` or ``P``),
+  zero beyond it (where ``x`` is zero and the block has no coupling, so the dense product is zero there too);
+- :func:`block_rank1_scale_`: ``P <- ((P - v v^T) / rows) * shrink`` on each run's leading block, in place: eq. (17)'s
+  rank-1 update, the forgetting's row division and the constant-trace scale in one pass, the arithmetic of the
+  dense expression element for element (its padding, where ``v`` is zero and ``rows`` and ``shrink`` are one, is
+  left as it is, as the dense expression leaves it).
+
+They are plain C, compiled once per machine with the C compiler ``torch.compile`` uses (``cc``, ``CC``) into a cache
+folder (``TORCHRL_KDHP_CACHE_DIR``, default ``~/.cache/torchrl_kdhp``), loaded with :mod:`ctypes`, and registered as
+``torch.library`` custom ops, so a compiled learning step calls them from its graph. Where no compiler works, or
+with ``TORCHRL_KDHP_NATIVE=0``, :func:`available` is False and the critic runs its dense tensor code instead (the
+same numbers to rounding: tests/test_kernel_critic.py compares the two).
+"""
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import torch
+
+__all__ = ["available", "block_symv", "block_rank1_scale_"]
+
+_SOURCE = r"""
+#include <stdint.h>
+
+/* y[r, :w] = M[r, :n_r, :n_r] x[r, :n_r], zero from n_r on; M symmetric, so summed over its rows
+   (y += x_i M[i, :]), each row's inner loop contiguous and vectorized. */
+void block_symv(int64_t R, int64_t w, const double* restrict M, int64_t sMr, int64_t sMi,
+                const double* restrict x, int64_t sx, const int64_t* restrict n, double* restrict y, int64_t sy) {
+    for (int64_t r = 0; r < R; ++r) {
+        const double* Mr = M + r * sMr;
+        const double* xr = x + r * sx;
+        double* restrict yr = y + r * sy;
+        int64_t nr = n[r] < w ? n[r] : w;
+        for (int64_t j = 0; j < w; ++j) yr[j] = 0.0;
+        for (int64_t i = 0; i < nr; ++i) {
+            const double xi = xr[i];
+            const double* restrict row = Mr + i * sMi;
+            for (int64_t j = 0; j < nr; ++j) yr[j] += xi * row[j];
+        }
+    }
+}
+
+/* P[r, i, j] = ((P[r, i, j] - v_i v_j) / rows_i) * shrink_r for i, j < n_r, in place. */
+void block_rank1_scale(int64_t R, double* restrict P, int64_t sPr, int64_t sPi, const double* restrict v, int64_t sv,
+                       const double* restrict rows, int64_t srows, const double* restrict shrink,
+                       const int64_t* restrict n) {
+    for (int64_t r = 0; r < R; ++r) {
+        double* Pr = P + r * sPr;
+        const double* vr = v + r * sv;
+        const double* rr = rows + r * srows;
+        const double s = shrink[r];
+        const int64_t nr = n[r];
+        for (int64_t i = 0; i < nr; ++i) {
+            double* restrict row = Pr + i * sPi;
+            const double vi = vr[i], ri = rr[i];
+            for (int64_t j = 0; j < nr; ++j) row[j] = ((row[j] - vi * vr[j]) / ri) * s;
+        }
+    }
+}
+"""
+# -ffp-contract=off: the products and sums as written (no fused multiply-add), as the eager dense code rounds them
+_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
+
+
+def _cpu_key() -> str:
+    """What the compiled code depends on besides its source and flags: the CPU (``-march=native``)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = [line for line in f if line.startswith(("model name", "flags"))][:2]
+    except OSError:
+        lines = []
+    return platform.machine() + "".join(lines)
+
+
+@functools.lru_cache(maxsize=1)
+def _library() -> ctypes.CDLL | None:
+    """The compiled kernels (built on first use, then read from the cache folder), or None where they cannot be."""
+    if os.environ.get("TORCHRL_KDHP_NATIVE", "1") == "0":
+        return None
+    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if compiler is None:
+        return None
+    key = hashlib.sha256("\0".join([_SOURCE, compiler, *_FLAGS, _cpu_key()]).encode()).hexdigest()[:20]
+    folder = Path(os.environ.get("TORCHRL_KDHP_CACHE_DIR") or Path.home() / ".cache" / "torchrl_kdhp")
+    path = folder / f"critic_blocks_{key}.so"
+    try:
+        if not path.exists():
+            folder.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=folder) as tmp:
+                src, out = Path(tmp) / "blocks.c", Path(tmp) / "blocks.so"
+                src.write_text(_SOURCE)
+                subprocess.run([compiler, *_FLAGS, str(src), "-o", str(out)], check=True, capture_output=True, timeout=120)
+                os.replace(out, path)  # atomic: processes building at once each write a whole file
+        lib = ctypes.CDLL(str(path))
+    except (OSError, subprocess.SubprocessError) as err:
+        warnings.warn(f"the kernel critic's block kernels could not be built ({err}); using its dense tensor code", stacklevel=3)
+        return None
+    i64, ptr = ctypes.c_int64, ctypes.c_void_p
+    lib.block_symv.argtypes = [i64, i64, ptr, i64, i64, ptr, i64, ptr, ptr, i64]
+    lib.block_rank1_scale.argtypes = [i64, ptr, i64, i64, ptr, i64, ptr, i64, ptr, ptr]
+    lib.block_symv.restype = lib.block_rank1_scale.restype = None
+    return lib
+
+
+def available() -> bool:
+    """Whether the block kernels can run here (built, or found in the cache folder)."""
+    return _library() is not None
+
+
+def _flat(t: torch.Tensor, trailing: int, name: str) -> torch.Tensor:
+    """``t`` as ``(R, *trailing dims)`` without a copy, its last dim contiguous; a ``ValueError`` otherwise."""
+    lead = t.shape[: t.ndim - trailing]
+    flat = t.view(lead.numel(), *t.shape[t.ndim - trailing :])
+    if flat.shape[-1] > 1 and flat.stride(-1) != 1:
+        raise ValueError(f"{name} needs a contiguous last dim, got strides {tuple(t.stride())}")
+    return flat
+
+
+def _check(M: torch.Tensor, x: torch.Tensor, n: torch.Tensor) -> None:
+    if M.dtype != torch.float64 or x.dtype != torch.float64 or n.dtype != torch.int64 or M.device.type != "cpu":
+        raise TypeError(f"the block kernels take float64 CPU matrices and vectors and int64 sizes, got {M.dtype} on "
+                        f"{M.device}, {x.dtype} and {n.dtype}")  # fmt: skip
+    if M.shape[-1] != M.shape[-2] or x.shape[:-1] != M.shape[:-2] or n.shape != M.shape[:-2] or x.shape[-1] > M.shape[-1]:
+        raise ValueError(f"the block kernels need M (*B, a, a), vectors (*B, w <= a) and sizes (*B,), got "
+                         f"{tuple(M.shape)}, {tuple(x.shape)} and {tuple(n.shape)}")  # fmt: skip
+
+
+@torch.library.custom_op("torchrl_kdhp::block_symv", mutates_args=())
+def block_symv(M: torch.Tensor, x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+    """``(*B, w)``: each run's ``M[:n, :n] x[:n]`` for a symmetric ``M (*B, a, a)`` and ``x (*B, w)``, zero from
+    ``n (*B,)`` on (clamped to ``w``)."""
+    _check(M, x, n)
+    Mf, xf = _flat(M, 2, "M"), _flat(x.contiguous(), 1, "x")
+    nf = n.contiguous().view(-1)
+    y = torch.empty_like(xf)
+    _library().block_symv(Mf.shape[0], xf.shape[-1], Mf.data_ptr(), Mf.stride(0), Mf.stride(1), xf.data_ptr(),
+                          xf.stride(0), nf.data_ptr(), y.data_ptr(), y.stride(0))  # fmt: skip
+    return y.view(x.shape)
+
+
+@block_symv.register_fake
+def _(M: torch.Tensor, x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+    return torch.empty_like(x, memory_format=torch.contiguous_format)
+
+
+@torch.library.custom_op("torchrl_kdhp::block_rank1_scale_", mutates_args=("P",))
+def block_rank1_scale_(P: torch.Tensor, v: torch.Tensor, rows: torch.Tensor, shrink: torch.Tensor, n: torch.Tensor) -> None:
+    """In place, ``P[:n, :n] = ((P[:n, :n] - v v^T) / rows[:, None]) * shrink`` on each run's leading block of
+    ``P (*B, a, a)``, with ``v``, ``rows (*B, w)``, ``shrink (*B,)`` and ``n (*B,)`` (at most ``w``; 0 leaves a run
+    as it is)."""
+    _check(P, v, n)
+    if rows.shape != v.shape or shrink.shape != n.shape or rows.dtype != P.dtype or shrink.dtype != P.dtype:
+        raise ValueError(f"block_rank1_scale_ needs rows like v {tuple(v.shape)} and shrink like n {tuple(n.shape)}, "
+                         f"float64, got {tuple(rows.shape)} and {tuple(shrink.shape)}")  # fmt: skip
+    if bool((n > v.shape[-1]).any()):
+        raise ValueError(f"block_rank1_scale_: sizes {n.tolist()} beyond the vectors' {v.shape[-1]} entries")
+    Pf = _flat(P, 2, "P")
+    vf, rf = _flat(v.contiguous(), 1, "v"), _flat(rows.contiguous(), 1, "rows")
+    sf, nf = shrink.contiguous().view(-1), n.contiguous().view(-1)
+    _library().block_rank1_scale(Pf.shape[0], Pf.data_ptr(), Pf.stride(0), Pf.stride(1), vf.data_ptr(), vf.stride(0),
+                                 rf.data_ptr(), rf.stride(0), sf.data_ptr(), nf.data_ptr())  # fmt: skip
+
+
+@block_rank1_scale_.register_fake
+def _(P: torch.Tensor, v: torch.Tensor, rows: torch.Tensor, shrink: torch.Tensor, n: torch.Tensor) -> None:
+    return None
