@@ -331,7 +331,7 @@ def test_growing_buffers_hold_the_padding_and_the_fill(monkeypatch):
         fill = int(critic.size.max())
         assert critic.allocated == 8 and fill <= 8
         Kinv, P, trace = critic.Kinv.clone(), critic.P.clone(), critic.trace.clone()
-        assert trace.shape == (2, 8 * 2, 2) and torch.count_nonzero(trace) > 0  # (slot output, output)
+        assert trace.shape == (2, 2, 2, 8) and torch.count_nonzero(trace) > 0  # (output, output, slot)
         for ask, expect in ((7, 8), (8, 16), (16, 24), (24, 40), (39, 40), (40, 50), (50, 50)):
             critic.reserve(ask)
             assert critic.allocated == expect, (ask, critic.allocated)
@@ -343,8 +343,8 @@ def test_growing_buffers_hold_the_padding_and_the_fill(monkeypatch):
         eye = 3.0 * torch.eye((a - 8) * reps, dtype=F64)
         assert torch.equal(critic.P[:, 8 * reps :, 8 * reps :], eye.expand(2, -1, -1))
         assert torch.count_nonzero(critic.P[:, : 8 * reps, 8 * reps :]) == 0
-        assert critic.trace.shape == (2, a * 2, 2) and torch.equal(critic.trace[:, :16], trace)
-        assert torch.count_nonzero(critic.trace[:, 16:]) == 0
+        assert critic.trace.shape == (2, 2, 2, a) and torch.equal(critic.trace[..., :8], trace)
+        assert torch.count_nonzero(critic.trace[..., 8:]) == 0
         assert critic.width(extra=1) == fill + 1 and critic.allocated == a  # no shrinking
 
 
@@ -786,7 +786,7 @@ def test_trace_is_cleared_at_a_trajectorys_end_and_masked_learners_keep_theirs()
     x = torch.randn(2, 2, generator=_gen(16), dtype=F64)
     critic.add_to_dictionary(x)
     critic.td_update(x, 0.9 * x, x, gamma=0.9)
-    assert (critic.trace.abs().sum((-1, -2)) > 0).all()
+    assert (critic.trace.abs().sum((-3, -2, -1)) > 0).all()
     before = critic.trace[1].clone()
     critic.td_update(x, 0.9 * x, x, gamma=0.9, mask=torch.tensor([True, False]), done=torch.tensor([True, True]))
     assert critic.trace[0].abs().max() == 0 and torch.equal(critic.trace[1], before)

@@ -84,8 +84,9 @@ class KernelCritic(nn.Module):
             test, >= 0. Defaults to 1e-8.
         trace_decay (float): lambda of RLS-TD(lambda), in [0, 1) (the paper's Sec. IV-A sets 0.6). 0 is
             eqs. (15)-(17), RLS-TD(0). With lambda > 0 each TD error also corrects the earlier states of the
-            trajectory, as the lambda-return does: an eligibility trace ``E (*B, d n, n)`` (slot-major, as
-            "lstd"'s theta; held over the allocated slots), ``E_t = gamma lambda E_{t-1} D_{t-1}^T + U_t``,
+            trajectory, as the lambda-return does: an eligibility trace, an n x n matrix per slot ``E[..., j, l, i]``
+            (slot ``i`` last, so the step's loops run along the slots; held over the allocated slots),
+            ``E_t = gamma lambda E_{t-1} D_{t-1}^T + U_t``,
             where ``U_t`` is ``k(x_t)^T kron I_n`` ("lstd", the recursive LSTD(lambda) of the vector TD
             equation) or the RLS gain of x_t kron I_n ("bootstrap": each sample's RLS correction applied to
             its lambda-return). Pass ``done`` to :meth:`td_update` at the end of a trajectory to clear it.
@@ -201,7 +202,7 @@ class KernelCritic(nn.Module):
         self.register_buffer("_fill", torch.zeros(*B, d, **fkw), persistent=False)
         # the eligibility trace of RLS-TD(lambda): transient (cleared at each trajectory's end), not saved;
         # allocation-sized as Kinv and P (a compiled step's write of its leading block rewrites the buffer)
-        trace_shape = (*B, a * n, n) if trace_decay > 0 else (*B, 0, n)
+        trace_shape = (*B, n, n, a if trace_decay > 0 else 0)  # (output j, output l, slot i)
         self.register_buffer("trace", torch.zeros(trace_shape, **fkw), persistent=False)
         self.register_buffer("_just_added", torch.zeros(B, dtype=torch.bool, device=device), persistent=False)
         # K^-1's rank-1 update left by ``ald_step(defer=True)`` for :meth:`apply_deferred`: transient, all zero
@@ -260,7 +261,7 @@ class KernelCritic(nn.Module):
         yield self.Kinv, (*runs, nb, nb + 1)
         yield self._pending_v, (*runs, nb)
         yield self.P, (*runs, nb, nb + 1)
-        yield self.trace, (*runs, nb)
+        yield self.trace, (*runs, nb + 2)
 
     def _blocks(self, kinv: bool = False) -> bool:
         """Whether a step runs the per-run block kernels (:mod:`torchrl_kdhp.critics.blocks`) on ``P`` (``kinv``:
@@ -325,8 +326,8 @@ class KernelCritic(nn.Module):
         self._buffers["_pending_v"] = pending_v
         if self.trace_decay > 0:
             n = self.out_dim
-            trace = self.trace.new_zeros(*B, a * n, n)
-            trace[..., : old * n, :] = self.trace[..., : old * n, :]
+            trace = self.trace.new_zeros(*B, n, n, a)
+            trace[..., :old] = self.trace[..., :old]
             self._buffers["trace"] = trace
 
     def features(self, x: torch.Tensor, width: int | None = None) -> torch.Tensor:
@@ -575,9 +576,8 @@ class KernelCritic(nn.Module):
         if self.trace_decay == 0:
             alpha.add_(g.unsqueeze(-1) * err.unsqueeze(-2))  # eq. (16)
         else:  # RLS-TD(lambda): the gain kron I_n enters the trace, alpha_i += E_i err
-            n = self.out_dim
-            E = self._eligibility((g.unsqueeze(-1).unsqueeze(-1) * self._eye_n).reshape(*g.shape[:-1], w * n, n))
-            alpha.add_((E @ err.unsqueeze(-1)).view(*g.shape[:-1], w, n))
+            E = self._eligibility(g)
+            alpha.add_(sum(E[..., l, :] * err[..., l, None, None] for l in range(self.out_dim)).mT)  # E_i err
         self._forget(mask, w, minus=v)  # eq. (17) (eagerly in place: no (w, w) temporary), then P /= mu
         return E
 
@@ -643,9 +643,11 @@ class KernelCritic(nn.Module):
             Vt = Vt - gamma * phi_next.unsqueeze(-2).unsqueeze(-1) * Dt
         Vt = Vt.reshape(*B, n, N)
         E = None
-        if phi_next is not None:  # RLS-TD(lambda): the trace of the features takes their place in the gain
-            PhiT = self._eligibility(PhiT if mask is None else torch.where(mask.view(*B, 1, 1), PhiT, 0.0))
-            E = PhiT if self.trace_decay > 0 else None
+        if phi_next is not None and self.trace_decay > 0:  # RLS-TD(lambda): the trace of the features takes their place in the gain
+            E = self._eligibility(phi if mask is None else torch.where(mask.unsqueeze(-1), phi, 0.0))
+            PhiT = E.permute(*range(len(B)), -1, -3, -2).reshape(*B, N, n)  # slot-major rows (i, j), as theta
+        elif phi_next is not None and mask is not None:
+            PhiT = torch.where(mask.view(*B, 1, 1), PhiT, 0.0)
         PU = P @ PhiT  # (*B, N, n)
         S = self.forgetting * self._eye_n + Vt @ PU  # eq. (15) denominator, n x n
         Gt = torch.linalg.solve(S.mT, PU.mT)  # gain G^T = (P U S^-1)^T, (n, N)
@@ -863,30 +865,31 @@ class KernelCritic(nn.Module):
 
     def _decay_trace(self, E: torch.Tensor, D: torch.Tensor | None, gamma: float, mask: torch.Tensor | None,
                      done: torch.Tensor | None) -> None:
-        """The trace for the next step, ``gamma lambda E D_t^T`` from this step's ``E (*B, w n, n)``
-        (:meth:`_eligibility`'s), cleared where ``done``; learners not in ``mask`` keep theirs. The one write of
-        the trace buffer in a step (its leading ``w n`` rows)."""
+        """The trace for the next step, ``gamma lambda E D_t^T`` (each slot's n x n matrix times ``D_t^T``) from this
+        step's ``E (*B, n, n, w)`` (:meth:`_eligibility`'s), cleared where ``done``; learners not in ``mask`` keep
+        theirs. The one write of the trace buffer in a step (its leading ``w`` slots)."""
         B = self.count.shape
-        old = self.trace[..., : E.shape[-2], :]
-        turned = E if D is None else E @ D.mT
+        old = self.trace[..., : E.shape[-1]]
+        # (E D^T)[j, l, i] = sum_k E[j, k, i] D[l, k]: n products along the slots (a batched matmul of n x n
+        # blocks was an external call of its own in a compiled step, slower than the rest of the trace's work)
+        turned = E if D is None else sum(E[..., :, k, None, :] * D[..., None, :, k, None] for k in range(self.out_dim))
         if self.bounded_trace and D is not None:  # |E D^T| <= |E|: D may turn the trace, not grow it
-            before, after = E.square().sum((-2, -1)), turned.square().sum((-2, -1))
+            before, after = E.square().sum((-3, -2, -1)), turned.square().sum((-3, -2, -1))
             ratio = torch.where(after > before, (before / after.clamp_min(torch.finfo(E.dtype).tiny)).sqrt(), 1.0)
-            turned = turned * ratio.view(*B, 1, 1)
+            turned = turned * ratio.view(*B, 1, 1, 1)
         decayed = gamma * self.trace_decay * turned
         if done is not None:
-            decayed = torch.where(done.view(*B, 1, 1), 0.0, decayed)
+            decayed = torch.where(done.view(*B, 1, 1, 1), 0.0, decayed)
         if mask is not None:  # a learner not in the mask added nothing: its E is its trace
-            decayed = torch.where(mask.view(*B, 1, 1), decayed, old)
+            decayed = torch.where(mask.view(*B, 1, 1, 1), decayed, old)
         old.copy_(decayed)
 
-    def _eligibility(self, U: torch.Tensor) -> torch.Tensor:
-        """The trace with this step's ``U (*B, w n, n)`` added (``U`` itself at lambda = 0), out of place: the
-        buffer is written once, by :meth:`_decay_trace` (a compiled step's in-place add to the buffer's leading
-        rows rewrote the whole buffer, every step)."""
-        if self.trace_decay == 0:
-            return U
-        return self.trace[..., : U.shape[-2], :] + U
+    def _eligibility(self, u: torch.Tensor) -> torch.Tensor:
+        """The trace with this step's ``U = u kron I_n`` added (``u (*B, w)``: the RLS gain, or "lstd"'s features), as
+        ``(*B, n, n, w)``, out of place: the buffer is written once, by :meth:`_decay_trace` (a compiled step's
+        in-place add to the buffer's leading slots rewrote the whole buffer, every step)."""
+        U = self._eye_n.unsqueeze(-1) * u.unsqueeze(-2).unsqueeze(-2)  # U[j, l, i] = delta_jl u_i
+        return U if self.trace_decay == 0 else self.trace[..., : u.shape[-1]] + U
 
     def __getitem__(self, run: int) -> KernelCritic:
         """Run ``run``'s critic alone (``batch_shape == ()``), a copy of its dictionary, weights, P and trace:
