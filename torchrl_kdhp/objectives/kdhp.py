@@ -83,9 +83,11 @@ class KDHPLoss(DualHeuristicLoss):
         return mask if self.actor_after == 0 else mask & (self.critic_network.size >= self.actor_after)
 
     def learned_tensors(self) -> dict[str, list[torch.Tensor]]:
-        """The actor's parameters and the critic's weights ``alpha``: its ``P`` and trace enter ``alpha`` at
-        the next step, so a diverging ``P`` shows there (checking ``alpha`` alone keeps the test cheap)."""
-        return {"actor": [*self.actor_network.parameters()], "critic": [self.critic_network.alpha]}
+        """The actor's parameters and the critic's weights ``alpha`` over its filled slots (beyond them ``alpha``
+        stays exactly 0): its ``P`` and trace enter ``alpha`` at the next step, so a diverging ``P`` shows there
+        (checking ``alpha`` alone keeps the test cheap)."""
+        critic = self.critic_network
+        return {"actor": [*self.actor_network.parameters()], "critic": [critic.alpha[..., : int(critic.count.max()), :]]}
 
     @torch.no_grad()
     def update_critic(self, tensordict: TensorDictBase) -> TensorDictBase:
