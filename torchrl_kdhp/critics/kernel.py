@@ -10,6 +10,8 @@ element enters with alpha = 0 and P block p0 I (with ``growth="krls"``, Engel's 
 ``Kinv`` and ``P``, the (slots x slots) matrices, hold only their leading ``allocated`` slots, grown by
 half as the dictionary fills (the same padding), so their blocks stay near-dense in memory: a batched
 learning step at 100 runs took 1.2 to 1.9 times as long on capacity-padded buffers (docs/benchmarks.md).
+A batch of learners runs its mat-vecs with ``Kinv`` and ``P`` and ``P``'s update on each learner's own filled
+block (:mod:`torchrl_kdhp.critics.blocks`), not the batch's widest, where those kernels could be built.
 Options beyond the paper's eqs.: RLS-TD(lambda) (``trace_decay``), forgetting with a bounded P.
 """
 from __future__ import annotations
