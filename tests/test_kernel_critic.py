@@ -2,6 +2,9 @@ from __future__ import annotations
 
 import copy
 import io
+import os
+import subprocess
+import sys
 import unittest.mock
 
 import numpy as np
@@ -967,3 +970,25 @@ def test_a_batch_learns_on_its_runs_blocks_what_it_learns_on_the_batchs_widest(s
         ours, ref = getattr(blocked, name), getattr(dense, name)
         err = float((ours - ref).abs().max() / ref.abs().max())
         assert err <= 1e-12, f"{name}: relative difference {err:.2e}"
+
+
+@pytest.mark.parametrize("how", ["no compiler", "switched off"])
+def test_without_the_block_kernels_a_batch_runs_the_dense_code(tmp_path, how):
+    # a machine without a C compiler (a warning says so) or TORCHRL_KDHP_NATIVE=0: the critic learns on its dense code
+    code = (
+        "import torch\n"
+        "from torchrl_kdhp.critics import KernelCritic, blocks\n"
+        "from torchrl_kdhp.kernels import GaussianKernel\n"
+        "c = KernelCritic(kernel=GaussianKernel(sigma=1.0), in_dim=2, out_dim=2, capacity=12, batch_shape=(3,), forgetting=0.99)\n"
+        "x = torch.randn(3, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)\n"
+        "c.add_to_dictionary(x)\n"
+        "c.td_update(x, 0.9 * x, x, gamma=0.9)\n"
+        "assert not blocks.available() and not c._blocks() and bool(torch.isfinite(c.alpha).all())\n"
+        "print('dense')\n"
+    )
+    env = {**os.environ, "TORCHRL_KDHP_CACHE_DIR": str(tmp_path / "cache")}
+    env.update({"CC": str(tmp_path / "no-such-cc")} if how == "no compiler" else {"TORCHRL_KDHP_NATIVE": "0"})
+    run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0 and run.stdout.strip() == "dense", run.stderr[-2000:]
+    assert ("could not be built" in run.stderr) == (how == "no compiler")
+    assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").glob("*.so"))
