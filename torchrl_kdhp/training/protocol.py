@@ -63,9 +63,10 @@ class OnlineLearner:
         self.scheduler = self._warmup_schedule() if self.actor_lr_warmup else None
         plant = getattr(loss, "plant", None)
         self.model = plant if isinstance(plant, LearnedModel) else None  # identified online: updated first on each transition
-        step = getattr(loss, "fused_step", None) if (compile if fused is None else fused) else None
-        if step is not None and "defer_kinv" in inspect.signature(step).parameters:
-            step = self._deferring_step  # a kernel critic's K^-1 updated after the step, for the runs that added only
+        loss_step = getattr(loss, "fused_step", None)
+        # a kernel critic's K^-1 updated after the step, for the runs that added only (finish_fused_step)
+        self._defer = loss_step is not None and "defer_kinv" in inspect.signature(loss_step).parameters
+        step = self._fused_step_bounded if loss_step is not None and (compile if fused is None else fused) else None
         self._fused = compiler(step) if step is not None and compile else step
         if step is not None and compile:  # before the policy's first compiled call: the actor it shares is marked
             mark_sizes(self.varying_sizes(()))
@@ -87,11 +88,17 @@ class OnlineLearner:
         if self.scheduler is not None:
             self.scheduler.step()
 
-    def _deferring_step(self, x, u_applied, x_next, mask, width, done=None, terminal=None):
-        """The loss's ``fused_step`` with ``defer_kinv=True`` (:meth:`_step_fused` calls its ``finish_fused_step``
-        after it): a learner's own function, for the compiler to compile (its arguments named as the loss's,
-        for the guards :func:`~torchrl_kdhp._compile.compile_step` keeps)."""
-        return self.loss.fused_step(x, u_applied, x_next, mask, width, done, terminal, defer_kinv=True)
+    def _fused_step_bounded(self, x, u_applied, x_next, mask, width, done=None, terminal=None):
+        """The loss's ``fused_step`` (a kernel critic's with ``defer_kinv=True``: :meth:`_step_fused` calls its
+        ``finish_fused_step`` after it), then each run's actor gradient bounded by ``actor_max_grad_norm``
+        (:meth:`clip_actor_grads`, in the compiled graph: eagerly it was some twenty small operations a step).
+        A learner's own function, for the compiler to compile (its arguments named as the loss's, for the guards
+        :func:`~torchrl_kdhp._compile.compile_step` keeps)."""
+        kw = {"defer_kinv": True} if self._defer else {}
+        grads, metrics = self.loss.fused_step(x, u_applied, x_next, mask, width, done, terminal, **kw)
+        if self.actor_max_grad_norm is not None:
+            self.clip_actor_grads([g for k, g in grads.items() if k.startswith("actor_network.")])
+        return grads, metrics
 
     @property
     def fused_step(self) -> Callable | None:
@@ -198,7 +205,7 @@ class OnlineLearner:
         done = torch.zeros(shape, dtype=torch.bool, device=x.device) if done is None else done
         if self.model is not None:
             self.model.update(x, u, x_next, mask)
-        return self._step_fused(x, u, x_next, mask, done, terminal, eager=self.loss.fused_step)
+        return self._step_fused(x, u, x_next, mask, done, terminal, eager=self._fused_step_bounded)
 
     def varying_sizes(self, args: tuple) -> list[tuple[torch.Tensor, tuple[int, ...]]]:
         """What the compiled fused step takes as symbolic (:func:`~torchrl_kdhp._compile.call_compiled`'s ``sizes``):
@@ -220,9 +227,7 @@ class OnlineLearner:
         finish = getattr(loss, "finish_fused_step", None)
         if finish is not None:
             finish()
-        grads, metrics = out
-        if self.actor_max_grad_norm is not None:
-            self.clip_actor_grads([g for k, g in grads.items() if k.startswith("actor_network.")])
+        grads, metrics = out  # the actor's gradients already bounded (_fused_step_bounded)
         for name, p in loss.named_parameters():
             p.grad = grads.get(name)  # a trainable kernel critic's alpha: learned in closed form, no gradient
         self._optimizer_step()
