@@ -928,8 +928,10 @@ def test_block_kernels_equal_the_dense_products_on_each_runs_block_and_leave_the
         outside = torch.ones(a, a, dtype=torch.bool)
         outside[:k, :k] = False
         assert torch.equal(P[r][outside], M[r][outside])
-    with pytest.raises(ValueError, match="beyond the vectors"):
-        blocks.block_rank1_scale_(P, v, rows, shrink, torch.tensor([0, 3, 10, 5, 1]))
+    clamped = M.clone()  # a size beyond the vectors' w entries is w
+    blocks.block_rank1_scale_(clamped, v, rows, shrink, torch.tensor([0, 3, a, 5, 1]))
+    assert torch.equal(clamped, P)
+    assert torch.equal(blocks.block_symv(M, x, torch.tensor([0, 3, a, 5, 1])), y)
     with pytest.raises(TypeError, match="float64"):
         blocks.block_symv(M.float(), x.float(), n)
 

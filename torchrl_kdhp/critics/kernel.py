@@ -35,6 +35,15 @@ TD_MODES = ("bootstrap", "lstd")
 GROWTHS = ("zero", "krls")
 
 
+def _slot_products(A: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
+    """``A E[j]`` for each ``j``: ``A (*B, p, n)`` and the trace ``E (*B, n, n, w)`` (slot last) give ``(*B, n, p, w)``,
+    ``out[j, l, i] = sum_k A[l, k] E[j, k, i]``. Eagerly one batched matmul; compiled, ``n`` products along the slots
+    (a matmul there was an external call of its own, slower than the rest of the trace's work in the step)."""
+    if torch.compiler.is_compiling():
+        return sum(A[..., None, :, k, None] * E[..., :, k, None, :] for k in range(E.shape[-2]))
+    return A.unsqueeze(-3) @ E
+
+
 def symmetric_matvec(M: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """``M x`` for symmetric ``M (*B, w, w)`` (the critic's ``K^-1`` and ``P``) and ``x (*B, w)``: ``(*B, w)``.
 
@@ -579,7 +588,7 @@ class KernelCritic(nn.Module):
             alpha.add_(g.unsqueeze(-1) * err.unsqueeze(-2))  # eq. (16)
         else:  # RLS-TD(lambda): the gain kron I_n enters the trace, alpha_i += E_i err
             E = self._eligibility(g)
-            alpha.add_(sum(E[..., l, :] * err[..., l, None, None] for l in range(self.out_dim)).mT)  # E_i err
+            alpha.add_(_slot_products(err.unsqueeze(-2), E).squeeze(-2).mT)  # alpha_i += E_i err
         self._forget(mask, w, minus=v)  # eq. (17) (eagerly in place: no (w, w) temporary), then P /= mu
         return E
 
@@ -872,9 +881,7 @@ class KernelCritic(nn.Module):
         theirs. The one write of the trace buffer in a step (its leading ``w`` slots)."""
         B = self.count.shape
         old = self.trace[..., : E.shape[-1]]
-        # (E D^T)[j, l, i] = sum_k E[j, k, i] D[l, k]: n products along the slots (a batched matmul of n x n
-        # blocks was an external call of its own in a compiled step, slower than the rest of the trace's work)
-        turned = E if D is None else sum(E[..., :, k, None, :] * D[..., None, :, k, None] for k in range(self.out_dim))
+        turned = E if D is None else _slot_products(D, E)  # (E D^T)[j, l, i] = sum_k D[l, k] E[j, k, i]
         if self.bounded_trace and D is not None:  # |E D^T| <= |E|: D may turn the trace, not grow it
             before, after = E.square().sum((-3, -2, -1)), turned.square().sum((-3, -2, -1))
             ratio = torch.where(after > before, (before / after.clamp_min(torch.finfo(E.dtype).tiny)).sqrt(), 1.0)
