@@ -111,10 +111,12 @@ def test_ald_empty_accepts_first_full_stops_growing():
 
 # ------------------------------------------------------------ RLS regression
 @pytest.mark.parametrize("mode", MODES)
-def test_rls_equals_closed_form_ridge_solution(mode):
+@pytest.mark.parametrize("trace_decay", [0.0, 0.7])
+def test_rls_equals_closed_form_ridge_solution(mode, trace_decay):
+    # a plain RLS step has no eligibility trace: a critic set up for RLS-TD(lambda) regresses the same, in both modes
     g = _gen(3)
     p0 = 10.0
-    critic = _critic(in_dim=3, out_dim=2, capacity=40, ald_threshold=1e-2, p0=p0, td_mode=mode)
+    critic = _critic(in_dim=3, out_dim=2, capacity=40, ald_threshold=1e-2, p0=p0, td_mode=mode, trace_decay=trace_decay)
     critic.build_dictionary(torch.randn(60, 3, generator=g, dtype=F64))
     size = int(critic.size)
     X = torch.randn(200, 3, generator=g, dtype=F64)

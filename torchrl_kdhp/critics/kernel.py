@@ -566,10 +566,12 @@ class KernelCritic(nn.Module):
         over = total > budget if mask is None else (total > budget) & mask
         return torch.where(over, budget / total.clamp_min(torch.finfo(total.dtype).tiny), 1.0)
 
-    def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor | None:
+    def _shared_rls_step(self, phi: torch.Tensor, err: torch.Tensor, mask: torch.Tensor | None,
+                         traced: bool = True) -> torch.Tensor | None:
         """RLS with one d x d P shared by the n outputs (eqs. 15-17 with D = 0), then the forgetting, on the
         leading ``phi.shape[-1]`` slots (the rest of P and alpha is untouched padding). Returns the eligibility
-        trace with this step's gains (:meth:`_eligibility`; None at ``trace_decay = 0``), for :meth:`_decay_trace`."""
+        trace with this step's gains (:meth:`_eligibility`; None at ``trace_decay = 0``, or not ``traced``: a plain
+        RLS step, :meth:`rls_update`'s, has no trace), for :meth:`_decay_trace`."""
         w = phi.shape[-1]
         P, alpha = self.P[..., :w, :w], self.alpha[..., :w, :]
         if self.growth == "krls":
@@ -584,7 +586,7 @@ class KernelCritic(nn.Module):
             g = torch.where(mask.unsqueeze(-1), g, 0.0)
             err = torch.where(mask.unsqueeze(-1), err, 0.0)
         E = None
-        if self.trace_decay == 0:
+        if self.trace_decay == 0 or not traced:
             alpha.add_(g.unsqueeze(-1) * err.unsqueeze(-2))  # eq. (16)
         else:  # RLS-TD(lambda): the gain kron I_n enters the trace, alpha_i += E_i err
             E = self._eligibility(g)
@@ -777,7 +779,7 @@ class KernelCritic(nn.Module):
         phi = self.features(x, w)
         err = target - (phi.unsqueeze(-2) @ self.alpha[..., :w, :]).squeeze(-2)
         if self.td_mode == "bootstrap":
-            self._shared_rls_step(phi, err, mask)  # its forgetting included
+            self._shared_rls_step(phi, err, mask, traced=False)  # its forgetting included; no trace, as "lstd"'s
         else:
             self._lstd_step(phi, None, None, 0.0, err, mask)
             self._forget(mask, w)
