@@ -996,3 +996,20 @@ def test_without_the_block_kernels_a_batch_runs_the_dense_code(tmp_path, how):
     assert run.returncode == 0 and run.stdout.strip() == "dense", run.stderr[-2000:]
     assert ("could not be built" in run.stderr) == (how == "no compiler")
     assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").glob("*.so"))
+
+
+def test_an_unpickled_critic_decides_the_block_kernels_on_the_machine_that_loads_it():
+    critic = _critic(batch_shape=(3,), forgetting=0.99)
+    critic._native = not blocks.available()  # as if pickled on a machine that differs from this one
+    loaded = torch.load(io.BytesIO(_pickled(critic)), weights_only=False)
+    assert loaded._native == blocks.available()
+    x = torch.randn(3, 2, generator=_gen(42), dtype=F64)
+    loaded.add_to_dictionary(x)
+    loaded.td_update(x, 0.9 * x, x, gamma=0.9)
+    assert bool(torch.isfinite(loaded.alpha).all())
+
+
+def _pickled(module: torch.nn.Module) -> bytes:
+    buffer = io.BytesIO()
+    torch.save(module, buffer)
+    return buffer.getvalue()

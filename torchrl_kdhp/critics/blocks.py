@@ -13,9 +13,10 @@ kernels loop over each run's own block:
   dense expression element for element (its padding, where ``v`` is zero and ``rows`` and ``shrink`` are one, is
   left as it is, as the dense expression leaves it).
 
-They are plain C, compiled once per machine with the C compiler ``torch.compile`` uses (``cc``, ``CC``) into a cache
-folder (``TORCHRL_KDHP_CACHE_DIR``, default ``~/.cache/torchrl_kdhp``), loaded with :mod:`ctypes`, and registered as
-``torch.library`` custom ops, so a compiled learning step calls them from its graph. Where no compiler works, or
+They are plain C, compiled once per machine with the system's C compiler (``CC``, else ``cc``) into a cache folder
+(``TORCHRL_KDHP_CACHE_DIR``, default ``~/.cache/torchrl_kdhp``), loaded with :mod:`ctypes`, and registered as
+``torch.library`` ops (``torch.ops.torchrl_kdhp.*``, with fake kernels for tracing), so a compiled learning step
+calls them from its graph. Where no compiler works, or
 with ``TORCHRL_KDHP_NATIVE=0``, :func:`available` is False and the critic runs its dense tensor code instead (the
 same numbers to rounding: tests/test_kernel_critic.py compares the two).
 """

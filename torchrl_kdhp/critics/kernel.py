@@ -945,6 +945,12 @@ class KernelCritic(nn.Module):
             "growth": self.growth,
         }
 
+    def __setstate__(self, state: dict) -> None:
+        """Unpickled (``torch.save`` of the module, a process pool): whether the block kernels run is this
+        machine's, not the pickling one's."""
+        super().__setstate__(state)
+        self._native = blocks.available()
+
     def get_extra_state(self) -> dict:
         return self._config()
 
