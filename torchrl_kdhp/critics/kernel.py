@@ -521,10 +521,9 @@ class KernelCritic(nn.Module):
         if self._blocks():  # each run's own block, in one pass: the same arithmetic as the dense code below
             if minus is None and self.forgetting == 1.0:
                 return
-            learning = self._fill[..., :width] > 0 if mask is None else (self._fill[..., :width] > 0) & mask.unsqueeze(-1)
-            forgets = self.forgetting != 1.0
-            rows = torch.where(learning, torch.full_like(P[..., 0], self.forgetting), 1.0) if forgets else torch.ones_like(P[..., 0])
-            shrink = self._shrink(P, minus, rows, mask) if forgets and self.bounded_forgetting else torch.ones_like(P[..., 0, 0])
+            filled, rows = self._forget_rows(mask, width)  # rows all 1 without forgetting
+            bounded = self.bounded_forgetting and self.forgetting != 1.0
+            shrink = self._shrink(P, minus, rows, mask, filled) if bounded else torch.ones_like(filled[..., 0])
             n = self.count if mask is None else torch.where(mask, self.count, 0)
             blocks.block_rank1_scale_(self.P, torch.zeros_like(rows) if minus is None else minus, rows, shrink, n)
             return
@@ -534,11 +533,8 @@ class KernelCritic(nn.Module):
             minus = None
         if self.forgetting == 1.0:
             return
-        filled = self._fill[..., :width]
-        if reps > 1:
-            filled = filled.repeat_interleave(reps, dim=-1)
-        learning = filled > 0 if mask is None else (filled > 0) & mask.unsqueeze(-1)
-        rows = torch.where(learning, torch.full_like(filled, self.forgetting), 1.0).unsqueeze(-1)  # (*B, N, 1)
+        filled, rows = self._forget_rows(mask, width)
+        rows = rows.unsqueeze(-1)  # (*B, N, 1)
         if in_place:
             P.div_(rows)
             return
@@ -550,14 +546,22 @@ class KernelCritic(nn.Module):
             new = new * torch.where(filled > 0, shrink.view(*B, 1), 1.0).unsqueeze(-1)  # the padding keeps p0
         P.copy_(new)
 
+    def _forget_rows(self, mask: torch.Tensor | None, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(filled, rows)``, each ``(*B, N)`` over the leading ``width`` slots' ``N`` rows of P: 1.0 where the slot
+        is filled, and the row's divisor, mu where filled and learning, 1 elsewhere (all 1 at mu = 1)."""
+        filled = self._fill[..., :width]
+        if self.reps > 1:
+            filled = filled.repeat_interleave(self.reps, dim=-1)
+        learning = filled > 0 if mask is None else (filled > 0) & mask.unsqueeze(-1)
+        return filled, torch.where(learning, torch.full_like(filled, self.forgetting), 1.0)
+
     def _shrink(self, P: torch.Tensor, minus: torch.Tensor | None, rows: torch.Tensor, mask: torch.Tensor | None,
-                filled: torch.Tensor | None = None) -> torch.Tensor:
+                filled: torch.Tensor) -> torch.Tensor:
         """Bounded forgetting's scale of each learner's filled block, ``(*B,)``: trace(P) over the filled slots after
-        the update, ``((P - v v^T) / rows)``'s diagonal (``P``, ``minus = v`` and ``rows (*B, N)`` over the same
-        leading slots), brought down to at most ``p0`` per filled slot; 1 where it is below, or not learning. Summed
-        from P's diagonal by the same arithmetic as the update's (a compiled step then makes one pass over P; it
-        computed the new block, summed its diagonal, then scaled it: three)."""
-        filled = self._fill[..., : rows.shape[-1]] if filled is None else filled
+        the update, ``((P - v v^T) / rows)``'s diagonal (``P``, ``minus = v``, ``rows`` and ``filled`` of
+        :meth:`_forget_rows` over the same leading slots), brought down to at most ``p0`` per filled slot; 1 where it
+        is below, or not learning. Summed from P's diagonal by the same arithmetic as the update's (a compiled step
+        then makes one pass over P; it computed the new block, summed its diagonal, then scaled it: three)."""
         budget = self.p0 * filled.sum(-1)
         diag = P.diagonal(dim1=-2, dim2=-1)
         if minus is not None:
