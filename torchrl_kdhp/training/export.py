@@ -39,14 +39,16 @@ __all__ = ["compile_learner_step", "export_learner_step", "load_state_names"]
 
 
 class _Step(torch.nn.Module):
-    """The loss's ``fused_step`` as a module's forward, for ``torch.func.functional_call``."""
+    """The learner's fused step (the loss's ``fused_step``, K^-1 updated in it, then the actor-step bound) as a
+    module's forward, for ``torch.func.functional_call`` (the loss's tensors under ``loss.``)."""
 
-    def __init__(self, loss: torch.nn.Module, width: int) -> None:
+    def __init__(self, learner: OnlineLearner, width: int) -> None:
         super().__init__()
-        self.loss, self.width = loss, width
+        self.loss, self.width = learner.loss, width
+        object.__setattr__(self, "learner", learner)  # not a submodule: its loss is this module's
 
     def forward(self, x, u, x_next, mask, done):
-        return self.loss.fused_step(x, u, x_next, mask, self.width, done, None)
+        return self.learner._fused_step_bounded(x, u, x_next, mask, self.width, done, None, defer=False)
 
 
 class _Act(torch.nn.Module):
@@ -105,7 +107,7 @@ def _trace(learner: OnlineLearner) -> tuple[torch.fx.GraphModule, dict[str, torc
     if learner.model is not None:
         raise ValueError("exporting a learner step needs a fixed model; a learned model's update is not in the fused step")
     rates = _rates(learner)
-    step = _Step(loss, loss.fused_width(full=True))
+    step = _Step(learner, loss.fused_width(full=True))
     params = dict(step.named_parameters())
     state = params | dict(step.named_buffers())
     names = list(state)
@@ -116,9 +118,7 @@ def _trace(learner: OnlineLearner) -> tuple[torch.fx.GraphModule, dict[str, torc
         values = {n: t.clone() for n, t in zip(names, flat)}  # the step updates them in place
         x, u, x_next, mask, done = flat[len(names):]
         grads, _ = torch.func.functional_call(step, values, (x, u, x_next, mask, done))
-        grads = {f"loss.{k}": g for k, g in grads.items()}
-        if learner.actor_max_grad_norm is not None:
-            learner.clip_actor_grads([g for k, g in grads.items() if k.startswith("loss.actor_network.")])
+        grads = {f"loss.{k}": g for k, g in grads.items()}  # the actor's already bounded (_fused_step_bounded)
         for n, p in params.items():
             if n in grads and id(p) in rates:
                 values[n] = values[n] - rates[id(p)] * grads[n]

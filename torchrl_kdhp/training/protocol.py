@@ -88,13 +88,14 @@ class OnlineLearner:
         if self.scheduler is not None:
             self.scheduler.step()
 
-    def _fused_step_bounded(self, x, u_applied, x_next, mask, width, done=None, terminal=None):
-        """The loss's ``fused_step`` (a kernel critic's with ``defer_kinv=True``: :meth:`_step_fused` calls its
-        ``finish_fused_step`` after it), then each run's actor gradient bounded by ``actor_max_grad_norm``
-        (:meth:`clip_actor_grads`, in the compiled graph: eagerly it was some twenty small operations a step).
+    def _fused_step_bounded(self, x, u_applied, x_next, mask, width, done=None, terminal=None, *, defer: bool = True):
+        """The loss's ``fused_step`` (a kernel critic's with ``defer_kinv=True`` unless not ``defer``:
+        :meth:`_step_fused` calls its ``finish_fused_step`` after it), then each run's actor gradient bounded by
+        ``actor_max_grad_norm`` (:meth:`clip_actor_grads`, in the compiled graph: eagerly it was some twenty small
+        operations a step; the exported step, ``torchrl_kdhp.training.export``, traces it with ``defer=False``).
         A learner's own function, for the compiler to compile (its arguments named as the loss's, for the guards
         :func:`~torchrl_kdhp._compile.compile_step` keeps)."""
-        kw = {"defer_kinv": True} if self._defer else {}
+        kw = {"defer_kinv": True} if self._defer and defer else {}
         grads, metrics = self.loss.fused_step(x, u_applied, x_next, mask, width, done, terminal, **kw)
         if self.actor_max_grad_norm is not None:
             self.clip_actor_grads([g for k, g in grads.items() if k.startswith("actor_network.")])
