@@ -312,7 +312,11 @@ def test_growing_buffers_learn_as_capacity_sized_ones(mode, growth, lam, mu, bou
     # asserted first) and, in the leading block, the same numbers. Measured bit for bit (difference 0.0) at 1
     # and 2 threads, with MKL held to SSE4.2 or AVX2 and ATen to AVX2; the bound, 1e-12 of each buffer's
     # scale, is for a CPU whose BLAS picks kernels by stride and so blocks the same sums otherwise (last-bit
-    # rounding, 1e-16 per operation, over 150 steps of these well-conditioned updates)
+    # rounding, 1e-16 per operation, over 150 steps of these well-conditioned updates). A batch of learners runs
+    # its K^-1 and P products on the block kernels (critics/blocks.py), which loop over each learner's own block in
+    # a fixed order whatever the row stride and the CPU's vector width (each output a sum in slot order, no fused
+    # multiply-add): identical arithmetic on both buffers, measured 0.0 again with them, also with the kernels
+    # compiled for x86-64-v2 (SSE4.2) instead of this AVX-512 CPU (their learning bit for bit the same on both)
     grown, whole, allocations, margin = _growing_pair(mode, growth, lam, mu, bounded, monkeypatch)
     assert margin > 1e-9
     assert sorted(set(allocations)) == [8, 16, 24, 40, 60] and allocations == sorted(allocations)
@@ -388,7 +392,8 @@ def test_a_checkpoint_keeps_its_allocation_and_loads_into_any(mode, monkeypatch)
     # the same operations on the same leading blocks of buffers with other row strides (allocation against
     # capacity): measured bit for bit (0.0) at 1 and 2 threads, with MKL held to SSE4.2 or AVX2 and ATen to
     # AVX2; the bound, 1e-12 of the costate's scale, is for a BLAS that blocks the same sums otherwise by
-    # stride. Its premise, the same ALD decisions: every delta far from the threshold (asserted)
+    # stride (the block kernels a batch of learners runs do the same sums whatever the stride: 0.0 with them).
+    # Its premise, the same ALD decisions: every delta far from the threshold (asserted)
     assert min(margins) > 1e-9
     x = torch.randn(2, 2, generator=_gen(24), dtype=F64)
     torch.testing.assert_close(c(x), a(x), rtol=0, atol=1e-12 * float(a(x).abs().max()))
@@ -590,9 +595,10 @@ def test_krls_growth_batched_and_masked(mode, lam):
         _drive(alone, s, sel=slice(r, r + 1))
         for name in BUFFERS:
             # points (copies of the inputs) and count (integers) are then exactly equal; Kinv, alpha and P differ
-            # by the rounding of batched against one-learner kernels: measured at most 4.2e-11 of each buffer's
-            # scale, at 1 and 2 threads and with MKL held to SSE4.2 or AVX2 and ATen to its default or AVX2
-            # kernels, against the bound of 1e-9
+            # by the rounding of batched against one-learner kernels (the batch runs its K^-1 and P products on
+            # the block kernels, a learner alone on MKL: other summation orders): measured at most 4.2e-11 of each
+            # buffer's scale, at 1 and 2 threads, with MKL held to SSE4.2 (2.8e-11) or AVX2 and ATen to its default
+            # or AVX2 kernels, and with the block kernels compiled for x86-64-v2, against the bound of 1e-9
             ref = getattr(_whole(alone), name)
             torch.testing.assert_close(getattr(_whole(batched), name)[r : r + 1], ref, rtol=0,
                                        atol=1e-9 * float(ref.abs().max()))
