@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import copy
 import io
+import math
 import os
 import subprocess
 import sys
@@ -942,6 +943,41 @@ def test_block_kernels_equal_the_dense_products_on_each_runs_block_and_leave_the
     assert torch.equal(blocks.block_symv(M, x, torch.tensor([0, 3, a, 5, 1])), y)
     with pytest.raises(TypeError, match="float64"):
         blocks.block_symv(M.float(), x.float(), n)
+
+
+@needs_blocks
+@pytest.mark.parametrize("mu,bound", [(1.0, math.inf), (0.99, math.inf), (0.99, 0.5), (0.9, 100.0)])
+def test_the_fused_rls_kernel_is_eqs_15_and_17_on_each_runs_block(mu, bound):
+    # block_rls_ against the RLS step written out densely on each run's block: the gain P x / (mu + x^T P x), P's
+    # update ((P - v v^T) / mu) scaled so its trace is at most bound * n; the padding bitwise untouched; n = 0 keeps
+    # a run's P and gives it a zero gain. bound 0.5 scales every run's block here, bound 100 none; measured: 6.7e-16 at most
+    R, a, w = 6, 12, 9
+    g = _gen(43)
+    n = torch.tensor([0, 3, 9, 5, 1, 12])
+    A = torch.randn(R, a, a, generator=g, dtype=F64)
+    P0 = A @ A.mT / a + torch.eye(a, dtype=F64)  # symmetric positive definite, as P is
+    x = torch.randn(R, w, generator=g, dtype=F64)
+    P = P0.clone()
+    gain = blocks.block_rls_(P, x, n, mu, bound)
+    scaled = 0
+    for r in range(R):
+        k = min(int(n[r]), w)
+        block, xr = P0[r, :k, :k], x[r, :k]
+        y = block @ xr
+        d = mu + xr @ y
+        want_gain = torch.zeros(w, dtype=F64)
+        want_gain[:k] = y / d
+        new = (block - torch.outer(y, y) / d) / mu
+        if k and float(new.diagonal().sum()) > bound * k:
+            new, scaled = new * (bound * k / new.diagonal().sum()), scaled + 1
+        torch.testing.assert_close(gain[r], want_gain, rtol=0, atol=1e-14 * (1 + float(want_gain.abs().max())))
+        torch.testing.assert_close(P[r, :k, :k], new, rtol=0, atol=1e-14 * (1 + float(P0[r].abs().max())))
+        outside = torch.ones(a, a, dtype=torch.bool)
+        outside[:k, :k] = False
+        assert torch.equal(P[r][outside], P0[r][outside])
+    assert scaled == (5 if bound == 0.5 else 0)
+    with pytest.raises(ValueError, match="forgetting factor"):
+        blocks.block_rls_(P, x, n, 0.0)
 
 
 def _learn_stream(critic: KernelCritic, steps: int, seed: int) -> None:

@@ -3,7 +3,7 @@
 A batch of kernel critics keeps every run's ``K^-1`` and ``P`` in one ``(*B, a, a)`` buffer, and a tensor program
 works on the leading block of the batch's widest dictionary: a run whose dictionary holds ``n`` elements in a
 batch whose widest holds ``w`` reads and writes ``w^2`` entries for its ``n^2``. In Table III's runs (100 runs,
-dictionaries of about 55, the widest 132) that is five times the traffic, and the step is bound by it. These two
+dictionaries of about 55, the widest 132) that is five times the traffic, and the step is bound by it. These
 kernels loop over each run's own block:
 
 - :func:`block_symv`: ``y = M x`` on each run's leading ``n_r x n_r`` block of a symmetric ``M`` (``K^-1`` or ``P``),
@@ -11,7 +11,11 @@ kernels loop over each run's own block:
 - :func:`block_rank1_scale_`: ``P <- ((P - v v^T) / rows) * shrink`` on each run's leading block, in place: eq. (17)'s
   rank-1 update, the forgetting's row division and the constant-trace scale in one pass, the arithmetic of the
   dense expression element for element (its padding, where ``v`` is zero and ``rows`` and ``shrink`` are one, is
-  left as it is, as the dense expression leaves it).
+  left as it is, as the dense expression leaves it);
+- :func:`block_rls_`: the bootstrap critic's whole RLS step on ``P`` (eqs. 15 and 17 with the forgetting): the product
+  ``P k``, the gain, and the rank-1 update with the row division and the constant-trace scale, each run's block read
+  from memory once (the update follows the product while the block is in cache; the two kernels above read it twice
+  and write it once).
 
 They are plain C, compiled once per machine with the system's C compiler (``CC``, else ``cc``) into a cache folder
 (``TORCHRL_KDHP_CACHE_DIR``, default ``~/.cache/torchrl_kdhp``), loaded with :mod:`ctypes`, and registered as
@@ -35,9 +39,11 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["available", "block_symv", "block_rank1_scale_"]
+__all__ = ["available", "block_rls_", "block_symv", "block_rank1_scale_"]
 
 _SOURCE = r"""
+#include <float.h>
+#include <math.h>
 #include <stdint.h>
 
 /* y[r, :w] = M[r, :n_r, :n_r] x[r, :n_r], zero from n_r on; M symmetric, so summed over its rows
@@ -75,9 +81,51 @@ void block_rank1_scale(int64_t R, int64_t w, double* restrict P, int64_t sPr, in
         }
     }
 }
+
+/* The bootstrap RLS step of eqs. (15) and (17) with the forgetting, on each run's leading n_r block of P, in place:
+   y = P x (as block_symv), d = mu + x.y, the gain g = y / d (written, zero from n_r on), v = y / sqrt(d), then
+   P <- ((P - v v^T) / mu) * shrink, shrink bringing the block's trace down to bound * n_r where it is above (bound
+   infinite: 1). The block is read from memory once: its update follows its product while it is in cache. v: scratch. */
+void block_rls(int64_t R, int64_t w, double* restrict P, int64_t sPr, int64_t sPi, const double* restrict x, int64_t sx,
+               const int64_t* restrict n, double mu, double bound, double* restrict g, int64_t sg,
+               double* restrict v) {
+    for (int64_t r = 0; r < R; ++r) {
+        double* Pr = P + r * sPr;
+        const double* xr = x + r * sx;
+        double* restrict gr = g + r * sg;
+        const int64_t nr = n[r] < w ? n[r] : w;
+        for (int64_t j = 0; j < w; ++j) gr[j] = 0.0;
+        if (nr <= 0) continue;
+        for (int64_t i = 0; i < nr; ++i) {  /* y, in g */
+            const double xi = xr[i];
+            const double* restrict row = Pr + i * sPi;
+            for (int64_t j = 0; j < nr; ++j) gr[j] += xi * row[j];
+        }
+        double s = 0.0;
+        for (int64_t j = 0; j < nr; ++j) s += xr[j] * gr[j];
+        const double d = mu + s, rs = 1.0 / sqrt(d);
+        for (int64_t j = 0; j < nr; ++j) {
+            v[j] = gr[j] * rs;
+            gr[j] = gr[j] / d;
+        }
+        double shrink = 1.0;
+        if (bound < INFINITY) {
+            double total = 0.0;
+            for (int64_t i = 0; i < nr; ++i) total += (Pr[i * sPi + i] - v[i] * v[i]) / mu;
+            const double budget = bound * (double)nr;
+            if (total > budget) shrink = budget / (total > DBL_MIN ? total : DBL_MIN);
+        }
+        for (int64_t i = 0; i < nr; ++i) {
+            double* restrict row = Pr + i * sPi;
+            const double vi = v[i];
+            for (int64_t j = 0; j < nr; ++j) row[j] = ((row[j] - vi * v[j]) / mu) * shrink;
+        }
+    }
+}
 """
-# -ffp-contract=off: the products and sums as written (no fused multiply-add), as the eager dense code rounds them
-_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
+# -ffp-contract=off: the products and sums as written (no fused multiply-add), as the eager dense code rounds them;
+# -fno-math-errno: sqrt as the instruction (correctly rounded either way), no libm call
+_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
 
 
 def _cpu_key() -> str:
@@ -116,7 +164,8 @@ def _library() -> ctypes.CDLL | None:
     i64, ptr = ctypes.c_int64, ctypes.c_void_p
     lib.block_symv.argtypes = [i64, i64, ptr, i64, i64, ptr, i64, ptr, ptr, i64]
     lib.block_rank1_scale.argtypes = [i64, i64, ptr, i64, i64, ptr, i64, ptr, i64, ptr, ptr]
-    lib.block_symv.restype = lib.block_rank1_scale.restype = None
+    lib.block_rls.argtypes = [i64, i64, ptr, i64, i64, ptr, i64, ptr, ctypes.c_double, ctypes.c_double, ptr, i64, ptr]
+    lib.block_symv.restype = lib.block_rank1_scale.restype = lib.block_rls.restype = None
     return lib
 
 
@@ -165,15 +214,31 @@ def _block_rank1_scale(P: torch.Tensor, v: torch.Tensor, rows: torch.Tensor, shr
                                  vf.stride(0), rf.data_ptr(), rf.stride(0), sf.data_ptr(), nf.data_ptr())  # fmt: skip
 
 
+def _block_rls(P: torch.Tensor, x: torch.Tensor, n: torch.Tensor, mu: float, bound: float) -> torch.Tensor:
+    _check(P, x, n)
+    if not mu > 0 or not bound > 0:
+        raise ValueError(f"block_rls_ needs a forgetting factor mu > 0 and a trace bound > 0 (inf: none), got {mu} and {bound}")
+    Pf, xf = _flat(P, 2, "P"), _flat(x.contiguous(), 1, "x")
+    nf = n.contiguous().view(-1)
+    g = torch.empty_like(xf)
+    scratch = torch.empty(xf.shape[-1], dtype=xf.dtype)
+    _library().block_rls(Pf.shape[0], xf.shape[-1], Pf.data_ptr(), Pf.stride(0), Pf.stride(1), xf.data_ptr(),
+                         xf.stride(0), nf.data_ptr(), mu, bound, g.data_ptr(), g.stride(0), scratch.data_ptr())  # fmt: skip
+    return g.view(x.shape)
+
+
 # Registered with the low-level ``torch.library`` API, a CPU kernel and a fake (shape) function: a call dispatches
 # in about 2 us, where ``torch.library.custom_op``'s Python autograd layer took about 6 (measured)
 _OPS = torch.library.Library("torchrl_kdhp", "DEF")
 _OPS.define("block_symv(Tensor M, Tensor x, Tensor n) -> Tensor")
 _OPS.define("block_rank1_scale_(Tensor(a!) P, Tensor v, Tensor rows, Tensor shrink, Tensor n) -> ()")
+_OPS.define("block_rls_(Tensor(a!) P, Tensor x, Tensor n, float mu, float bound) -> Tensor")
 _OPS.impl("block_symv", _block_symv, "CPU")
+_OPS.impl("block_rls_", _block_rls, "CPU")
 _OPS.impl("block_rank1_scale_", _block_rank1_scale, "CPU")
 torch.library.register_fake("torchrl_kdhp::block_symv")(lambda M, x, n: torch.empty_like(x, memory_format=torch.contiguous_format))
 torch.library.register_fake("torchrl_kdhp::block_rank1_scale_")(lambda P, v, rows, shrink, n: None)
+torch.library.register_fake("torchrl_kdhp::block_rls_")(lambda P, x, n, mu, bound: torch.empty_like(x, memory_format=torch.contiguous_format))
 
 
 def block_symv(M: torch.Tensor, x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
@@ -187,3 +252,14 @@ def block_rank1_scale_(P: torch.Tensor, v: torch.Tensor, rows: torch.Tensor, shr
     ``P (*B, a, a)``, with ``v``, ``rows (*B, w)``, ``shrink (*B,)`` and ``n (*B,)`` (clamped to ``[0, w]``; 0 leaves
     a run as it is). The op ``torch.ops.torchrl_kdhp.block_rank1_scale_``."""
     torch.ops.torchrl_kdhp.block_rank1_scale_.default(P, v, rows, shrink, n)
+
+
+def block_rls_(P: torch.Tensor, x: torch.Tensor, n: torch.Tensor, mu: float, bound: float = float("inf")) -> torch.Tensor:
+    """One bootstrap RLS step (eqs. 15 and 17 with forgetting ``mu``) on each run's leading block of ``P (*B, a, a)``,
+    in place, in one pass over the block: ``y = P x``, ``d = mu + x^T y``, ``v = y / sqrt(d)``, then ``P = ((P - v v^T)
+    / mu) * shrink``, where ``shrink`` brings the block's trace down to ``bound * n`` if it is above (constant-trace
+    forgetting; ``bound`` infinite: none). Returns the gain ``g = y / d``, ``(*B, w)``, zero from ``n`` on (``n (*B,)``
+    clamped to ``[0, w]``; 0 leaves a run's P as it is and gives it a zero gain). The op
+    ``torch.ops.torchrl_kdhp.block_rls_``; the same arithmetic as :func:`block_symv` then :func:`block_rank1_scale_`
+    with ``rows = mu``, but for the order of two sums (``x^T y`` and the trace)."""
+    return torch.ops.torchrl_kdhp.block_rls_.default(P, x, n, float(mu), float(bound))

@@ -17,6 +17,7 @@ Options beyond the paper's eqs.: RLS-TD(lambda) (``trace_decay``), forgetting wi
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Sequence
 
 import torch
@@ -578,16 +579,22 @@ class KernelCritic(nn.Module):
         RLS step, :meth:`rls_update`'s, has no trace), for :meth:`_decay_trace`."""
         w = phi.shape[-1]
         P, alpha = self.P[..., :w, :w], self.alpha[..., :w, :]
+        fused = self.growth != "krls" and self._blocks()
         if self.growth == "krls":
             g, v = self._krls_gain(phi, P)
+        elif fused:  # eqs. (15) and (17) and the forgetting on each run's own block, in one pass over it
+            n = self.count if mask is None else torch.where(mask, self.count, 0)  # 0: P kept, gain 0
+            bound = self.p0 if self.bounded_forgetting and self.forgetting != 1.0 else math.inf
+            g, v = blocks.block_rls_(self.P, phi, n, self.forgetting, bound), None
         else:
-            Pphi = blocks.block_symv(self.P, phi, self.count) if self._blocks() else symmetric_matvec(P, phi)  # P_t k(x_t)
+            Pphi = symmetric_matvec(P, phi)  # P_t k(x_t)
             denom = self.forgetting + (phi * Pphi).sum(-1)  # eq. (15) denominator
             v = Pphi * denom.rsqrt().unsqueeze(-1)  # P k k^T P / denom = v v^T, kept exactly symmetric
             g = Pphi / denom.unsqueeze(-1)  # eq. (15) gain
         if mask is not None:
-            v = torch.where(mask.unsqueeze(-1), v, 0.0)
-            g = torch.where(mask.unsqueeze(-1), g, 0.0)
+            if not fused:
+                v = torch.where(mask.unsqueeze(-1), v, 0.0)
+                g = torch.where(mask.unsqueeze(-1), g, 0.0)
             err = torch.where(mask.unsqueeze(-1), err, 0.0)
         E = None
         if self.trace_decay == 0 or not traced:
@@ -595,7 +602,8 @@ class KernelCritic(nn.Module):
         else:  # RLS-TD(lambda): the gain kron I_n enters the trace, alpha_i += E_i err
             E = self._eligibility(g)
             alpha.add_(_slot_products(err.unsqueeze(-2), E).squeeze(-2).mT)  # alpha_i += E_i err
-        self._forget(mask, w, minus=v)  # eq. (17) (eagerly in place: no (w, w) temporary), then P /= mu
+        if not fused:
+            self._forget(mask, w, minus=v)  # eq. (17) (eagerly in place: no (w, w) temporary), then P /= mu
         return E
 
     def _newest_slot(self, w: int) -> torch.Tensor:
