@@ -946,6 +946,34 @@ def test_block_kernels_equal_the_dense_products_on_each_runs_block_and_leave_the
 
 
 @needs_blocks
+def test_the_pending_kinv_kernel_adds_v_v_t_where_one_is_pending_only():
+    # K += v v^T on each run's leading n block where v is not zero there, then v = 0; runs with a zero v (or n = 0)
+    # and every entry outside the blocks bitwise untouched; one rounding per entry (a fused multiply-add): within
+    # one ulp of the exact sum, as measured against Fraction arithmetic below
+    from fractions import Fraction
+
+    R, a, w = 5, 10, 8
+    g = _gen(44)
+    K0 = torch.randn(R, a, a, generator=g, dtype=F64)
+    v0 = torch.randn(R, w, generator=g, dtype=F64)
+    n = torch.tensor([4, 8, 3, 0, 6])
+    v0[torch.arange(w) >= n.unsqueeze(-1)] = 0.0  # zero beyond each run's n, as a pending v is
+    v0[2] = 0.0  # nothing pending
+    K, v = K0.clone(), v0.clone()
+    blocks.block_add_pending_(K, v, n)
+    assert not v.any()
+    for r in range(R):
+        k = int(n[r]) if v0[r].any() else 0
+        outside = torch.ones(a, a, dtype=torch.bool)
+        outside[:k, :k] = False
+        assert torch.equal(K[r][outside], K0[r][outside])
+        for i in range(k):
+            for j in range(k):
+                exact = float(Fraction(K0[r, i, j].item()) + Fraction(v0[r, i].item()) * Fraction(v0[r, j].item()))
+                assert abs(K[r, i, j].item() - exact) <= math.ulp(exact)
+
+
+@needs_blocks
 @pytest.mark.parametrize("mu,bound", [(1.0, math.inf), (0.99, math.inf), (0.99, 0.5), (0.9, 100.0)])
 def test_the_fused_rls_kernel_is_eqs_15_and_17_on_each_runs_block(mu, bound):
     # block_rls_ against the RLS step written out densely on each run's block: the gain P x / (mu + x^T P x), P's
@@ -1012,10 +1040,13 @@ def test_a_batch_learns_on_its_runs_blocks_what_it_learns_on_the_batchs_widest(s
     sizes = blocked.count
     assert torch.equal(sizes, dense.count) and len(set(sizes.tolist())) == 4 and int(sizes.min()) < int(sizes.max()) // 2
     assert torch.equal(blocked.points, dense.points)
-    for name in ("alpha", "Kinv", "P"):
+    # K^-1's update is a fused multiply-add per entry on the block kernel, as ATen's addcmul_ rounds it on a CPU with
+    # FMA (identical here, measured 0.0); where ATen's kernels do not fuse it (ATEN_CPU_CAPABILITY=default) the two
+    # round apart, 5.4e-11 of K^-1's scale after 150 steps (measured; its rank-1 updates cancel: entries up to 6e3)
+    for name, bound in (("alpha", 1e-12), ("Kinv", 1e-9), ("P", 1e-12)):
         ours, ref = getattr(blocked, name), getattr(dense, name)
         err = float((ours - ref).abs().max() / ref.abs().max())
-        assert err <= 1e-12, f"{name}: relative difference {err:.2e}"
+        assert err <= bound, f"{name}: relative difference {err:.2e}"
 
 
 @pytest.mark.parametrize("how", ["no compiler", "switched off"])

@@ -15,7 +15,8 @@ kernels loop over each run's own block:
 - :func:`block_rls_`: the bootstrap critic's whole RLS step on ``P`` (eqs. 15 and 17 with the forgetting): the product
   ``P k``, the gain, and the rank-1 update with the row division and the constant-trace scale, each run's block read
   from memory once (the update follows the product while the block is in cache; the two kernels above read it twice
-  and write it once).
+  and write it once);
+- :func:`block_add_pending_`: a deferred rank-1 update of ``K^-1`` applied to the runs that have one pending.
 
 They are plain C, compiled once per machine with the system's C compiler (``CC``, else ``cc``) into a cache folder
 (``TORCHRL_KDHP_CACHE_DIR``, default ``~/.cache/torchrl_kdhp``), loaded with :mod:`ctypes`, and registered as
@@ -39,7 +40,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["available", "block_rls_", "block_symv", "block_rank1_scale_"]
+__all__ = ["available", "block_add_pending_", "block_rls_", "block_symv", "block_rank1_scale_"]
 
 _SOURCE = r"""
 #include <float.h>
@@ -79,6 +80,27 @@ void block_rank1_scale(int64_t R, int64_t w, double* restrict P, int64_t sPr, in
             const double vi = vr[i], ri = rr[i];
             for (int64_t j = 0; j < nr; ++j) row[j] = ((row[j] - vi * vr[j]) / ri) * s;
         }
+    }
+}
+
+/* K[r, :n_r, :n_r] += v_r v_r^T, then v_r = 0, for each run whose v_r is not zero on its first n_r entries (zero
+   beyond them): a deferred rank-1 update of K^-1, applied to the runs that have one, the others untouched. Each
+   entry one fused multiply-add, as ATen's vectorized addcmul_ (the dense code's update) rounds it on CPUs with FMA. */
+void block_add_pending(int64_t R, int64_t w, double* restrict K, int64_t sKr, int64_t sKi, double* restrict v,
+                       int64_t sv, const int64_t* restrict n) {
+    for (int64_t r = 0; r < R; ++r) {
+        double* restrict vr = v + r * sv;
+        const int64_t nr = n[r] < w ? n[r] : w;
+        int pending = 0;
+        for (int64_t j = 0; j < nr; ++j) pending |= vr[j] != 0.0;
+        if (!pending) continue;
+        double* Kr = K + r * sKr;
+        for (int64_t i = 0; i < nr; ++i) {
+            double* restrict row = Kr + i * sKi;
+            const double vi = vr[i];
+            for (int64_t j = 0; j < nr; ++j) row[j] = fma(vi, vr[j], row[j]);
+        }
+        for (int64_t j = 0; j < nr; ++j) vr[j] = 0.0;
     }
 }
 
@@ -165,7 +187,8 @@ def _library() -> ctypes.CDLL | None:
     lib.block_symv.argtypes = [i64, i64, ptr, i64, i64, ptr, i64, ptr, ptr, i64]
     lib.block_rank1_scale.argtypes = [i64, i64, ptr, i64, i64, ptr, i64, ptr, i64, ptr, ptr]
     lib.block_rls.argtypes = [i64, i64, ptr, i64, i64, ptr, i64, ptr, ctypes.c_double, ctypes.c_double, ptr, i64, ptr]
-    lib.block_symv.restype = lib.block_rank1_scale.restype = lib.block_rls.restype = None
+    lib.block_add_pending.argtypes = [i64, i64, ptr, i64, i64, ptr, i64, ptr]
+    lib.block_symv.restype = lib.block_rank1_scale.restype = lib.block_rls.restype = lib.block_add_pending.restype = None
     return lib
 
 
@@ -227,6 +250,15 @@ def _block_rls(P: torch.Tensor, x: torch.Tensor, n: torch.Tensor, mu: float, bou
     return g.view(x.shape)
 
 
+def _block_add_pending(K: torch.Tensor, v: torch.Tensor, n: torch.Tensor) -> None:
+    _check(K, v, n)
+    if v.stride(-1) != 1 or (v.ndim > 1 and v.view(-1, v.shape[-1]).stride(0) != v.shape[-1]):
+        raise ValueError(f"block_add_pending_ updates v in place: it needs v contiguous, got strides {tuple(v.stride())}")
+    Kf, vf, nf = _flat(K, 2, "K"), v.view(-1, v.shape[-1]), n.contiguous().view(-1)
+    _library().block_add_pending(Kf.shape[0], vf.shape[-1], Kf.data_ptr(), Kf.stride(0), Kf.stride(1), vf.data_ptr(),
+                                 vf.stride(0), nf.data_ptr())  # fmt: skip
+
+
 # Registered with the low-level ``torch.library`` API, a CPU kernel and a fake (shape) function: a call dispatches
 # in about 2 us, where ``torch.library.custom_op``'s Python autograd layer took about 6 (measured)
 _OPS = torch.library.Library("torchrl_kdhp", "DEF")
@@ -234,10 +266,13 @@ _OPS.define("block_symv(Tensor M, Tensor x, Tensor n) -> Tensor")
 _OPS.define("block_rank1_scale_(Tensor(a!) P, Tensor v, Tensor rows, Tensor shrink, Tensor n) -> ()")
 _OPS.define("block_rls_(Tensor(a!) P, Tensor x, Tensor n, float mu, float bound) -> Tensor")
 _OPS.impl("block_symv", _block_symv, "CPU")
+_OPS.define("block_add_pending_(Tensor(a!) K, Tensor(b!) v, Tensor n) -> ()")
 _OPS.impl("block_rls_", _block_rls, "CPU")
+_OPS.impl("block_add_pending_", _block_add_pending, "CPU")
 _OPS.impl("block_rank1_scale_", _block_rank1_scale, "CPU")
 torch.library.register_fake("torchrl_kdhp::block_symv")(lambda M, x, n: torch.empty_like(x, memory_format=torch.contiguous_format))
 torch.library.register_fake("torchrl_kdhp::block_rank1_scale_")(lambda P, v, rows, shrink, n: None)
+torch.library.register_fake("torchrl_kdhp::block_add_pending_")(lambda K, v, n: None)
 torch.library.register_fake("torchrl_kdhp::block_rls_")(lambda P, x, n, mu, bound: torch.empty_like(x, memory_format=torch.contiguous_format))
 
 
@@ -263,3 +298,11 @@ def block_rls_(P: torch.Tensor, x: torch.Tensor, n: torch.Tensor, mu: float, bou
     ``torch.ops.torchrl_kdhp.block_rls_``; the same arithmetic as :func:`block_symv` then :func:`block_rank1_scale_`
     with ``rows = mu``, but for the order of two sums (``x^T y`` and the trace)."""
     return torch.ops.torchrl_kdhp.block_rls_.default(P, x, n, float(mu), float(bound))
+
+
+def block_add_pending_(K: torch.Tensor, v: torch.Tensor, n: torch.Tensor) -> None:
+    """In place, ``K[:n, :n] += v v^T`` and then ``v = 0`` for each run whose ``v`` is not zero on its first ``n``
+    entries, ``K (*B, a, a)``, ``v (*B, w)`` contiguous and zero from ``n (*B,)`` on (clamped to ``[0, w]``); the other
+    runs' ``K`` and ``v`` untouched: a deferred rank-1 update applied where one is pending, in one pass over each
+    such run's block, without gathering the runs first. The op ``torch.ops.torchrl_kdhp.block_add_pending_``."""
+    torch.ops.torchrl_kdhp.block_add_pending_.default(K, v, n)

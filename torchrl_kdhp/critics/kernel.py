@@ -446,9 +446,13 @@ class KernelCritic(nn.Module):
 
     @torch.no_grad()
     def apply_deferred(self) -> None:
-        """Apply the K^-1 update a deferred :meth:`ald_step` left, to the learners that added an element (an
-        eager gather, the same rank-1 update as :meth:`add_to_dictionary`'s, and a scatter; a host sync); a
-        no-op when none is pending."""
+        """Apply the K^-1 update a deferred :meth:`ald_step` left, to the learners that added an element (the same
+        rank-1 update as :meth:`add_to_dictionary`'s: for a batch on the block kernels, one native pass over those
+        learners' blocks; otherwise an eager gather, the update and a scatter, a host sync); a no-op when none is
+        pending."""
+        if self._blocks(kinv=True):
+            blocks.block_add_pending_(self.Kinv, self._pending_v, self.count)
+            return
         a = self.allocated
         K, V = self.Kinv.view(-1, a, a), self._pending_v.view(-1, a)
         runs = V.ne(0).any(-1).nonzero().squeeze(-1)
@@ -473,6 +477,8 @@ class KernelCritic(nn.Module):
         v = torch.where(added.unsqueeze(-1), v * (delta + self.ridge).rsqrt().unsqueeze(-1), 0.0)
         if defer:
             self._pending_v[..., :w].copy_(v)
+        elif self._blocks(kinv=True):  # the kernel apply_deferred runs: the same numbers, deferred or not
+            blocks.block_add_pending_(self.Kinv, v.contiguous(), self.count + 1)  # v (a temporary) left zero
         else:
             self.Kinv[..., :w, :w].addcmul_(v.unsqueeze(-1), v.unsqueeze(-2))
         write = (new_slot & added.unsqueeze(-1)).unsqueeze(-1)
