@@ -1,6 +1,8 @@
 """DHPLoss and KDHPLoss against independent autograd computations of eqs. (13), (14) and (19)."""
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -132,6 +134,53 @@ def test_actor_after_holds_each_runs_actor_until_its_dictionary_has_that_many_el
         torch.testing.assert_close(p.grad[ready], q.grad[ready], rtol=0, atol=0)
     with pytest.raises(ValueError, match="actor_after"):
         KDHPLoss(actor, critic, plant, actor_after=-1)
+
+
+@pytest.mark.parametrize("name", ["cartpole", "double_cartpole"])
+def test_the_actor_step_on_the_dictionary_is_eq19_at_each_dictionary_state(name):
+    # actor_on_dictionary = W: the actor's gradient is the transition's plus W times that of the mean over each run's
+    # dictionary states x_i of c(x_i, u(x_i)) + gamma lambda(x_i')^T x_i', x_i' = f(x_i, u(x_i)), lambda held fixed
+    # (eq. 19 at x_i), written out here state by state with autograd; the fused step gives the same gradient, and a
+    # run masked out none
+    plant = make_plant(name)
+    n, W, gamma = plant.state_dim, 0.7, 0.95
+    actor = make_actor(n, odd=True, input_scale=[0.5] * n)
+    critic = KernelCritic(kernel=GaussianKernel(sigma=1.5), in_dim=n, out_dim=n, capacity=20, batch_shape=(R,))
+    gen = torch.Generator().manual_seed(6)
+    for j in range(6):  # dictionaries of 3 to 6 elements, a weight vector of each run's own
+        critic.add_to_dictionary(0.3 * torch.randn(R, n, generator=gen, dtype=F64), mask=torch.arange(R) < 2 + j)
+    critic.alpha.data[..., : int(critic.count.max()), :] = torch.randn(R, int(critic.count.max()), n, generator=gen, dtype=F64)
+    critic.alpha.data *= critic._fill.unsqueeze(-1)
+    loss = KDHPLoss(actor, critic, plant, gamma=gamma, actor_on_dictionary=W, grow_dictionary=False)
+    plain = KDHPLoss(actor, critic, plant, gamma=gamma, grow_dictionary=False)
+    td = transition(plant, actor, seed=9)
+    td["learn_mask"] = torch.tensor([True, True, True, False, True])
+    loss.set_keys(mask="learn_mask")
+    plain.set_keys(mask="learn_mask")
+    params = list(actor.parameters())
+    grads = torch.autograd.grad(loss(td)["loss_actor"], params)
+    base = torch.autograd.grad(plain(td)["loss_actor"], params)
+    J = 0.0
+    for i in range(int(critic.count.max())):
+        x = critic.points[:, i, :]
+        u = actor(x)
+        x_next = plant(x, u)
+        per_run = plant.cost(x, u) + gamma * (critic(x_next).detach() * x_next).sum(-1)
+        J = J + (per_run * critic._fill[:, i] / critic.count * td["learn_mask"]).sum()
+    extra = torch.autograd.grad(J, params)
+    for g, b, e in zip(grads, base, extra):
+        torch.testing.assert_close(g, b + W * e, rtol=1e-10, atol=1e-13)
+        assert (g[3] == 0).all() and (e.flatten(1).abs().sum(-1) > 0)[[0, 1, 2, 4]].all()
+    # the fused step (the critic's TD step, then the actor's gradient) against update_critic, then forward
+    two_calls, fused = copy.deepcopy(loss), copy.deepcopy(loss)
+    two_calls.update_critic(td)
+    want = torch.autograd.grad(two_calls(td)["loss_actor"], list(two_calls.actor_network.parameters()))
+    got, _ = fused.fused_step(td["observation"], td["action"], td["next", "observation"], td["learn_mask"],
+                              fused.fused_width(), two_calls.trajectory_done(td))
+    for (key, g), e in zip(got.items(), want, strict=True):
+        torch.testing.assert_close(g, e, rtol=1e-10, atol=1e-13, msg=key)
+    with pytest.raises(ValueError, match="actor_on_dictionary"):
+        KDHPLoss(actor, critic, plant, actor_on_dictionary=-1.0)
 
 
 def test_kdhp_critic_step_is_the_kernel_td_update():

@@ -285,6 +285,7 @@ def test_an_experiment_whose_batch_shrinks_writes_the_records_and_checkpoints_of
         ("algo.critic.td_mode=exact", "algo.critic.td_mode"),
         ("algo.critic.trace_decay=1", "algo.critic.trace_decay"),
         ("algo.critic.growth=engel", "algo.critic.growth"),
+        ("algo.critic.actor_on_dictionary=-0.5", "algo.critic.actor_on_dictionary"),
         ("algo.critic.odd=yes", "algo.critic.odd"),  # a wrong type: TypeError
         ("runs=2.5", "runs"),
         ("+algo.max_trials=5", "algo.max_trials"),  # not a key of the algo block (max_trials is top-level)

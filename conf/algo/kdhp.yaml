@@ -22,3 +22,4 @@ critic:
   dictionary: online        # online (ALD on every x_t) | prebuilt (the paper's Step 1, from sampled states)
   prebuilt_samples: 2000    # for `prebuilt`: states drawn uniformly in +-env.kernel_scale
   actor_after: 0            # dictionary elements a run's critic holds before its actor learns (0: from the first step)
+  actor_on_dictionary: 0.0  # weight of a second actor step, eq. (19) through the model at every dictionary state (mean over them); 0: off (the paper)

@@ -19,7 +19,7 @@ from torchrl_kdhp.plants import PlantModel
 from torchrl_kdhp.models import MLPModel, RLSModel
 from torchrl_kdhp.training.agents import DTYPES, Agent, run_generators
 from torchrl_kdhp.training.protocol import OnlineLearner
-from torchrl_kdhp.validation import BOOL, NON_NEGATIVE_INT, POSITIVE, POSITIVE_INT, nested, number, one_of, setting
+from torchrl_kdhp.validation import BOOL, NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, POSITIVE_INT, nested, number, one_of, setting
 
 
 @dataclass
@@ -40,6 +40,7 @@ class KernelCriticConfig:
     dictionary: str = setting(rule=one_of(("online", "prebuilt")))
     prebuilt_samples: int = setting(rule=POSITIVE_INT)
     actor_after: int = setting(0, rule=NON_NEGATIVE_INT)  # dictionary elements before a run's actor learns
+    actor_on_dictionary: float = setting(0.0, rule=NON_NEGATIVE)  # weight of the actor's model-based step at the dictionary's states
 
 
 @dataclass
@@ -149,7 +150,7 @@ class KDHP(OnlineAlgorithm):
             critic.build_dictionary((2 * torch.stack(draws) - 1) * half)
         plant = learner_plant(cfg, env, seeds)
         loss = self.loss_class(actor, critic, plant, gamma=cfg.gamma, grow_dictionary=not prebuilt,
-                               actor_after=c.get("actor_after", 0))  # fmt: skip
+                               actor_after=c.get("actor_after", 0), actor_on_dictionary=c.get("actor_on_dictionary", 0.0))  # fmt: skip
         learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=a.actor_lr), compile=compiled,
                                 actor_max_grad_norm=a.actor.get("max_grad_norm"), actor_lr_warmup=a.actor.get("lr_warmup", 0))  # fmt: skip
         return Agent(policy=model_acting_policy(cfg, actor, seeds, compiled), learner=learner, actor=actor, critic=critic,

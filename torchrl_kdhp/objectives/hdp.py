@@ -164,3 +164,7 @@ class KHDPLoss(KDHPLoss):
     def costate(self, x: torch.Tensor) -> torch.Tensor:
         """``dV/dx`` at ``x (*S, *B, n)`` by autograd through the kernel (:func:`value_gradient`)."""
         return value_gradient(self.critic_network, x)
+
+    def costate_over(self, x: torch.Tensor, width: int) -> torch.Tensor:
+        """:meth:`costate` (``width`` unused: no fused step)."""
+        return self.costate(x)

@@ -4,13 +4,14 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
+from torch.func import functional_call, vjp
 
 from torchrl_kdhp.actors import MLPActor
 from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.nets import in_order
 from torchrl_kdhp.objectives.common import DualHeuristicLoss
 from torchrl_kdhp.plants import PlantModel
-from torchrl_kdhp.validation import NON_NEGATIVE_INT, check
+from torchrl_kdhp.validation import NON_NEGATIVE, NON_NEGATIVE_INT, check
 
 
 class KDHPLoss(DualHeuristicLoss):
@@ -35,6 +36,11 @@ class KDHPLoss(DualHeuristicLoss):
             dictionary prebuilt with :meth:`KernelCritic.build_dictionary` (the paper's Step 1). Default True.
         actor_after (int): a run's actor learns only once its critic's dictionary holds at least this many
             elements (its critic learns from the first step); 0, the default: the actor learns from the first step.
+        actor_on_dictionary (float): the weight of a second term of the actor's step, eq. (19) at every state of
+            the run's dictionary (the states its critic has learned at) through the model, ``dJ/du = dc/du + gamma
+            lambda(x')^T G`` with ``x' = f(x_i, u(x_i))``, averaged over the filled slots: a model-based actor
+            step over the region the run has visited, beside the one at ``x_t``; once per :meth:`forward` (per
+            transition online). 0, the default (the paper's): the actor steps at ``x_t`` only.
         runs_first, bootstrap_terminal: the batch layout and the treatment of ``terminated``, as
             :class:`~torchrl_kdhp.objectives.DualHeuristicLoss` has them.
 
@@ -68,6 +74,7 @@ class KDHPLoss(DualHeuristicLoss):
         gamma: float = 0.95,
         grow_dictionary: bool = True,
         actor_after: int = 0,
+        actor_on_dictionary: float = 0.0,
         runs_first: bool = False,
         bootstrap_terminal: bool = True,
     ) -> None:
@@ -77,6 +84,7 @@ class KDHPLoss(DualHeuristicLoss):
                          bootstrap_terminal=bootstrap_terminal)  # fmt: skip
         self.grow_dictionary = bool(grow_dictionary)
         self.actor_after = check("actor_after", actor_after, NON_NEGATIVE_INT)
+        self.actor_on_dictionary = float(check("actor_on_dictionary", actor_on_dictionary, NON_NEGATIVE))
 
     def actor_mask(self, mask: torch.Tensor) -> torch.Tensor:
         """The runs whose actor steps: ``mask`` and, with ``actor_after``, a dictionary of at least that many elements."""
@@ -139,8 +147,44 @@ class KDHPLoss(DualHeuristicLoss):
         terms = self.transition_terms(td, need_D=False)
         with torch.no_grad():
             lam_next = self.no_cost_to_go(td, self.costate(self.read(td, ("next", self.tensor_keys.observation))))
-        loss_actor, dJdu = self.actor_loss(terms, lam_next, self.actor_mask(mask))
+        actor_mask = self.actor_mask(mask)
+        loss_actor, dJdu = self.actor_loss(terms, lam_next, actor_mask)
+        if self.actor_on_dictionary > 0:
+            B = self.actor_network.batch_shape
+            width = self.critic_network.width()
+            X, weight = self.dictionary_states(width)
+            with torch.enable_grad():
+                u = self.actor_network(X)  # its graph to the parameters
+            step = self.dictionary_step(X, u.detach(), weight, actor_mask.reshape(-1, *B).any(0), width)
+            loss_actor = loss_actor + (u * step).sum()
         return TensorDict(self._actor_metrics(loss_actor, dJdu, mask), batch_size=[])
+
+    def costate_over(self, x: torch.Tensor, width: int) -> torch.Tensor:
+        """:meth:`costate` on the critic's leading ``width`` slots, without shape checks (the fused step's form)."""
+        return self.critic_network.evaluate(x, width)
+
+    def dictionary_states(self, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The states of each run's dictionary over the leading ``width`` slots as samples, ``(width, *B, n)``, and
+        their weights in ``actor_on_dictionary``'s term, ``(width, *B)``: that weight over the run's filled slots,
+        0 in the others."""
+        critic = self.critic_network
+        nb = len(critic.batch_shape)
+        fill = critic._fill[..., :width]
+        weight = fill * (self.actor_on_dictionary / critic.count.clamp_min(1).to(fill.dtype)).unsqueeze(-1)
+        return critic.points[..., :width, :].movedim(nb, 0), weight.movedim(nb, 0)
+
+    def dictionary_step(self, X: torch.Tensor, u: torch.Tensor, weight: torch.Tensor, mask: torch.Tensor,
+                        width: int) -> torch.Tensor:
+        """The cotangent ``(width, *B, m)`` the actor's parameters pull back at the dictionary's states ``X`` with
+        its actions ``u`` there (values, without a graph): eq. (19)'s ``dJ/du = dc/du + gamma lambda(x')^T G`` at
+        the model's ``x' = f(X, u)`` (one ``torch.func.vjp`` of the model gives ``dc/du`` and ``G^T (gamma
+        lambda(x'))`` together), projected as :meth:`~torchrl_kdhp.actors.MLPActor.step_cotangent` projects the
+        transition's, times each state's ``weight``; zero for the runs not in ``mask (*B,)``."""
+        plant = self.plant
+        (x_next, cost), pullback = vjp(lambda a: (plant.step(X, a), plant.cost(X, a)), u)
+        lam_next = self.costate_over(x_next, width)
+        dJdu = pullback((self.gamma * lam_next, torch.ones_like(cost)))[0]
+        return self.actor_network.step_cotangent(u, dJdu) * torch.where(mask, weight, 0.0).unsqueeze(-1)
 
     def fused_width(self, full: bool = False) -> int:
         """The critic's filled block plus the one slot the ALD test may fill (the ``width`` of :meth:`fused_step`),
@@ -190,7 +234,17 @@ class KDHPLoss(DualHeuristicLoss):
         lam_next = critic.evaluate(x_next, width)
         if terminal is not None:
             lam_next = torch.where(terminal.unsqueeze(-1), 0.0, lam_next)
-        grads, loss_actor, dJdu = self.fused_actor_gradient(terms, pullback, lam_next, self.actor_mask(mask))
+        actor_mask = self.actor_mask(mask)
+        grads, loss_actor, dJdu = self.fused_actor_gradient(terms, pullback, lam_next, actor_mask)
+        if self.actor_on_dictionary > 0:  # forward's second term, by the actor's vjp at the dictionary's states
+            actor = self.actor_network
+            X, weight = self.dictionary_states(width)
+            params = {k: p.detach() for k, p in actor.named_parameters()}
+            u, pull = vjp(lambda p: functional_call(actor, p, (X,), {"surrogate": True}), params)
+            step = self.dictionary_step(X, actor.surrogate_value(u), weight, actor_mask, width)
+            extra = pull(step)[0]
+            grads = {k: g + extra[k.removeprefix("actor_network.")] for k, g in grads.items()}
+            loss_actor = loss_actor + (actor.surrogate_value(u) * step).sum()
         metrics = self._critic_metrics(residual, mask) | self._actor_metrics(loss_actor, dJdu, mask)
         metrics["actor_grad_norm"] = self.grad_norm(grads, mask)
         return grads, metrics
