@@ -237,8 +237,9 @@ def _block_rank1_scale(P: torch.Tensor, v: torch.Tensor, rows: torch.Tensor, shr
                                  vf.stride(0), rf.data_ptr(), rf.stride(0), sf.data_ptr(), nf.data_ptr())  # fmt: skip
 
 
-def _block_rls(P: torch.Tensor, x: torch.Tensor, n: torch.Tensor, mu: float, bound: float) -> torch.Tensor:
+def _block_rls(P: torch.Tensor, x: torch.Tensor, n: torch.Tensor, scalars: torch.Tensor) -> torch.Tensor:
     _check(P, x, n)
+    mu, bound = scalars.tolist()
     if not mu > 0 or not bound > 0:
         raise ValueError(f"block_rls_ needs a forgetting factor mu > 0 and a trace bound > 0 (inf: none), got {mu} and {bound}")
     Pf, xf = _flat(P, 2, "P"), _flat(x.contiguous(), 1, "x")
@@ -264,7 +265,10 @@ def _block_add_pending(K: torch.Tensor, v: torch.Tensor, n: torch.Tensor) -> Non
 _OPS = torch.library.Library("torchrl_kdhp", "DEF")
 _OPS.define("block_symv(Tensor M, Tensor x, Tensor n) -> Tensor")
 _OPS.define("block_rank1_scale_(Tensor(a!) P, Tensor v, Tensor rows, Tensor shrink, Tensor n) -> ()")
-_OPS.define("block_rls_(Tensor(a!) P, Tensor x, Tensor n, float mu, float bound) -> Tensor")
+# block_rls_'s mu and bound in a tensor: dynamo traces a module's float attributes as symbolic floats, which a float
+# argument of a custom op cannot take (as floats they restarted the compiled step's analysis to specialize them:
+# 10 to 15 s more compiling in a Table III run, measured)
+_OPS.define("block_rls_(Tensor(a!) P, Tensor x, Tensor n, Tensor scalars) -> Tensor")
 _OPS.impl("block_symv", _block_symv, "CPU")
 _OPS.define("block_add_pending_(Tensor(a!) K, Tensor(b!) v, Tensor n) -> ()")
 _OPS.impl("block_rls_", _block_rls, "CPU")
@@ -273,7 +277,7 @@ _OPS.impl("block_rank1_scale_", _block_rank1_scale, "CPU")
 torch.library.register_fake("torchrl_kdhp::block_symv")(lambda M, x, n: torch.empty_like(x, memory_format=torch.contiguous_format))
 torch.library.register_fake("torchrl_kdhp::block_rank1_scale_")(lambda P, v, rows, shrink, n: None)
 torch.library.register_fake("torchrl_kdhp::block_add_pending_")(lambda K, v, n: None)
-torch.library.register_fake("torchrl_kdhp::block_rls_")(lambda P, x, n, mu, bound: torch.empty_like(x, memory_format=torch.contiguous_format))
+torch.library.register_fake("torchrl_kdhp::block_rls_")(lambda P, x, n, scalars: torch.empty_like(x, memory_format=torch.contiguous_format))
 
 
 def block_symv(M: torch.Tensor, x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
@@ -297,7 +301,8 @@ def block_rls_(P: torch.Tensor, x: torch.Tensor, n: torch.Tensor, mu: float, bou
     clamped to ``[0, w]``; 0 leaves a run's P as it is and gives it a zero gain). The op
     ``torch.ops.torchrl_kdhp.block_rls_``; the same arithmetic as :func:`block_symv` then :func:`block_rank1_scale_`
     with ``rows = mu``, but for the order of two sums (``x^T y`` and the trace)."""
-    return torch.ops.torchrl_kdhp.block_rls_.default(P, x, n, float(mu), float(bound))
+    one = x.new_ones(())
+    return torch.ops.torchrl_kdhp.block_rls_.default(P, x, n, torch.stack((one * mu, one * bound)))
 
 
 def block_add_pending_(K: torch.Tensor, v: torch.Tensor, n: torch.Tensor) -> None:

@@ -85,6 +85,9 @@ class KDHPLoss(DualHeuristicLoss):
         self.grow_dictionary = bool(grow_dictionary)
         self.actor_after = check("actor_after", actor_after, NON_NEGATIVE_INT)
         self.actor_on_dictionary = float(check("actor_on_dictionary", actor_on_dictionary, NON_NEGATIVE))
+        # whether the term is on, a bool: a compiled step traces a float attribute as a symbolic float, and one that only
+        # meets a Python comparison restarts the step's analysis to specialize it (seconds more compiling)
+        self._on_dictionary = self.actor_on_dictionary > 0
 
     def actor_mask(self, mask: torch.Tensor) -> torch.Tensor:
         """The runs whose actor steps: ``mask`` and, with ``actor_after``, a dictionary of at least that many elements."""
@@ -149,7 +152,7 @@ class KDHPLoss(DualHeuristicLoss):
             lam_next = self.no_cost_to_go(td, self.costate(self.read(td, ("next", self.tensor_keys.observation))))
         actor_mask = self.actor_mask(mask)
         loss_actor, dJdu = self.actor_loss(terms, lam_next, actor_mask)
-        if self.actor_on_dictionary > 0:
+        if self._on_dictionary:
             B = self.actor_network.batch_shape
             width = self.critic_network.width()
             X, weight = self.dictionary_states(width)
@@ -236,7 +239,7 @@ class KDHPLoss(DualHeuristicLoss):
             lam_next = torch.where(terminal.unsqueeze(-1), 0.0, lam_next)
         actor_mask = self.actor_mask(mask)
         grads, loss_actor, dJdu = self.fused_actor_gradient(terms, pullback, lam_next, actor_mask)
-        if self.actor_on_dictionary > 0:  # forward's second term, by the actor's vjp at the dictionary's states
+        if self._on_dictionary:  # forward's second term, by the actor's vjp at the dictionary's states
             actor = self.actor_network
             X, weight = self.dictionary_states(width)
             params = {k: p.detach() for k, p in actor.named_parameters()}
