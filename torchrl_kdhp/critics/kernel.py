@@ -477,7 +477,7 @@ class KernelCritic(nn.Module):
         v = torch.where(added.unsqueeze(-1), v * (delta + self.ridge).rsqrt().unsqueeze(-1), 0.0)
         if defer:
             self._pending_v[..., :w].copy_(v)
-        elif self._blocks(kinv=True):  # the kernel apply_deferred runs: the same numbers, deferred or not
+        elif self._blocks(kinv=True) and not torch.compiler.is_compiling():  # apply_deferred's kernel: the same numbers
             blocks.block_add_pending_(self.Kinv, v.contiguous(), self.count + 1)  # v (a temporary) left zero
         else:
             self.Kinv[..., :w, :w].addcmul_(v.unsqueeze(-1), v.unsqueeze(-2))
