@@ -84,10 +84,19 @@ class KDHPLoss(DualHeuristicLoss):
                          bootstrap_terminal=bootstrap_terminal)  # fmt: skip
         self.grow_dictionary = bool(grow_dictionary)
         self.actor_after = check("actor_after", actor_after, NON_NEGATIVE_INT)
-        self.actor_on_dictionary = float(check("actor_on_dictionary", actor_on_dictionary, NON_NEGATIVE))
+        self.actor_on_dictionary = actor_on_dictionary
+
+    @property
+    def actor_on_dictionary(self) -> float:
+        """The weight of the actor's step at the dictionary's states (the constructor's ``actor_on_dictionary``)."""
+        return self._actor_on_dictionary
+
+    @actor_on_dictionary.setter
+    def actor_on_dictionary(self, value: float) -> None:
+        self._actor_on_dictionary = float(check("actor_on_dictionary", value, NON_NEGATIVE))
         # whether the term is on, a bool: a compiled step traces a float attribute as a symbolic float, and one that only
         # meets a Python comparison restarts the step's analysis to specialize it (seconds more compiling)
-        self._on_dictionary = self.actor_on_dictionary > 0
+        self._on_dictionary = self._actor_on_dictionary > 0
 
     def actor_mask(self, mask: torch.Tensor) -> torch.Tensor:
         """The runs whose actor steps: ``mask`` and, with ``actor_after``, a dictionary of at least that many elements."""
