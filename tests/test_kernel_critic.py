@@ -316,8 +316,10 @@ def test_growing_buffers_learn_as_capacity_sized_ones(mode, growth, lam, mu, bou
     # rounding, 1e-16 per operation, over 150 steps of these well-conditioned updates). A batch of learners runs
     # its K^-1 and P products on the block kernels (critics/blocks.py), which loop over each learner's own block in
     # a fixed order whatever the row stride and the CPU's vector width (each output a sum in slot order, no fused
-    # multiply-add): identical arithmetic on both buffers, measured 0.0 again with them, also with the kernels
-    # compiled for x86-64-v2 (SSE4.2) instead of this AVX-512 CPU (their learning bit for bit the same on both)
+    # multiply-add, but for K^-1's update, one C fma() per entry: correctly rounded in hardware or software alike):
+    # identical arithmetic on both buffers, measured 0.0 again with them, also with the kernels compiled for
+    # x86-64-v2 (SSE4.2) instead of this AVX-512 CPU (their learning bit for bit the same on both); 0.0 again with
+    # block_rls_ and block_add_pending_ (ATen default, AVX2 and AVX-512 kernels, 1 and 2 threads)
     grown, whole, allocations, margin = _growing_pair(mode, growth, lam, mu, bounded, monkeypatch)
     assert margin > 1e-9
     assert sorted(set(allocations)) == [8, 16, 24, 40, 60] and allocations == sorted(allocations)
@@ -393,7 +395,9 @@ def test_a_checkpoint_keeps_its_allocation_and_loads_into_any(mode, monkeypatch)
     # the same operations on the same leading blocks of buffers with other row strides (allocation against
     # capacity): measured bit for bit (0.0) at 1 and 2 threads, with MKL held to SSE4.2 or AVX2 and ATen to
     # AVX2; the bound, 1e-12 of the costate's scale, is for a BLAS that blocks the same sums otherwise by
-    # stride (the block kernels a batch of learners runs do the same sums whatever the stride: 0.0 with them).
+    # stride (the block kernels a batch of learners runs do the same sums whatever the stride: 0.0 with them,
+    # re-measured with P's step on block_rls_ and K^-1's update on block_add_pending_ at ATen default, AVX2 and
+    # AVX-512 kernels, 1 and 2 threads: a fixed loop order per run, one rounding per operation, FMA or not).
     # Its premise, the same ALD decisions: every delta far from the threshold (asserted)
     assert min(margins) > 1e-9
     x = torch.randn(2, 2, generator=_gen(24), dtype=F64)
@@ -599,7 +603,9 @@ def test_krls_growth_batched_and_masked(mode, lam):
             # by the rounding of batched against one-learner kernels (the batch runs its K^-1 and P products on
             # the block kernels, a learner alone on MKL: other summation orders): measured at most 4.2e-11 of each
             # buffer's scale, at 1 and 2 threads, with MKL held to SSE4.2 (2.8e-11) or AVX2 and ATen to its default
-            # or AVX2 kernels, and with the block kernels compiled for x86-64-v2, against the bound of 1e-9
+            # or AVX2 kernels, and with the block kernels compiled for x86-64-v2, against the bound of 1e-9; since
+            # P's RLS step is one block kernel (block_rls_) and K^-1's update another (block_add_pending_), at most
+            # 5.4e-11 (ATen default, AVX2 and AVX-512 kernels, 1 and 2 threads)
             ref = getattr(_whole(alone), name)
             torch.testing.assert_close(getattr(_whole(batched), name)[r : r + 1], ref, rtol=0,
                                        atol=1e-9 * float(ref.abs().max()))
