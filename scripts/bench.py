@@ -33,6 +33,7 @@ import torch
 from hydra import compose, initialize_config_module
 
 import realtime  # scripts/realtime.py (scripts/ is on sys.path when this file runs)
+from torchrl_kdhp.actors import acting_function
 from torchrl_kdhp.algorithms import build_agent
 from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.kernels import GaussianKernel
@@ -259,11 +260,12 @@ def time_protocol(env, agent, steps: int, after_step=None) -> np.ndarray:
     return np.diff(np.asarray(stamps))[1:]  # the first interval includes the reset
 
 
-def time_realtime(env, agent, steps: int) -> np.ndarray:
+def time_realtime(env, agent, steps: int, acting=None) -> np.ndarray:
     """Seconds of the controller's part of each step on the real-time path, ``scripts/realtime.py``'s loop with no
-    wall clock to wait for: the actor on the state tensor, then ``OnlineLearner.learn_tensors`` on the
-    transition; the env's step in between (the plant, on a rig the world) is not timed."""
-    t = realtime.run(env, agent, steps, dt=0.0, warmup=0)
+    wall clock to wait for: the actor on the state tensor (``acting``, :func:`~torchrl_kdhp.actors.acting_function`'s;
+    default the eager one), then ``OnlineLearner.learn_tensors`` on the transition; the env's step in between (the
+    plant, on a rig the world) is not timed."""
+    t = realtime.run(env, agent, steps, dt=0.0, warmup=0, acting=acting)
     return (t["acted"] - t["start"]) + (t["learned"] - t["moved"])
 
 
@@ -278,11 +280,13 @@ def bench_step(args: argparse.Namespace) -> str:
         "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |"
     )
     rows, results = [], {}
-    for path, timer in (("protocol", time_protocol), ("real-time", time_realtime)):
+    for path in ("protocol", "real-time"):
         for dtype in dtypes:
             for compiled in modes:
                 for d in sizes:
                     env, agent = build_learner(1, dtype=dtype, capacity=d, compiled=compiled)
+                    acting = acting_function(agent.actor, compile=compiled)  # the real-time path's, as realtime.py's
+                    timer = time_protocol if path == "protocol" else lambda e, a, n: time_realtime(e, a, n, acting)
                     timer(env, agent, 30)  # warm-up (and compilation)
                     dts = timer(env, agent, steps) * 1e3
                     p10, med, p99 = (float(v) for v in np.percentile(dts, [10, 50, 99]))
@@ -518,8 +522,9 @@ def bench_aoti(args: argparse.Namespace) -> str:
 
     host, d, steps = machine(), 100, args.steps
     env, agent = build_learner(1, capacity=d, compiled=True)
-    time_realtime(env, agent, 30)  # warm-up and compilation
-    compiled = time_realtime(env, agent, steps) * 1e3
+    acting = acting_function(agent.actor, compile=True)
+    time_realtime(env, agent, 30, acting)  # warm-up and compilation
+    compiled = time_realtime(env, agent, steps, acting) * 1e3
     start = time.perf_counter()
     step = realtime.AheadOfTimeLearner(agent, Path(tempfile.mkdtemp()))  # the package and the state it keeps
     build_s = time.perf_counter() - start
@@ -650,8 +655,8 @@ DEFERRED_WINDOWS = {"while the dictionaries grow (steps 150-450)": (150, 450),
 
 
 def bench_deferred(args: argparse.Namespace) -> str:
-    """The compiled learner with K^-1's update deferred (``OnlineLearner``'s: applied after the fused step, to
-    the runs that added an element only) against in place (the loss's ``fused_step`` compiled as it is, every
+    """The compiled learner with K^-1's update deferred (``OnlineLearner``'s: applied at the fused step's end, or
+    after it, to the runs that added an element only) against in place (the loss's ``fused_step`` compiled as it is, every
     run's K^-1 rewritten on every step), R runs of ``--kdhp`` prefilled to 54 elements as in "Throughput and
     memory"; fresh learners on the same seeds, the two alternated ``--repeats`` times; median ms per batched
     protocol step in two windows of the same runs, and their ratio."""
@@ -684,8 +689,9 @@ def bench_deferred(args: argparse.Namespace) -> str:
                     f"({each[1]}) | {a10 / b10:.3f}x / {a50 / b50:.3f}x |")
     text = (
         f"The compiled learning step of `algo={args.kdhp}` at R = {R} with the kernel critic's K^-1 update (the ALD "
-        "test's rank-1 update, eqs. 9-12) deferred, as `OnlineLearner` runs it (`KDHPLoss.fused_step(defer_kinv=True)`, "
-        "then `finish_fused_step`: an eager update of the runs that added an element only), against in place (the "
+        "test's rank-1 update, eqs. 9-12) deferred, as `OnlineLearner` runs it (`KDHPLoss.fused_step(defer_kinv=True)`: "
+        "the runs that added an element only, on the block kernel at the step's end, or eagerly after it in "
+        "`finish_fused_step` where that kernel does not run), against in place (the "
         "fused step rewriting every run's K^-1 on every step, zero where a run adds nothing). Fresh learners on the "
         f"same seeds, dictionaries prefilled to {TABLE3_DICT}, the two alternated {args.repeats} times in one "
         "process; the 10th percentile (the least disturbed by other processes) and the median of the ms per batched "

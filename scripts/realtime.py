@@ -39,6 +39,7 @@ import numpy as np
 import torch
 from hydra import compose, initialize_config_module
 
+from torchrl_kdhp.actors import acting_function
 from torchrl_kdhp.algorithms import build_agent
 from torchrl_kdhp.experiment import code_commit, validate
 from torchrl_kdhp.training import build_env
@@ -107,13 +108,14 @@ def drive(env, periods: int, dt: float, warmup: int, act, learn, prewarm=None) -
             "failures": failures}  # fmt: skip
 
 
-def run(env, agent, periods: int, dt: float, warmup: int) -> dict[str, np.ndarray]:
-    """:func:`drive` with the actor acting, then ``OnlineLearner.learn_tensors`` on the transition."""
-    actor, learner = agent.actor, agent.learner
+def run(env, agent, periods: int, dt: float, warmup: int, acting=None) -> dict[str, np.ndarray]:
+    """:func:`drive` with the actor acting (``acting``: :func:`~torchrl_kdhp.actors.acting_function`'s, built once;
+    default the eager ``actor.act``), then ``OnlineLearner.learn_tensors`` on the transition."""
+    acting, learner = acting or acting_function(agent.actor), agent.learner
 
     @torch.no_grad()
     def act(x):
-        return actor.act(x)
+        return acting(x)
 
     return drive(env, periods, dt, warmup, act, lambda x, u, x_next, done: learner.learn_tensors(x, u, x_next, done=done))
 
@@ -235,7 +237,7 @@ def main() -> None:
         t = run_ahead_of_time(env, learner, args.periods, dt, args.warmup, prewarm=args.prewarm)
         size = learner.critic_size()
     else:
-        t = run(env, agent, args.periods, dt, args.warmup)
+        t = run(env, agent, args.periods, dt, args.warmup, acting_function(agent.actor, compile=args.compile))
         size = getattr(agent.critic, "size", None)
     summary = {
         "command": " ".join(["python", "scripts/realtime.py", *sys.argv[1:]]),

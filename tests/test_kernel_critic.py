@@ -695,13 +695,14 @@ def test_krls_growth_in_the_tensor_only_calls_equals_the_checked_ones(mode, lam)
         torch.testing.assert_close(getattr(tensor_only, name), ref, rtol=0, atol=1e-10 * float(ref.abs().max()))
 
 
-@pytest.mark.parametrize("mode,lam", [("bootstrap", 0.0), ("bootstrap", 0.6), ("lstd", 0.0)])
-def test_a_deferred_kinv_update_applied_after_the_td_step_equals_the_in_place_one(mode, lam, monkeypatch):
+@pytest.mark.parametrize("mode,lam,R", [("bootstrap", 0.0, 4), ("bootstrap", 0.6, 4), ("lstd", 0.0, 4), ("bootstrap", 0.0, 1)])
+def test_a_deferred_kinv_update_applied_after_the_td_step_equals_the_in_place_one(mode, lam, R, monkeypatch):
     # ald_step(defer=True), td_step, apply_deferred (OnlineLearner's fused step) against ald_step and td_step
     # with K^-1 updated in place: bitwise (the same rank-1 update on the runs that added, the TD step not reading
-    # K^-1 with growth "zero"); the allocation grows on the way (from 8 slots)
+    # K^-1 with growth "zero"); the allocation grows on the way (from 8 slots); R = 1: a single learner, whose
+    # pending update runs on the block kernel too
     monkeypatch.setattr(KernelCritic, "_FIRST_ALLOCATION", 8)
-    kernel, n, R = GaussianKernel(sigma=1.5), 2, 4
+    kernel, n = GaussianKernel(sigma=1.5), 2
     X, Xn, Gc, D, mask, done = _masked_td_batch(150, R, n, seed=23)
     make = lambda: KernelCritic(kernel=kernel, in_dim=n, out_dim=n, capacity=60, ald_threshold=0.05,  # noqa: E731
                                 td_mode=mode, trace_decay=lam, batch_shape=(R,))
@@ -717,11 +718,12 @@ def test_a_deferred_kinv_update_applied_after_the_td_step_equals_the_in_place_on
         assert torch.equal(deferred.Kinv, before)  # left for apply_deferred
         deferred.td_step(X[t], Xn[t], Gc[t], D[t], 0.9, mask[t], w, done[t])
         deferred.apply_deferred()
-        some, none = some + int(added.any() and not added.all()), none + int(not added.any())
+        partly = added.any() and not added.all() if R > 1 else added.any()
+        some, none = some + int(partly), none + int(not added.any())
         assert not deferred._pending_v.any()  # nothing left pending
         for name in ("points", "count", "Kinv", "alpha", "P", "trace"):
             assert torch.equal(getattr(deferred, name), getattr(in_place, name)), (t, name)
-    assert some > 5 and none > 5  # steps where some runs added and others not, and steps where none did
+    assert some > 5 and none > 5  # steps where some runs added and others not (R = 1: added), and steps where none did
     assert int(in_place.size.min()) > 10 and in_place.allocated > 8
 
 

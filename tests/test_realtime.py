@@ -110,6 +110,31 @@ def test_an_exported_policy_runs_without_the_package_and_acts_as_the_module(tmp_
     assert torch.equal(torch.tensor(json.loads(out.stdout), dtype=torch.float64), actor.act(x).detach())  # JSON round-trips float64
 
 
+def test_an_exported_batched_learner_step_calls_no_op_of_this_package(tmp_path):
+    """A batch's critic runs the block kernels (this package's ops), which a process without the package cannot
+    call: the traced program has the dense tensor code instead, and takes the learner's step to rounding."""
+    from torchrl_kdhp.algorithms import build_agent
+    from torchrl_kdhp.critics import blocks
+    from torchrl_kdhp.training import build_env
+    from torchrl_kdhp.training.export import export_learner_step
+
+    if not blocks.available():
+        pytest.skip("no C compiler: the critic runs its dense code anyway")
+    cfg = realtime_config(["env=cartpole", "algo=kdhp", "runs=2", "seed=5", *SMALL])
+    env = build_env(cfg, [5, 6])
+    agent = build_agent(cfg, env, [5, 6])
+    assert agent.critic.applies_pending_in_step()  # the learner's own steps run the kernels
+    step = torch.export.load(export_learner_step(agent.learner, tmp_path / "learner.pt2"))
+    assert "torchrl_kdhp" not in step.graph_module.code
+    g = torch.Generator().manual_seed(0)
+    x = 0.05 * torch.randn(2, 4, generator=g, dtype=torch.float64)
+    u, x_next = 0.5 * torch.randn(2, 1, generator=g, dtype=torch.float64), 1.1 * x
+    flags = torch.ones(2, dtype=torch.bool), torch.zeros(2, dtype=torch.bool)
+    u_next = step.module()(x, u, x_next, *flags)
+    agent.learner.learn_tensors(x, u, x_next)
+    torch.testing.assert_close(u_next, agent.actor.act(x_next).detach(), rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("algo", ["kdhp", pytest.param("dhp", marks=pytest.mark.slow)])  # dhp: 20 s more, one mechanism
 def test_an_exported_learner_step_learns_what_the_learner_learns(tmp_path, algo):
     """export_learner_step: the program, loaded by torch alone, takes the learner's steps on the same

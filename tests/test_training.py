@@ -517,6 +517,11 @@ def test_divergence_is_inf_nan_or_past_the_square_root_of_the_dtypes_largest_val
         w[0, 1, 1] = -below * 1.02  # the magnitude counts, not the sign
         assert diverged([t, w, torch.zeros(5, dtype=torch.long)], 1).tolist() == [True, False, True, True, True]
     assert diverged([torch.zeros(3, dtype=torch.long)], 1) is None  # no floating tensor: nothing to check
+    # tensors of two dtypes, each against its own bound: 1e30 is past float32's (1.8e19), not float64's (1.3e154)
+    f64, f32 = torch.zeros(3, 4, dtype=torch.float64), torch.zeros(3, 2, 2, dtype=torch.float32)
+    f64[0, 1], f32[1, 0, 1] = 1e30, 1e30
+    assert diverged([f64, f32], 1).tolist() == [False, True, False]
+    assert diverged([f32.double(), f64], 1).tolist() == [False, False, False]
     parts = {"actor": torch.tensor([True, False, False]), "critic": torch.tensor([False, False, True])}
     assert any_part(parts, (3,)).tolist() == [True, False, True] and not any_part({}, (3,)).any()
 

@@ -1,7 +1,7 @@
 """The action network (eq. (8)), batched over independent runs, and its TorchRL policy."""
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import torch
@@ -13,7 +13,7 @@ from torchrl_kdhp._compile import call_compiled, compile_step, declared_sizes
 from torchrl_kdhp.nets import BatchedMLP, WrapsBatchedMLP
 from torchrl_kdhp.validation import NULL, POSITIVE, check, one_of
 
-__all__ = ["MLPActor", "make_actor_policy", "exploring_policy", "GaussianExploration", "policy_actor", "export_policy", "BOUND_MODES"]
+__all__ = ["MLPActor", "make_actor_policy", "acting_function", "exploring_policy", "GaussianExploration", "policy_actor", "export_policy", "BOUND_MODES"]
 
 BOUND_MODES = ("straight_through", "projected", "clamp", "tanh")
 STRAIGHT_THROUGH = ("straight_through", "projected")  # the modes whose derivatives are the unbounded net's
@@ -268,6 +268,14 @@ def make_actor_policy(
     """
     module = _CompiledActing(actor) if compile else actor
     return TensorDictModule(_InObservationDtype(module), in_keys=[in_key], out_keys=[out_key])
+
+
+def acting_function(actor: MLPActor, *, compile: bool = False) -> Callable[[torch.Tensor], torch.Tensor]:
+    """``x -> u``, :meth:`MLPActor.act` on plain tensors, for a loop that holds no TensorDict (the real-time path:
+    ``scripts/realtime.py``). ``compile=True``: through ``torch.compile`` whenever grad is off, as
+    :func:`make_actor_policy`'s compiled policy (the same actions; one graph for any batch of runs, one more for a
+    single run): one call instead of the eager forward's dozen small operations."""
+    return _CompiledActing(actor) if compile else actor.act
 
 
 class GaussianExploration(TensorDictModuleBase):

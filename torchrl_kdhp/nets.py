@@ -44,12 +44,16 @@ def divergence_bound(dtype: torch.dtype) -> float:
 def diverged(tensors, batch_dims: int) -> torch.Tensor | None:
     """Whether each run's entries of ``tensors`` (floating ones, each with the same ``batch_dims`` leading run
     dims) have diverged: an entry inf, NaN, or beyond :func:`divergence_bound` in magnitude; bool ``(*B,)``, or
-    None when there is no such tensor."""
-    out = None
+    None when there is no such tensor. The tensors of one dtype are tested together, one concatenation and one
+    comparison (checked after every learning step: per tensor it was a few small operations each)."""
+    by_dtype: dict[torch.dtype, list[torch.Tensor]] = {}
     for t in tensors:
-        if not t.is_floating_point():
-            continue
-        bad = ~(t.detach().flatten(batch_dims).abs() <= divergence_bound(t.dtype)).all(-1)  # NaN compares False
+        if t.is_floating_point():
+            by_dtype.setdefault(t.dtype, []).append(t.detach().flatten(batch_dims))
+    out = None
+    for dtype, flat in by_dtype.items():
+        entries = flat[0] if len(flat) == 1 else torch.cat(flat, -1)
+        bad = ~(entries.abs() <= divergence_bound(dtype)).all(-1)  # NaN compares False
         out = bad if out is None else out | bad
     return out
 

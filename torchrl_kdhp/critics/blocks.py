@@ -27,6 +27,7 @@ same numbers to rounding: tests/test_kernel_critic.py compares the two).
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import hashlib
@@ -40,7 +41,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["available", "block_add_pending_", "block_rls_", "block_symv", "block_rank1_scale_"]
+__all__ = ["available", "block_add_pending_", "block_rls_", "block_symv", "block_rank1_scale_", "disabled", "enabled"]
 
 _SOURCE = r"""
 #include <float.h>
@@ -195,6 +196,26 @@ def _library() -> ctypes.CDLL | None:
 def available() -> bool:
     """Whether the block kernels can run here (built, or found in the cache folder)."""
     return _library() is not None
+
+
+_DISABLED = [0]  # the depth of :func:`disabled` contexts
+
+
+@contextlib.contextmanager
+def disabled():
+    """Within it, kernel critics run their dense tensor code, not these kernels (:func:`enabled` is False): for a
+    step traced into a program that a process without this package loads (``torchrl_kdhp.training.export``), which
+    cannot call this package's ops."""
+    _DISABLED[0] += 1
+    try:
+        yield
+    finally:
+        _DISABLED[0] -= 1
+
+
+def enabled() -> bool:
+    """False inside :func:`disabled`."""
+    return _DISABLED[0] == 0
 
 
 def _flat(t: torch.Tensor, trailing: int, name: str) -> torch.Tensor:

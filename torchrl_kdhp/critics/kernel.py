@@ -275,13 +275,17 @@ class KernelCritic(nn.Module):
         yield self.P, (*runs, nb, nb + 1)
         yield self.trace, (*runs, nb + 2)
 
-    def _blocks(self, kinv: bool = False) -> bool:
+    def _blocks(self, kinv: bool = False, pending: bool = False) -> bool:
         """Whether a step runs the per-run block kernels (:mod:`torchrl_kdhp.critics.blocks`) on ``P`` (``kinv``:
         on ``K^-1``): where they were built, for a batch of more than one learner (one learner's block is the whole
         width), float64 on the CPU, ``P`` one shared (slots x slots) matrix ("bootstrap"; ``K^-1`` in either mode),
-        and not while ``torch.export`` traces (an exported program cannot call them)."""
-        return (self._native and (kinv or self.td_mode == "bootstrap") and self.count.numel() > 1
-                and self.Kinv.dtype == torch.float64 and self.Kinv.device.type == "cpu" and not torch.compiler.is_exporting())
+        and not while ``torch.export`` traces or inside :func:`~torchrl_kdhp.critics.blocks.disabled` (an exported
+        program cannot call them). ``pending``: ``K^-1``'s rank-1
+        update (:meth:`apply_deferred`, an eager insertion), on the kernel for a single learner too: the same
+        numbers as a batch's, and no gather, scatter or host sync where none is pending."""
+        return (self._native and (kinv or pending or self.td_mode == "bootstrap") and (pending or self.count.numel() > 1)
+                and self.Kinv.dtype == torch.float64 and self.Kinv.device.type == "cpu" and not torch.compiler.is_exporting()
+                and blocks.enabled())
 
     def _refresh_fill(self) -> None:
         """``_fill (*B, d)``: 1.0 in the slots that hold a dictionary element, 0.0 elsewhere."""
@@ -447,10 +451,10 @@ class KernelCritic(nn.Module):
     @torch.no_grad()
     def apply_deferred(self) -> None:
         """Apply the K^-1 update a deferred :meth:`ald_step` left, to the learners that added an element (the same
-        rank-1 update as :meth:`add_to_dictionary`'s: for a batch on the block kernels, one native pass over those
-        learners' blocks; otherwise an eager gather, the update and a scatter, a host sync); a no-op when none is
-        pending."""
-        if self._blocks(kinv=True):
+        rank-1 update as :meth:`add_to_dictionary`'s: where the block kernels run, one native pass over those
+        learners' blocks, for a batch or a single learner; otherwise an eager gather, the update and a scatter, a
+        host sync); a no-op when none is pending."""
+        if self._blocks(pending=True):
             blocks.block_add_pending_(self.Kinv, self._pending_v, self.count)
             return
         a = self.allocated
@@ -462,6 +466,13 @@ class KernelCritic(nn.Module):
         v = V[runs, :w]
         K[runs, :w, :w] = K[runs, :w, :w].addcmul_(v.unsqueeze(-1), v.unsqueeze(-2))
         V[runs] = 0.0
+
+    def applies_pending_in_step(self) -> bool:
+        """Whether a step that deferred ``K^-1``'s update (``ald_step(defer=True)``) applies it itself with
+        :meth:`apply_deferred` at its end: where the block kernel runs (an op a compiled step calls from its graph,
+        touching only the learners that added, with no host sync); elsewhere the eager update is left until after
+        the step (a compiled step would trace it as a rewrite of every learner's ``K^-1``)."""
+        return self._blocks(pending=True)
 
     def _ald_accepts(self, delta: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         added = ((delta > self.ald_threshold) | (self.count == 0)) & (self.count < self.capacity)
@@ -477,7 +488,7 @@ class KernelCritic(nn.Module):
         v = torch.where(added.unsqueeze(-1), v * (delta + self.ridge).rsqrt().unsqueeze(-1), 0.0)
         if defer:
             self._pending_v[..., :w].copy_(v)
-        elif self._blocks(kinv=True) and not torch.compiler.is_compiling():  # apply_deferred's kernel: the same numbers
+        elif self._blocks(pending=True) and not torch.compiler.is_compiling():  # apply_deferred's kernel: the same numbers
             blocks.block_add_pending_(self.Kinv, v.contiguous(), self.count + 1)  # v (a temporary) left zero
         else:
             self.Kinv[..., :w, :w].addcmul_(v.unsqueeze(-1), v.unsqueeze(-2))

@@ -228,10 +228,13 @@ class KDHPLoss(DualHeuristicLoss):
             width: the critic slots to work on.
             done: bool ``(*B,)``, the trajectories that end with this transition (:meth:`trajectory_done`).
             terminal: bool ``(*B,)`` or None, the next states with no cost-to-go (:meth:`terminal`).
-            defer_kinv: leave K^-1's rank-1 update of the runs that add an element to
-                :meth:`finish_fused_step` (:meth:`KernelCritic.ald_step`'s ``defer``; with ``growth="zero"``,
-                whose TD step does not read K^-1; ignored with ``"krls"``): the step then does not rewrite
-                every run's K^-1 on every step. :class:`~torchrl_kdhp.training.OnlineLearner` defers.
+            defer_kinv: K^-1's rank-1 update of the runs that add an element kept apart from the ALD test
+                (:meth:`KernelCritic.ald_step`'s ``defer``; with ``growth="zero"``, whose TD step does not read
+                K^-1; ignored with ``"krls"``), so that the step does not rewrite every run's K^-1 on every step:
+                applied at the step's end where the critic's block kernel runs
+                (:meth:`KernelCritic.applies_pending_in_step`: an op in a compiled step's graph that touches only
+                the runs that added), else left to :meth:`finish_fused_step`.
+                :class:`~torchrl_kdhp.training.OnlineLearner` defers.
 
         Returns:
             The gradient of ``loss_actor`` for each named parameter of the loss (``"actor_network.W1"``, ...),
@@ -240,9 +243,12 @@ class KDHPLoss(DualHeuristicLoss):
         """
         critic = self.critic_network
         terms, pullback = self.fused_transition(x, u_applied)
+        defer = defer_kinv and critic.growth == "zero" and self.grow_dictionary
         if self.grow_dictionary:
-            critic.ald_step(x, width, mask, defer=defer_kinv and critic.growth == "zero")  # eqs. (9)-(12)
+            critic.ald_step(x, width, mask, defer=defer)  # eqs. (9)-(12)
         residual = critic.td_step(x, x_next, terms.grad_cost, terms.D, self.gamma, mask, width, done, terminal)  # eqs. (13)-(17)
+        if defer and critic.applies_pending_in_step():  # the deferred K^-1 update here, after the TD step
+            critic.apply_deferred()
         lam_next = critic.evaluate(x_next, width)
         if terminal is not None:
             lam_next = torch.where(terminal.unsqueeze(-1), 0.0, lam_next)
@@ -263,5 +269,8 @@ class KDHPLoss(DualHeuristicLoss):
 
     def finish_fused_step(self) -> None:
         """Complete a :meth:`fused_step` called with ``defer_kinv``: the K^-1 update of the runs that added an
-        element (:meth:`KernelCritic.apply_deferred`, eager); a no-op after any other step."""
-        self.critic_network.apply_deferred()
+        element (:meth:`KernelCritic.apply_deferred`, eager) where the step could not apply it itself; a no-op
+        after any other step."""
+        critic = self.critic_network
+        if not critic.applies_pending_in_step():
+            critic.apply_deferred()

@@ -33,6 +33,7 @@ from pathlib import Path
 import torch
 from torch.fx.experimental.proxy_tensor import make_fx
 
+from torchrl_kdhp.critics import blocks
 from torchrl_kdhp.training.protocol import OnlineLearner
 
 __all__ = ["compile_learner_step", "export_learner_step", "load_state_names"]
@@ -132,7 +133,7 @@ def _trace(learner: OnlineLearner) -> tuple[torch.fx.GraphModule, dict[str, torc
     example = (x, torch.zeros(*B, plant.action_dim, dtype=ref.dtype, device=ref.device), x.clone(),
                torch.ones(B, dtype=torch.bool, device=ref.device), torch.zeros(B, dtype=torch.bool, device=ref.device))
     state = {n: t.detach().clone() for n, t in state.items()}
-    with torch.no_grad():
+    with torch.no_grad(), blocks.disabled():  # the dense critic code: a process without this package runs the program
         graph = make_fx(traced)(*state.values(), *example)
     return graph, state, example
 

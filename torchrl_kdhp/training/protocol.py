@@ -38,8 +38,9 @@ class OnlineLearner:
     two calls in eager mode; for tests and debugging). The width of the critic's block is a dynamic size, so
     the graph is compiled about three times in a run (widths 1, 2, then any), each a few seconds. If
     compilation fails the learner warns once and stays eager (:attr:`fused_step` is then None). A kernel
-    critic's K^-1 update (the ALD test's, eqs. 9-12) is left out of the fused step and applied after it to the
-    runs that added an element only (``KDHPLoss.fused_step``'s ``defer_kinv``): on most steps no run adds.
+    critic's K^-1 update (the ALD test's, eqs. 9-12) is kept apart from the ALD test and applied to the runs that
+    added an element only (``KDHPLoss.fused_step``'s ``defer_kinv``: at the step's end on the critic's block
+    kernel, else eagerly after it): on most steps no run adds.
     ``compiler`` (default :func:`~torchrl_kdhp._compile.compile_step`) compiles the fused step. The
     compiled step does not re-check the loss's attributes (gamma, the critic's capacity, ...) on each call:
     build a new learner after changing them. ``actor_max_grad_norm`` (default None: off) scales each run's actor
@@ -64,7 +65,7 @@ class OnlineLearner:
         plant = getattr(loss, "plant", None)
         self.model = plant if isinstance(plant, LearnedModel) else None  # identified online: updated first on each transition
         loss_step = getattr(loss, "fused_step", None)
-        # a kernel critic's K^-1 updated after the step, for the runs that added only (finish_fused_step)
+        # a kernel critic's K^-1 updated for the runs that added only (fused_step's defer_kinv, finish_fused_step)
         self._defer = loss_step is not None and "defer_kinv" in inspect.signature(loss_step).parameters
         step = self._fused_step_bounded if loss_step is not None and (compile if fused is None else fused) else None
         self._fused = compiler(step) if step is not None and compile else step
