@@ -21,7 +21,8 @@ def _step_guards(entries) -> list[bool]:
 
 
 def compile_step(fn: Callable) -> Callable:
-    """``torch.compile(fn)`` keeping only the guards of :func:`_step_guards`, with a cache of its own.
+    """``torch.compile(fn)`` keeping only the guards of :func:`_step_guards`, without Inductor's per-call input
+    asserts (``_NO_ASSERTS``), with a cache of its own.
 
     The compiled function does not re-check the attributes of the modules it reads (a rate, a capacity, a
     bound) on each call, so build a new one after changing them. Dynamo keeps its compiled graphs, and
@@ -33,7 +34,13 @@ def compile_step(fn: Callable) -> Callable:
     own = types.FunctionType(func.__code__.replace(), func.__globals__, func.__name__, func.__defaults__, func.__closure__)
     own.__kwdefaults__ = func.__kwdefaults__
     own = own if owner is None else types.MethodType(own, owner)
-    return torch.compile(own, options={"guard_filter_fn": _step_guards})
+    return torch.compile(own, options={"guard_filter_fn": _step_guards, **_NO_ASSERTS})
+
+
+# Inductor's checks of each input's sizes and strides (and of its alignment and scalars) at every call, in the
+# generated Python around the kernels: the guards kept (TENSOR_MATCH) check the same before the graph is chosen.
+# Without them a real-time learning step (one run, d = 100) took 5% less (0.95x, eight alternations in one process)
+_NO_ASSERTS = {"size_asserts": False, "alignment_asserts": False, "scalar_asserts": False}
 
 
 # Parameters and buffers as dynamic as the other inputs: a step first compiled for one batch of runs compiles
