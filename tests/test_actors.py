@@ -351,6 +351,20 @@ def test_a_compiled_policy_compiles_once_for_any_smaller_batch_when_runs_leave_i
     assert actor.batch_shape == (1,) and graphs == [1, 1, 1, 1, 2]
 
 
+def test_the_acting_function_acts_as_the_actor_on_plain_tensors():
+    # the real-time path's acting: actor.act itself eagerly; compiled, the compiled policy's function (one run here)
+    from torchrl_kdhp.actors import acting_function
+
+    actor = MLPActor(in_dim=N, batch_shape=(1,), odd=True, action_bound=0.1, generator=_gen())
+    assert acting_function(actor) == actor.act
+    acting, x = acting_function(actor, compile=True), _x(1, N, scale=2.0)
+    with torch.no_grad():  # to rounding: generated code may round differently from eager kernels
+        for scale, clamped in ((1.0, False), (30.0, True)):  # the net's output 0.06 and 0.52 against the bound 0.1
+            torch.testing.assert_close(acting(scale * x), actor.act(scale * x), rtol=1e-13, atol=1e-15)
+            assert bool((acting(scale * x).abs() == 0.1).all()) == clamped
+    assert acting(x).requires_grad  # grad on: the eager, differentiable actor
+
+
 def test_compiled_policy_acts_like_the_eager_one():
     actor = MLPActor(in_dim=N, batch_shape=(3,), odd=True, generator=_gen())
     td = TensorDict(observation=_x(3, N, scale=2.0), batch_size=[3])
