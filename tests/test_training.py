@@ -469,8 +469,9 @@ def test_records_name_a_learner_whose_weights_became_non_finite():
     assert online.finite_runs(critic, 4).tolist() == [True, True, False, True]  # not fooled by scale (4,)
 
 
-def _three_kdhp_runs(actor_lr: float):
-    """Three KDHP runs on the single link: their env, actor, critic, loss, learner and acting policy."""
+def _three_kdhp_runs(actor_lr: float, compile: bool = False):
+    """Three KDHP runs on the single link: their env, actor, critic, loss, learner and acting policy (``compile``:
+    the learner's step and its divergence check compiled)."""
     from torchrl_kdhp.actors import MLPActor, make_actor_policy
     from torchrl_kdhp.critics import KernelCritic
     from torchrl_kdhp.kernels import GaussianKernel
@@ -483,7 +484,7 @@ def _three_kdhp_runs(actor_lr: float):
     critic = KernelCritic(kernel=GaussianKernel(sigma=1.8, scale=[0.2, 0.2, 0.1, 0.5]), in_dim=4, out_dim=4,
                           capacity=50, batch_shape=(3,))
     loss = KDHPLoss(actor, critic, env.plant)
-    learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=actor_lr))
+    learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=actor_lr), compile=compile)
     return env, actor, critic, loss, learner, make_actor_policy(actor)
 
 
@@ -526,9 +527,12 @@ def test_divergence_is_inf_nan_or_past_the_square_root_of_the_dtypes_largest_val
     assert any_part(parts, (3,)).tolist() == [True, False, True] and not any_part({}, (3,)).any()
 
 
-def test_a_critic_that_diverges_stops_its_run_before_its_weights_become_inf_and_is_named_first():
-    # a finite but huge weight (past the bound, in run 1): the run stops at once, the critic named, nothing inf yet
-    env, actor, critic, loss, learner, policy = _three_kdhp_runs(actor_lr=0.0)  # the actor does not move
+@pytest.mark.parametrize("compile", [False, True])
+def test_a_critic_that_diverges_stops_its_run_before_its_weights_become_inf_and_is_named_first(compile):
+    # a finite but huge weight (past the bound, in run 1): the run stops at once, the critic named, nothing inf yet;
+    # compiled, the divergence check is a generated function of its own (OnlineLearner's, with compile=True)
+    env, actor, critic, loss, learner, policy = _three_kdhp_runs(actor_lr=0.0, compile=compile)  # the actor does not move
+    assert (learner._check is not None) == compile
     with torch.no_grad():
         critic.alpha[1] = 1e160  # finite, past float64's bound of 1.3e154
     state = run_protocol(env, policy, learner, max_trials=2)

@@ -103,11 +103,12 @@ class KDHPLoss(DualHeuristicLoss):
         return mask if self.actor_after == 0 else mask & (self.critic_network.size >= self.actor_after)
 
     def learned_tensors(self) -> dict[str, list[torch.Tensor]]:
-        """The actor's parameters and the critic's weights ``alpha`` over its filled slots (beyond them ``alpha``
-        stays exactly 0): its ``P`` and trace enter ``alpha`` at the next step, so a diverging ``P`` shows there
+        """The actor's parameters and the critic's weights ``alpha`` over its allocated slots (those ``K^-1`` and
+        ``P`` hold, the filled ones among them; beyond the filled ``alpha`` stays exactly 0; no host sync to find
+        the fill): its ``P`` and trace enter ``alpha`` at the next step, so a diverging ``P`` shows there
         (checking ``alpha`` alone keeps the test cheap)."""
         critic = self.critic_network
-        return {"actor": [*self.actor_network.parameters()], "critic": [critic.alpha[..., : int(critic.count.max()), :]]}
+        return {"actor": [*self.actor_network.parameters()], "critic": [critic.alpha[..., : critic.allocated, :]]}
 
     @torch.no_grad()
     def update_critic(self, tensordict: TensorDictBase) -> TensorDictBase:

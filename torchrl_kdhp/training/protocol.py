@@ -71,6 +71,7 @@ class OnlineLearner:
         self._fused = compiler(step) if step is not None and compile else step
         if step is not None and compile:  # before the policy's first compiled call: the actor it shares is marked
             mark_sizes(self.varying_sizes(()))
+        self._check = _CompiledCheck(self) if step is not None and compile else None
 
     def _warmup_schedule(self) -> torch.optim.lr_scheduler.LambdaLR:
         """``actor_lr_warmup``'s schedule (TorchRL's and PyTorch's way: an ``LRScheduler`` stepped after each
@@ -170,7 +171,7 @@ class OnlineLearner:
         """The loss's :meth:`~torchrl_kdhp.objectives.common.DualHeuristicLoss.diverged_parts` (actor, critic)
         and, with a learned model, ``"model"``: whether each run's part has diverged (inf, NaN, or past
         :func:`~torchrl_kdhp.nets.divergence_bound`), bool ``(*B,)`` each."""
-        parts = dict(self.loss.diverged_parts())
+        parts = dict(self.loss.diverged_parts() if self._check is None else self._check())
         if self.model is not None:
             bad = diverged(self.model.learned_tensors(), len(self.model.batch_shape))
             if bad is not None:
@@ -234,6 +235,22 @@ class OnlineLearner:
             p.grad = grads.get(name)  # a trainable kernel critic's alpha: learned in closed form, no gradient
         self._optimizer_step()
         return metrics
+
+
+class _CompiledCheck:
+    """A learner's :meth:`~torchrl_kdhp.objectives.common.DualHeuristicLoss.diverged_parts` through
+    ``torch.compile`` (with ``compile=True``): one generated function, where eagerly it is a dozen small operations
+    after every learning step; eager if compiling fails. Its sizes are the fused step's (the runs, a kernel critic's
+    allocation: symbolic from the first call), so one graph serves every growth and batch. An object of its own:
+    :func:`call_compiled` keeps its state on the owner."""
+
+    def __init__(self, learner: OnlineLearner) -> None:
+        self.learner, self.loss = learner, learner.loss
+        self._compiled = compile_step(self.loss.diverged_parts)
+
+    def __call__(self) -> dict[str, torch.Tensor]:
+        key = (tuple(self.loss.actor_network.batch_shape), getattr(self.loss.critic_network, "allocated", None))
+        return call_compiled(self, "_compiled", self.loss.diverged_parts, key=key, sizes=self.learner.varying_sizes)
 
 
 @dataclass
