@@ -111,7 +111,7 @@ def drive(env, periods: int, dt: float, warmup: int, act, learn, prewarm=None) -
 def run(env, agent, periods: int, dt: float, warmup: int, acting=None) -> dict[str, np.ndarray]:
     """:func:`drive` with the actor acting (``acting``: :func:`~torchrl_kdhp.actors.acting_function`'s, built once;
     default the eager ``actor.act``), then ``OnlineLearner.learn_tensors`` on the transition."""
-    acting, learner = acting or acting_function(agent.actor), agent.learner
+    acting, learner = acting_function(agent.actor) if acting is None else acting, agent.learner
 
     @torch.no_grad()
     def act(x):

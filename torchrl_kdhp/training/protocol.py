@@ -41,7 +41,8 @@ class OnlineLearner:
     critic's K^-1 update (the ALD test's, eqs. 9-12) is kept apart from the ALD test and applied to the runs that
     added an element only (``KDHPLoss.fused_step``'s ``defer_kinv``: at the step's end on the critic's block
     kernel, else eagerly after it): on most steps no run adds.
-    ``compiler`` (default :func:`~torchrl_kdhp._compile.compile_step`) compiles the fused step. The
+    ``compiler`` (default :func:`~torchrl_kdhp._compile.compile_step`) compiles the fused step, and the
+    divergence check the protocol calls after each step (:meth:`diverged_parts`) when ``compile``. The
     compiled step does not re-check the loss's attributes (gamma, the critic's capacity, ...) on each call:
     build a new learner after changing them. ``actor_max_grad_norm`` (default None: off) scales each run's actor
     gradient down to at most that norm before the optimizer's step (the reported ``actor_grad_norm`` is the
@@ -71,7 +72,7 @@ class OnlineLearner:
         self._fused = compiler(step) if step is not None and compile else step
         if step is not None and compile:  # before the policy's first compiled call: the actor it shares is marked
             mark_sizes(self.varying_sizes(()))
-        self._check = _CompiledCheck(self) if step is not None and compile else None
+        self._check = _CompiledCheck(self, compiler) if step is not None and compile else None
 
     def _warmup_schedule(self) -> torch.optim.lr_scheduler.LambdaLR:
         """``actor_lr_warmup``'s schedule (TorchRL's and PyTorch's way: an ``LRScheduler`` stepped after each
@@ -244,13 +245,13 @@ class _CompiledCheck:
     allocation: symbolic from the first call), so one graph serves every growth and batch. An object of its own:
     :func:`call_compiled` keeps its state on the owner."""
 
-    def __init__(self, learner: OnlineLearner) -> None:
+    def __init__(self, learner: OnlineLearner, compiler: Callable[[Callable], Callable]) -> None:
         self.learner, self.loss = learner, learner.loss
-        self._compiled = compile_step(self.loss.diverged_parts)
+        self._divergence_check = compiler(self.loss.diverged_parts)
 
     def __call__(self) -> dict[str, torch.Tensor]:
         key = (tuple(self.loss.actor_network.batch_shape), getattr(self.loss.critic_network, "allocated", None))
-        return call_compiled(self, "_compiled", self.loss.diverged_parts, key=key, sizes=self.learner.varying_sizes)
+        return call_compiled(self, "_divergence_check", self.loss.diverged_parts, key=key, sizes=self.learner.varying_sizes)
 
 
 @dataclass
