@@ -319,7 +319,8 @@ def test_growing_buffers_learn_as_capacity_sized_ones(mode, growth, lam, mu, bou
     # multiply-add, but for K^-1's update, one C fma() per entry: correctly rounded in hardware or software alike):
     # identical arithmetic on both buffers, measured 0.0 again with them, also with the kernels compiled for
     # x86-64-v2 (SSE4.2) instead of this AVX-512 CPU (their learning bit for bit the same on both); 0.0 again with
-    # block_rls_ and block_add_pending_ (ATen default, AVX2 and AVX-512 kernels, 1 and 2 threads)
+    # block_rls_ and block_add_pending_ (ATen default, AVX2 and AVX-512 kernels, 1 and 2 threads), and again with
+    # K^-1's pending update on the kernel for a single learner as well (the same six settings)
     grown, whole, allocations, margin = _growing_pair(mode, growth, lam, mu, bounded, monkeypatch)
     assert margin > 1e-9
     assert sorted(set(allocations)) == [8, 16, 24, 40, 60] and allocations == sorted(allocations)
@@ -397,7 +398,8 @@ def test_a_checkpoint_keeps_its_allocation_and_loads_into_any(mode, monkeypatch)
     # AVX2; the bound, 1e-12 of the costate's scale, is for a BLAS that blocks the same sums otherwise by
     # stride (the block kernels a batch of learners runs do the same sums whatever the stride: 0.0 with them,
     # re-measured with P's step on block_rls_ and K^-1's update on block_add_pending_ at ATen default, AVX2 and
-    # AVX-512 kernels, 1 and 2 threads: a fixed loop order per run, one rounding per operation, FMA or not).
+    # AVX-512 kernels, 1 and 2 threads: a fixed loop order per run, one rounding per operation, FMA or not; 0.0
+    # again with a single learner's pending K^-1 update on block_add_pending_ too).
     # Its premise, the same ALD decisions: every delta far from the threshold (asserted)
     assert min(margins) > 1e-9
     x = torch.randn(2, 2, generator=_gen(24), dtype=F64)
@@ -605,7 +607,9 @@ def test_krls_growth_batched_and_masked(mode, lam):
             # buffer's scale, at 1 and 2 threads, with MKL held to SSE4.2 (2.8e-11) or AVX2 and ATen to its default
             # or AVX2 kernels, and with the block kernels compiled for x86-64-v2, against the bound of 1e-9; since
             # P's RLS step is one block kernel (block_rls_) and K^-1's update another (block_add_pending_), at most
-            # 5.4e-11 (ATen default, AVX2 and AVX-512 kernels, 1 and 2 threads)
+            # 5.4e-11 (ATen default, AVX2 and AVX-512 kernels, 1 and 2 threads); since a learner alone updates its
+            # K^-1 on block_add_pending_ too (the same fma per entry; its products still on MKL), at most 4.2e-11
+            # (the same six settings)
             ref = getattr(_whole(alone), name)
             torch.testing.assert_close(getattr(_whole(batched), name)[r : r + 1], ref, rtol=0,
                                        atol=1e-9 * float(ref.abs().max()))
