@@ -189,7 +189,7 @@ def test_compiled_learner_falls_back_to_the_two_calls_when_compilation_fails():
             run_protocol(env, agent.policy, agent.learner, max_total_steps=20)
         if broken_compiler:
             assert agent.learner.fused_step is None
-            assert agent.learner._check._divergence_check is None  # the divergence check fell back too
+            assert agent.learner._check is None  # the divergence check fell back too
         runs.append([p.detach().clone() for p in agent.actor.parameters()] + [agent.critic.alpha.clone()])
     for a, b in zip(*runs, strict=True):
         assert torch.equal(a, b)

@@ -99,7 +99,8 @@ def call_compiled(
     if compiled is not None:
         try:
             batch = (args[0].shape[:1] if args and torch.is_tensor(args[0]) else None, key)
-            if batch == getattr(owner, "_compiled_batch", None):
+            seen = f"{attr}_batch"  # per compiled attribute: an owner may hold several
+            if batch == getattr(owner, seen, None):
                 return compiled(*args)
             config = dict(_DYNAMIC_PARAMETERS)
             if sizes is not None:
@@ -108,7 +109,7 @@ def call_compiled(
                 config["assume_static_by_default"] = False
             with torch._dynamo.config.patch(config):
                 out = compiled(*args)
-            owner._compiled_batch = batch
+            setattr(owner, seen, batch)
             return out
         except torch._dynamo.exc.BackendCompilerFailed as err:
             warnings.warn(f"compiled {attr.strip('_')} failed, falling back to eager: {err}", stacklevel=3)

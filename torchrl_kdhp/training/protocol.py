@@ -72,7 +72,8 @@ class OnlineLearner:
         self._fused = compiler(step) if step is not None and compile else step
         if step is not None and compile:  # before the policy's first compiled call: the actor it shares is marked
             mark_sizes(self.varying_sizes(()))
-        self._check = _CompiledCheck(self, compiler) if step is not None and compile else None
+        # the divergence check the protocol runs after each step, compiled too (eagerly a dozen small operations)
+        self._check = compiler(loss.diverged_parts) if step is not None and compile else None
 
     def _warmup_schedule(self) -> torch.optim.lr_scheduler.LambdaLR:
         """``actor_lr_warmup``'s schedule (TorchRL's and PyTorch's way: an ``LRScheduler`` stepped after each
@@ -172,7 +173,12 @@ class OnlineLearner:
         """The loss's :meth:`~torchrl_kdhp.objectives.common.DualHeuristicLoss.diverged_parts` (actor, critic)
         and, with a learned model, ``"model"``: whether each run's part has diverged (inf, NaN, or past
         :func:`~torchrl_kdhp.nets.divergence_bound`), bool ``(*B,)`` each."""
-        parts = dict(self.loss.diverged_parts() if self._check is None else self._check())
+        loss = self.loss
+        if self._check is None:
+            parts = dict(loss.diverged_parts())
+        else:  # the fused step's sizes (runs, a kernel critic's allocation) symbolic: one graph for every growth and batch
+            key = (tuple(loss.actor_network.batch_shape), getattr(loss.critic_network, "allocated", None))
+            parts = dict(call_compiled(self, "_check", loss.diverged_parts, key=key, sizes=self.varying_sizes))
         if self.model is not None:
             bad = diverged(self.model.learned_tensors(), len(self.model.batch_shape))
             if bad is not None:
@@ -236,22 +242,6 @@ class OnlineLearner:
             p.grad = grads.get(name)  # a trainable kernel critic's alpha: learned in closed form, no gradient
         self._optimizer_step()
         return metrics
-
-
-class _CompiledCheck:
-    """A learner's :meth:`~torchrl_kdhp.objectives.common.DualHeuristicLoss.diverged_parts` through
-    ``torch.compile`` (with ``compile=True``): one generated function, where eagerly it is a dozen small operations
-    after every learning step; eager if compiling fails. Its sizes are the fused step's (the runs, a kernel critic's
-    allocation: symbolic from the first call), so one graph serves every growth and batch. An object of its own:
-    :func:`call_compiled` keeps its state on the owner."""
-
-    def __init__(self, learner: OnlineLearner, compiler: Callable[[Callable], Callable]) -> None:
-        self.learner, self.loss = learner, learner.loss
-        self._divergence_check = compiler(self.loss.diverged_parts)
-
-    def __call__(self) -> dict[str, torch.Tensor]:
-        key = (tuple(self.loss.actor_network.batch_shape), getattr(self.loss.critic_network, "allocated", None))
-        return call_compiled(self, "_divergence_check", self.loss.diverged_parts, key=key, sizes=self.learner.varying_sizes)
 
 
 @dataclass
