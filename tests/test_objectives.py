@@ -136,16 +136,22 @@ def test_actor_after_holds_each_runs_actor_until_its_dictionary_has_that_many_el
         KDHPLoss(actor, critic, plant, actor_after=-1)
 
 
+def plant_actor_critic(name):
+    """A plant, an odd actor of scaled inputs and an empty kernel critic of ``R`` runs for it."""
+    plant = make_plant(name)
+    n = plant.state_dim
+    critic = KernelCritic(kernel=GaussianKernel(sigma=1.5), in_dim=n, out_dim=n, capacity=20, batch_shape=(R,))
+    return plant, make_actor(n, odd=True, input_scale=[0.5] * n), critic
+
+
 @pytest.mark.parametrize("name", ["cartpole", "double_cartpole"])
 def test_the_actor_step_on_the_dictionary_is_eq19_at_each_dictionary_state(name):
     # actor_on_dictionary = W: the actor's gradient is the transition's plus W times that of the mean over each run's
     # dictionary states x_i of c(x_i, u(x_i)) + gamma lambda(x_i')^T x_i', x_i' = f(x_i, u(x_i)), lambda held fixed
     # (eq. 19 at x_i), written out here state by state with autograd; the fused step gives the same gradient, and a
     # run masked out none
-    plant = make_plant(name)
+    plant, actor, critic = plant_actor_critic(name)
     n, W, gamma = plant.state_dim, 0.7, 0.95
-    actor = make_actor(n, odd=True, input_scale=[0.5] * n)
-    critic = KernelCritic(kernel=GaussianKernel(sigma=1.5), in_dim=n, out_dim=n, capacity=20, batch_shape=(R,))
     gen = torch.Generator().manual_seed(6)
     for j in range(6):  # dictionaries of 3 to 6 elements, a weight vector of each run's own
         critic.add_to_dictionary(0.3 * torch.randn(R, n, generator=gen, dtype=F64), mask=torch.arange(R) < 2 + j)
@@ -181,6 +187,51 @@ def test_the_actor_step_on_the_dictionary_is_eq19_at_each_dictionary_state(name)
         torch.testing.assert_close(g, e, rtol=1e-10, atol=1e-13, msg=key)
     with pytest.raises(ValueError, match="actor_on_dictionary"):
         KDHPLoss(actor, critic, plant, actor_on_dictionary=-1.0)
+
+
+@pytest.mark.parametrize("name", ["cartpole", "double_cartpole"])
+def test_the_expanded_target_is_the_gradient_of_the_model_rollout(name):
+    # target_horizon = H: the costate the critic's target bootstraps on at x_1 = x_{t+1} is the gradient in x_1 of
+    # sum_{k<H-1} gamma^k c(x_k, u(x_k)) + gamma^(H-1) lambda(x_H)^T x_H along the model's trajectory under the actor
+    # (lambda(x_H) held fixed), here by autograd through the rollout itself; H = 1 is lambda(x_{t+1})
+    plant, actor, critic = plant_actor_critic(name)
+    n, H, gamma = plant.state_dim, 6, 0.9
+    gen = torch.Generator().manual_seed(3)
+    critic.build_dictionary(0.3 * torch.randn(R, 30, n, generator=gen, dtype=F64))
+    critic.alpha.data = torch.randn(critic.alpha.shape, generator=gen, dtype=F64) * critic._fill.unsqueeze(-1)
+    loss = KDHPLoss(actor, critic, plant, gamma=gamma, target_horizon=H)
+    x1 = 0.1 * torch.randn(R, n, generator=gen, dtype=F64)
+    assert (actor(x1).abs() < actor.action_bound).all()  # within the bound, where every actor derivative agrees
+    x = x1.clone().requires_grad_(True)
+    xs, S = x, 0.0
+    for k in range(H - 1):
+        u = actor(xs)
+        S = S + gamma**k * plant.cost(xs, u).sum()
+        xs = plant.step(xs, u)
+    S = S + gamma ** (H - 1) * (critic(xs).detach() * xs).sum()
+    want = torch.autograd.grad(S, x)[0]
+    torch.testing.assert_close(loss.target_costate(x1, critic.width()), want, rtol=1e-12, atol=1e-13)
+    one = KDHPLoss(actor, critic, plant, gamma=gamma)
+    torch.testing.assert_close(one.target_costate(x1, critic.width()), critic(x1), rtol=0, atol=0)
+    # the critic's step towards it: its TD residual is the expanded target's, in the two calls and the fused step
+    td = transition(plant, actor, seed=4)
+    terms = loss.transition_terms(td)
+    grown = copy.deepcopy(loss)
+    grown.grow_dictionary = False
+    target = terms.grad_cost + gamma * (loss.target_costate(td["next", "observation"], critic.width()).unsqueeze(-2)
+                                        @ terms.D).squeeze(-2)
+    residual = target - critic(td["observation"])
+    torch.testing.assert_close(grown.update_critic(td)["td_residual"], residual.norm(dim=-1).mean(), rtol=1e-12, atol=0)
+    two_calls, fused = copy.deepcopy(loss), copy.deepcopy(loss)
+    two_calls.update_critic(td)
+    fused.fused_step(td["observation"], td["action"], td["next", "observation"], torch.ones(R, dtype=torch.bool),
+                     fused.fused_width(), two_calls.trajectory_done(td))
+    torch.testing.assert_close(fused.critic_network.alpha, two_calls.critic_network.alpha, rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="target_horizon must be"):
+        KDHPLoss(actor, critic, plant, target_horizon=0)
+    lstd = KernelCritic(kernel=GaussianKernel(sigma=1.5), in_dim=n, out_dim=n, capacity=20, batch_shape=(R,), td_mode="lstd")
+    with pytest.raises(ValueError, match="td_mode='bootstrap'"):
+        KDHPLoss(actor, lstd, plant, target_horizon=2)
 
 
 def test_kdhp_critic_step_is_the_kernel_td_update():

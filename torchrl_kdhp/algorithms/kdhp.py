@@ -41,6 +41,7 @@ class KernelCriticConfig:
     prebuilt_samples: int = setting(rule=POSITIVE_INT)
     actor_after: int = setting(0, rule=NON_NEGATIVE_INT)  # dictionary elements before a run's actor learns
     actor_on_dictionary: float = setting(0.0, rule=NON_NEGATIVE)  # weight of the actor's model-based step at the dictionary's states
+    target_horizon: int = setting(1, rule=POSITIVE_INT)  # model steps in the critic's target (1: the paper's eq. 13)
 
 
 @dataclass
@@ -150,7 +151,8 @@ class KDHP(OnlineAlgorithm):
             critic.build_dictionary((2 * torch.stack(draws) - 1) * half)
         plant = learner_plant(cfg, env, seeds)
         loss = self.loss_class(actor, critic, plant, gamma=cfg.gamma, grow_dictionary=not prebuilt,
-                               actor_after=c.get("actor_after", 0), actor_on_dictionary=c.get("actor_on_dictionary", 0.0))  # fmt: skip
+                               actor_after=c.get("actor_after", 0), actor_on_dictionary=c.get("actor_on_dictionary", 0.0),
+                               target_horizon=c.get("target_horizon", 1))  # fmt: skip
         learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=a.actor_lr), compile=compiled,
                                 actor_max_grad_norm=a.actor.get("max_grad_norm"), actor_lr_warmup=a.actor.get("lr_warmup", 0))  # fmt: skip
         return Agent(policy=model_acting_policy(cfg, actor, seeds, compiled), learner=learner, actor=actor, critic=critic,

@@ -827,6 +827,7 @@ class KernelCritic(nn.Module):
         terminal: torch.Tensor | None = None,
         *,
         block: bool = False,
+        lam_next: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """One kernel RLS-TD step of lambda(x_t) ~ dc/dx_t + gamma D^T lambda(x_{t+1}), eqs. (13)-(17).
 
@@ -853,6 +854,10 @@ class KernelCritic(nn.Module):
             block (bool): the samples ``S`` as one minibatch: every target is computed with the weights before
                 the step (as a target network would), then one block RLS step towards them
                 (:meth:`rls_update` with ``block=True``, whose conditions apply). Defaults to False.
+            lam_next (torch.Tensor, optional): ``(*S, *batch_shape, out_dim)``, the costate at x_{t+1} the target
+                bootstraps on in place of this critic's own lambda(x_{t+1}) (0 where ``terminal``): e.g. one
+                expanded through a model (:class:`~torchrl_kdhp.objectives.KDHPLoss`'s ``target_horizon``).
+                ``td_mode="bootstrap"`` only (LSTD's step needs the features of x_{t+1}).
 
         Returns:
             ``(*S, *batch_shape, out_dim)``: the TD residual grad_cost + gamma D^T lambda(x_{t+1})
@@ -866,26 +871,32 @@ class KernelCritic(nn.Module):
         self._check_mask(mask, samples=S)
         self._check_mask(done, "done", samples=S)
         self._check_mask(terminal, "terminal", samples=S)
+        if lam_next is not None:
+            self._check("lam_next", lam_next, self.out_dim, samples=S)
+            if self.td_mode != "bootstrap":
+                raise ValueError(f"lam_next needs td_mode='bootstrap' (LSTD's step needs the features of x_next), "
+                                 f"got td_mode={self.td_mode!r}")  # fmt: skip
         if check("block", block, BOOL):
-            lam_next = self(x_next)
+            lam_next = self(x_next) if lam_next is None else lam_next
             if terminal is not None:
                 lam_next = torch.where(terminal.unsqueeze(-1), 0.0, lam_next)
             back = lam_next if D is None else (lam_next.unsqueeze(-2) @ D).squeeze(-2)
             return self.rls_update(x, grad_cost + gamma * back, mask, block=True)  # its error: target - lambda(x)
 
-        def step(x, x_next, grad_cost, D, mask, done, terminal):
-            return self.td_step(x, x_next, grad_cost, D, gamma, mask, self.width(), done, terminal)
+        def step(x, x_next, grad_cost, D, mask, done, terminal, lam_next):
+            return self.td_step(x, x_next, grad_cost, D, gamma, mask, self.width(), done, terminal, lam_next)
 
-        return in_order(S, step, x, x_next, grad_cost, D, mask, done, terminal)
+        return in_order(S, step, x, x_next, grad_cost, D, mask, done, terminal, lam_next)
 
     def td_step(
         self, x: torch.Tensor, x_next: torch.Tensor, grad_cost: torch.Tensor, D: torch.Tensor | None,
         gamma: float, mask: torch.Tensor | None, width: int, done: torch.Tensor | None = None,
-        terminal: torch.Tensor | None = None,
+        terminal: torch.Tensor | None = None, lam_next: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """:meth:`td_update` of one sample over the leading ``width`` slots (at least the fill), without shape
         checks: the tensor-only form a compiled learning step uses. Slots beyond the fill have zero features,
-        so a wider block gives the same update."""
+        so a wider block gives the same update. ``lam_next (*B, out_dim)``: the costate at x_{t+1} to bootstrap on
+        instead of this critic's (``td_mode="bootstrap"``)."""
         w = width
         both = self.kernel(torch.stack((x, x_next), -2), self.points[..., :w, :]) * self._fill[..., :w].unsqueeze(-2)
         phi, phi_next = both.unbind(-2)
@@ -893,7 +904,10 @@ class KernelCritic(nn.Module):
             phi_next = torch.where(terminal.unsqueeze(-1), 0.0, phi_next)
         alpha = self.alpha[..., :w, :]
         lam = (phi.unsqueeze(-2) @ alpha).squeeze(-2)
-        lam_next = phi_next.unsqueeze(-2) @ alpha  # (*B, 1, n)
+        if lam_next is None:
+            lam_next = phi_next.unsqueeze(-2) @ alpha  # (*B, 1, n)
+        else:  # given: zero past a terminal state, as the features give it
+            lam_next = (lam_next if terminal is None else torch.where(terminal.unsqueeze(-1), 0.0, lam_next)).unsqueeze(-2)
         back = lam_next.squeeze(-2) if D is None else (lam_next @ D).squeeze(-2)  # D^T lambda(x_{t+1})
         err = grad_cost + gamma * back - lam  # eq. (16) residual
         if self.td_mode == "bootstrap":

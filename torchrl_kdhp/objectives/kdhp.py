@@ -11,7 +11,7 @@ from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.nets import in_order
 from torchrl_kdhp.objectives.common import DualHeuristicLoss
 from torchrl_kdhp.plants import PlantModel
-from torchrl_kdhp.validation import NON_NEGATIVE, NON_NEGATIVE_INT, check
+from torchrl_kdhp.validation import NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE_INT, check
 
 
 class KDHPLoss(DualHeuristicLoss):
@@ -41,6 +41,16 @@ class KDHPLoss(DualHeuristicLoss):
             lambda(x')^T G`` with ``x' = f(x_i, u(x_i))``, averaged over the filled slots: a model-based actor
             step over the region the run has visited, beside the one at ``x_t``; once per :meth:`forward` (per
             transition online). 0, the default (the paper's): the actor steps at ``x_t`` only.
+        target_horizon (int): the model steps in the critic's target. 1, the default (the paper's eq. 13):
+            ``dc/dx_t + gamma D_t^T lambda(x_{t+1})``, bootstrapped on the critic one step ahead. ``H > 1``: the
+            costate at ``x_{t+1}`` is expanded ``H - 1`` steps through the model under the current actor,
+            ``mu_k = dc/dx_k + gamma D_k^T mu_{k+1}`` along the model's trajectory ``x_{k+1} = f(x_k, u(x_k))``
+            from ``x_{t+1}`` (``dc/dx_k`` and ``D_k`` through the actor, as at ``x_t``), bootstrapped on
+            ``lambda(x_{t+H})`` (:meth:`target_costate`): the bootstrap's weight in the target falls from
+            ``gamma`` to ``gamma^H`` times the chain of ``D``'s. Where that chain grows (an unstable closed loop, as
+            an untrained actor's on the double link) the expansion amplifies the critic's error by it, step after
+            step (docs/results/critic_trace.md). The critic's ``td_mode`` must be ``"bootstrap"``; the actor's step
+            (eq. 19) still reads ``lambda(x_{t+1})``.
         runs_first, bootstrap_terminal: the batch layout and the treatment of ``terminated``, as
             :class:`~torchrl_kdhp.objectives.DualHeuristicLoss` has them.
 
@@ -75,6 +85,7 @@ class KDHPLoss(DualHeuristicLoss):
         grow_dictionary: bool = True,
         actor_after: int = 0,
         actor_on_dictionary: float = 0.0,
+        target_horizon: int = 1,
         runs_first: bool = False,
         bootstrap_terminal: bool = True,
     ) -> None:
@@ -85,6 +96,10 @@ class KDHPLoss(DualHeuristicLoss):
         self.grow_dictionary = bool(grow_dictionary)
         self.actor_after = check("actor_after", actor_after, NON_NEGATIVE_INT)
         self.actor_on_dictionary = actor_on_dictionary
+        self.target_horizon = check("target_horizon", target_horizon, POSITIVE_INT)
+        if self.target_horizon > 1 and critic_network.td_mode != "bootstrap":
+            raise ValueError(f"target_horizon = {self.target_horizon} needs the critic's td_mode='bootstrap' (LSTD's step "
+                             f"needs the features of x_next), got td_mode={critic_network.td_mode!r}")  # fmt: skip
 
     @property
     def actor_on_dictionary(self) -> float:
@@ -125,7 +140,9 @@ class KDHPLoss(DualHeuristicLoss):
         def step(x, x_next, grad_cost, D, mask, done, terminal):
             if self.grow_dictionary:
                 critic.add_to_dictionary(x, mask=mask)  # eqs. (9)-(12)
-            return critic.td_update(x, x_next, grad_cost, D, gamma=self.gamma, mask=mask, done=done, terminal=terminal)  # eqs. (13)-(17)
+            lam_next = self.target_costate(x_next, critic.width()) if self.target_horizon > 1 else None
+            return critic.td_update(x, x_next, grad_cost, D, gamma=self.gamma, mask=mask, done=done, terminal=terminal,
+                                    lam_next=lam_next)  # eqs. (13)-(17)
 
         samples = td.batch_size[: td.batch_dims - len(self.actor_network.batch_shape)]
         residual = in_order(samples, step, x, x_next, *self.td_terms(td), mask, self.trajectory_done(td), self.terminal(td))
@@ -171,6 +188,28 @@ class KDHPLoss(DualHeuristicLoss):
             step = self.dictionary_step(X, u.detach(), weight, actor_mask.reshape(-1, *B).any(0), width)
             loss_actor = loss_actor + (u * step).sum()
         return TensorDict(self._actor_metrics(loss_actor, dJdu, mask), batch_size=[])
+
+    @torch.no_grad()
+    def target_costate(self, x_next: torch.Tensor, width: int) -> torch.Tensor:
+        """The costate at ``x_{t+1} (*B, n)`` the critic's target bootstraps on, ``(*B, n)``, over the critic's
+        leading ``width`` slots: ``lambda(x_{t+1})`` at ``target_horizon`` 1; else ``mu_1`` of the model's trajectory
+        ``x_1 = x_{t+1}``, ``x_{k+1} = f(x_k, u(x_k))`` under the current actor (its acting value, the bound applied)
+        for ``H - 1`` steps, ``mu_H = lambda(x_H)`` and ``mu_k = dc/dx_k + gamma D_k^T mu_{k+1}`` (the total
+        derivatives through the actor, :meth:`fused_transition`'s, at all the trajectory's states in one call).
+        Tensor operations only, for a compiled step as for the eager one."""
+        critic = self.critic_network
+        if self.target_horizon == 1:
+            return critic.evaluate(x_next, width)
+        actor, plant = self.actor_network, self.plant
+        xs = [x_next]
+        for _ in range(self.target_horizon - 1):
+            xs.append(plant.step(xs[-1], actor.act(xs[-1])))
+        X = torch.stack(xs[:-1])  # (H - 1, *B, n)
+        terms, _ = self.fused_transition(X, actor.act(X))
+        mu = critic.evaluate(xs[-1], width)
+        for k in range(self.target_horizon - 2, -1, -1):
+            mu = terms.grad_cost[k] + self.gamma * (mu.unsqueeze(-2) @ terms.D[k]).squeeze(-2)
+        return mu
 
     def costate_over(self, x: torch.Tensor, width: int) -> torch.Tensor:
         """:meth:`costate` on the critic's leading ``width`` slots, without shape checks (the fused step's form)."""
@@ -247,7 +286,8 @@ class KDHPLoss(DualHeuristicLoss):
         defer = defer_kinv and critic.growth == "zero" and self.grow_dictionary
         if self.grow_dictionary:
             critic.ald_step(x, width, mask, defer=defer)  # eqs. (9)-(12)
-        residual = critic.td_step(x, x_next, terms.grad_cost, terms.D, self.gamma, mask, width, done, terminal)  # eqs. (13)-(17)
+        target = self.target_costate(x_next, width) if self.target_horizon > 1 else None
+        residual = critic.td_step(x, x_next, terms.grad_cost, terms.D, self.gamma, mask, width, done, terminal, target)  # eqs. (13)-(17)
         if defer and critic.applies_pending_in_step():  # the deferred K^-1 update here, after the TD step
             critic.apply_deferred()
         lam_next = critic.evaluate(x_next, width)
