@@ -57,3 +57,23 @@ def test_the_run_directory_name_leaves_out_the_neutral_keys():
         cfg = compose(config_name="config", return_hydra_config=True)
     excluded = set(cfg.hydra.job.config.override_dirname.exclude_keys)
     assert set(NEUTRAL_KEYS) - {"experiment"} <= excluded and excluded - set(NEUTRAL_KEYS) == {"algo", "env"}
+
+
+def test_every_committed_table_row_is_found_under_its_settings():
+    # scripts/reproduce_paper.py finds a row's records by a hash of its settings: a setting added to a config after
+    # the rows were recorded must leave them out at its default (training.config.LATER_DEFAULTS), or the script
+    # would find no records for the committed rows and run them all again
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).parents[1]
+    spec = importlib.util.spec_from_file_location("reproduce_paper", root / "scripts" / "reproduce_paper.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    missing = []
+    for table in script.TABLES:
+        for cell in script.experiment_spec(table).cells:
+            directory = script.run_dir(root / "docs" / "results" / "paper_runs", script.cell_config(table, list(cell.overrides), None))
+            if not (directory / "results.jsonl").exists():
+                missing.append(f"{table}: {cell.name} ({directory.name})")
+    assert not missing, missing
