@@ -106,6 +106,8 @@ CRITIC = {
        for s, w, o in (("", "", []), ("_success_trials_10", ", learning on to its tenth successful trial", ["success_trials=10"]))},
     **{f"kdhp_actor_on_dictionary_{w}": (f"our default (algo=kdhp) with the actor's second step on the dictionary's states, weight {w}",
                                          ["algo=kdhp", f"algo.critic.actor_on_dictionary={w}"]) for w in (0.3, 1.0, 3.0)},
+    **{f"kdhp_target_horizon_{h}": (f"our default (algo=kdhp) with the critic's target expanded {h - 1} steps through the model",
+                                    ["algo=kdhp", f"algo.critic.target_horizon={h}"]) for h in (3, 5, 10, 20)},
     **{f"kdhp_today_exploration_0.5{s}": (f"our default (algo=kdhp) with exploration noise 0.5 m/s^2 while learning{w}",
                                           ["algo=kdhp", "algo.actor.exploration_std=0.5", *o])
        for s, w, o in (("", "", []), ("_success_trials_10", ", learning on to its tenth successful trial", ["success_trials=10"]))},
