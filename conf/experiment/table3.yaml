@@ -24,6 +24,9 @@ experiment:
       success's, as the other rows', its J, balanced and costate the final policy's and critic's; \"KDHP, actor
       rate 60\": the default at twice the actor's rate (`algo.actor_lr=60.0`), measured as a candidate default and
       not chosen (on 200 tuning runs it learned in 198 against 199, at the same J: docs/results/critic_trace.md);
+      \"KDHP, target through 10 model steps\": the default with the critic's target expanded 9 steps through the
+      model under the actor (`algo.critic.target_horizon=10`), measured as a candidate (docs/results/critic_trace.md,
+      \"The critic's target expanded through the model\");
       \"KDHP, without the actor-step bound\": that without the bound and the projection, the settings of
       `algo=kdhp_v3` (its runs were made as `algo=kdhp`, the default then; the row's overrides give the same
       settings); \"KDHP, previous default\": that with RLS-TD(0.6), the
@@ -41,6 +44,7 @@ experiment:
     - {name: KDHP, overrides: [algo=kdhp], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
     - {name: "KDHP, learning on to its third success", overrides: [algo=kdhp, success_trials=3], paper: {}}
     - {name: "KDHP, actor rate 60", overrides: [algo=kdhp, algo.actor_lr=60.0], paper: {}}
+    - {name: "KDHP, target through 10 model steps", overrides: [algo=kdhp, algo.critic.target_horizon=10], paper: {}}
     - {name: "KDHP, without bounded forgetting", overrides: [algo=kdhp, algo.critic.bounded_forgetting=false], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
     - {name: "KDHP, without the actor-step bound", overrides: [algo=kdhp, algo.critic.bounded_forgetting=false, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
     - {name: "KDHP, previous default", overrides: [algo=kdhp, algo.critic.bounded_forgetting=false, algo.critic.trace_decay=0.6, algo.actor.max_grad_norm=null, algo.actor.bound_mode=straight_through], paper: {trials_min: 5, trials_max: 29, trials_mean: 15.9, success: 93}}
