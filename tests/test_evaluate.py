@@ -119,3 +119,34 @@ def test_a_runs_test_on_the_rig_is_the_same_alone_or_batched_with_others():
     met = ev.balances_all(rig, policy, xs, 120, seed=11)
     assert torch.equal(met, (ev.steps_balanced(rig, policy, xs, 120, seed=11) >= 120).all(0))
     assert met.tolist() == [True, False, False, False]
+
+
+def test_the_compiled_frozen_step_gives_the_eager_record_for_any_number_of_runs():
+    # an experiment's frozen tests through one CompiledFrozenStep: batches of 3, 5 and 2 runs' actors (copies, as
+    # the experiment tests them) and the eager rollout's record to rounding; the sizes symbolic after the first change
+    import pytest
+    from torch._dynamo.utils import counters
+
+    from torchrl_kdhp.actors import MLPActor
+    from torchrl_kdhp.training.evaluate import CompiledFrozenStep, test_states
+
+    env = make_env("cartpole", batch_size=[1], seed=0)
+    states, theta = test_states(env, 6, seed=1), test_states(env, 6, seed=1, zero_cart=True)
+    actor = MLPActor(in_dim=4, batch_shape=(5,), odd=True, action_bound=10.0, input_scale=[0.2, 0.5, 0.1, 0.5],
+                     generator=torch.Generator().manual_seed(2))  # fmt: skip
+    with torch.no_grad():  # gains of a stabilizing size, so some runs balance and some do not
+        actor.net.W1.mul_(8.0)
+        actor.net.W2.mul_(8.0)
+    step = CompiledFrozenStep(env)
+    kw = dict(gamma=0.95, states=states, states_theta=theta, balance_steps=300)
+    graphs = counters["stats"]["unique_graphs"]
+    for runs in ([0, 1, 2], [0, 1, 2, 3, 4], [3, 1]):
+        policy = actor.select_runs(torch.tensor(runs))
+        eager = evaluate_policy(env, policy, batch_shape=(len(runs),), **kw)
+        compiled = evaluate_policy(env, policy, batch_shape=(len(runs),), step=step, **kw)
+        assert step._compiled is not None  # compiled, no fallback
+        for key in eager:
+            torch.testing.assert_close(compiled[key], eager[key], rtol=1e-12, atol=0, msg=key)
+    assert counters["stats"]["unique_graphs"] - graphs <= 2  # the first sizes, then symbolic ones
+    with pytest.raises(ValueError, match="nominal env"):
+        CompiledFrozenStep(make_env("cartpole_real", batch_size=[1], seed=0))

@@ -861,7 +861,7 @@ class KernelCritic(nn.Module):
 
         Returns:
             ``(*S, *batch_shape, out_dim)``: the TD residual grad_cost + gamma D^T lambda(x_{t+1})
-            - lambda(x_t) before each update.
+            - lambda(x_t) before each update (``lam_next`` in place of lambda(x_{t+1}) where given).
         """
         S = self.sample_shape(x)
         self._check("x_next", x_next, self.in_dim, samples=S)

@@ -7,6 +7,7 @@ from collections.abc import Callable
 import torch
 from tensordict import TensorDict
 
+from torchrl_kdhp._compile import call_compiled, compile_step
 from torchrl_kdhp.envs import PendulumEnv
 
 Policy = Callable[[torch.Tensor], torch.Tensor]
@@ -65,6 +66,46 @@ def frozen_steps(env: PendulumEnv, policy: Policy, x0: torch.Tensor, *, steps: i
         x = x_next
 
 
+class CompiledFrozenStep:
+    """One step of a frozen rollout on a nominal env (not a rig), ``(policy, x) -> (u, x_next, cost, failed)``: the
+    policy's action clipped to the env's bound, the plant's step, its cost ``c(x, u)`` and the failure test of
+    ``x_next`` (the env's own transition, :meth:`~torchrl_kdhp.envs.PendulumEnv._dynamics`), as one compiled function
+    (:func:`~torchrl_kdhp._compile.compile_step`; eager, with a warning, if compiling fails). Its sizes (the states,
+    a batched actor's runs) turn symbolic at their first change, so an experiment's frozen tests of any number of
+    runs share two graphs; about 50 against 250 us a step for 20 states of 10 runs eagerly (one thread).
+
+    The compiled function keeps guards on the tensors it reads (the policy's parameters among them), not on the
+    module itself: use one for policies of one kind, e.g. an experiment's actors (:class:`FrozenTest` tests its
+    fixed controllers eagerly). Rounding differs from the eager rollout's in the last bits (J to about 1e-15)."""
+
+    def __init__(self, env: PendulumEnv) -> None:
+        if hasattr(env, "true_plant"):
+            raise ValueError("CompiledFrozenStep steps a nominal env's plant; a rig's frozen rollout runs its replica")
+        self.env = env
+        self._compiled = compile_step(self._step)
+
+    def _step(self, policy: Policy, x: torch.Tensor):
+        u = policy(x).clamp(-self.env.action_bound, self.env.action_bound)
+        return (u, *self.env._dynamics(x, u))
+
+    def __call__(self, policy: Policy, x: torch.Tensor):
+        return call_compiled(self, "_compiled", self._step, policy, x, key=tuple(x.shape))
+
+
+def _costed_steps(env: PendulumEnv, policy: Policy, x0: torch.Tensor, steps: int, seed: int, step: CompiledFrozenStep | None):
+    """:func:`frozen_steps` with each step's cost ``c(x, u)`` and whether ``x_next`` failed: ``(x, u, x_next, cost,
+    failed)``; through ``step`` on a nominal env where given."""
+    if step is None or hasattr(env, "true_plant"):
+        for x, u, x_next in frozen_steps(env, policy, x0, steps=steps, seed=seed):
+            yield x, u, x_next, env.plant.cost(x, u), env.failed(x_next)
+        return
+    x = x0.contiguous()  # the test states as a batch's rollout holds them (not an expanded view): one stride for every step
+    for _ in range(steps):
+        u, x_next, cost, failed = step(policy, x)
+        yield x, u, x_next, cost, failed
+        x = x_next
+
+
 @torch.no_grad()
 def rollout_cost(
     env: PendulumEnv,
@@ -75,6 +116,7 @@ def rollout_cost(
     steps: int,
     seed: int = 0,
     return_states: bool = False,
+    step: CompiledFrozenStep | None = None,
 ) -> dict[str, torch.Tensor]:
     """Run ``policy`` frozen from ``x0 (S, *B, n)`` for ``steps`` steps, no resets (:func:`frozen_steps`).
 
@@ -84,16 +126,17 @@ def rollout_cost(
     Returns, each ``(S, *B)``: ``J`` the discounted cost ``sum_t gamma^t c_t`` over the horizon,
     ``failed`` whether the state ever left the env's limits, ``drift`` the largest ``|x|`` of the cart.
     The action is clipped to the env's bound, as the env does. ``return_states=True`` adds ``states``
-    ``(S, *B, steps + 1, n)``, the (true) state trajectory, and ``actions`` ``(S, *B, steps, m)``.
+    ``(S, *B, steps + 1, n)``, the (true) state trajectory, and ``actions`` ``(S, *B, steps, m)``. ``step``: the
+    steps through a :class:`CompiledFrozenStep` of ``env`` (a nominal env; on a rig it is not used).
     """
-    plant, pos = env.plant, env.plant.position_index
+    pos = env.plant.position_index
     J = torch.zeros(x0.shape[:-1], dtype=x0.dtype, device=x0.device)
     failed = torch.zeros_like(J, dtype=torch.bool)
     drift, states, actions = x0[..., pos].abs(), [x0], []  # a rig's true state starts at x0 (set_state)
     discount = 1.0
-    for x, u, x_next in frozen_steps(env, policy, x0, steps=steps, seed=seed):
-        J += discount * plant.cost(x, u)
-        failed |= env.failed(x_next)
+    for x, u, x_next, cost, failed_next in _costed_steps(env, policy, x0, steps, seed, step):
+        J += discount * cost
+        failed |= failed_next
         drift = torch.maximum(drift, x_next[..., pos].abs())
         discount *= gamma
         if return_states:
@@ -152,6 +195,7 @@ def evaluate_policy(
     states_theta: torch.Tensor,
     balance_steps: int,
     seed: int = 0,
+    step: CompiledFrozenStep | None = None,
 ) -> dict[str, torch.Tensor]:
     """The frozen-policy record (README, "Training from the command line") of ``batch_shape`` runs, each
     ``(*batch_shape,)``.
@@ -160,13 +204,13 @@ def evaluate_policy(
     :func:`horizon_for` ``(gamma)``, past which the discounted tail is below 1e-6 of the first cost);
     ``J_theta``: the same from ``states_theta`` (cart at rest at 0); ``balanced``: the fraction of ``states``
     from which the policy stays within the limits for ``balance_steps`` steps; ``drift``: the largest cart
-    ``|x|`` over those steps, mean over states.
+    ``|x|`` over those steps, mean over states. ``step``: :func:`rollout_cost`'s.
     """
     T = horizon_for(gamma)
     if balance_steps < T:
         raise ValueError(f"balance_steps must be >= {T} (gamma^T < 1e-6 for gamma={gamma}), got {balance_steps}")
-    long = rollout_cost(env, policy, per_run(states, batch_shape), gamma=gamma, steps=balance_steps, seed=seed)
-    J_theta = rollout_cost(env, policy, per_run(states_theta, batch_shape), gamma=gamma, steps=T, seed=seed)["J"].mean(0)
+    long = rollout_cost(env, policy, per_run(states, batch_shape), gamma=gamma, steps=balance_steps, seed=seed, step=step)
+    J_theta = rollout_cost(env, policy, per_run(states_theta, batch_shape), gamma=gamma, steps=T, seed=seed, step=step)["J"].mean(0)
     return {
         "J": long["J"].mean(0),
         "J_theta": J_theta,

@@ -11,7 +11,8 @@ from omegaconf import DictConfig
 from torchrl_kdhp.control import LQRPolicy
 from torchrl_kdhp.envs import ENV_PLANTS, PendulumEnv
 from torchrl_kdhp.training.agents import build_env, config_block
-from torchrl_kdhp.training.evaluate import Policy, balances_all, evaluate_policy, per_run, steps_balanced, test_states
+from torchrl_kdhp.training.evaluate import (CompiledFrozenStep, Policy, balances_all, evaluate_policy, per_run, steps_balanced,
+                                            test_states)
 
 
 class FrozenTest:
@@ -21,11 +22,14 @@ class FrozenTest:
     cart at rest (``J_theta``); LQR (``env.lqr_R``) tested on them as the reference. With ``eval.deploy``
     (scheme 1: learn in simulation, deploy frozen) a policy is also tested on that env, and on the nominal
     model hit by random impulses (``eval.validate_impulses``, a condition the designer can simulate): it is
-    accepted only if it balances every test state in both.
+    accepted only if it balances every test state in both. With ``compile=true`` a batch of runs' policies is tested
+    through a :class:`~torchrl_kdhp.training.evaluate.CompiledFrozenStep` on a nominal env (LQR, a fixed controller
+    and the rigs eagerly).
     """
 
     def __init__(self, cfg: DictConfig, env: PendulumEnv) -> None:
         self.cfg, self.env = cfg, env
+        self.step = CompiledFrozenStep(env) if cfg.get("compile", False) and not hasattr(env, "true_plant") else None
         self.states = test_states(env, cfg.eval.states, seed=cfg.eval.seed)
         self.states_theta = test_states(env, cfg.eval.states, seed=cfg.eval.seed, zero_cart=True)
         self.lqr = LQRPolicy(env.plant, R=cfg.env.lqr_R, action_bound=env.action_bound)
@@ -40,11 +44,13 @@ class FrozenTest:
             self.disturbed = build_env(cfg, [cfg.eval.seed], name=f"{ENV_PLANTS[cfg.env.name]}_real", real=impulses)
 
     def evaluate(self, policy: Policy, batch_shape: tuple[int, ...], on: PendulumEnv | None = None) -> dict:
-        """:func:`evaluate_policy` of ``policy`` (batched over ``batch_shape`` runs) on this test's states."""
+        """:func:`evaluate_policy` of ``policy`` (batched over ``batch_shape`` runs) on this test's states (on ``env``,
+        or ``on``); runs' policies on ``env`` through :attr:`step` where it is set."""
         cfg = self.cfg
+        step = self.step if on is None and len(batch_shape) else None
         return evaluate_policy(
             self.env if on is None else on, policy, batch_shape=batch_shape, gamma=cfg.gamma, states=self.states,
-            states_theta=self.states_theta, balance_steps=cfg.eval.balance_steps, seed=cfg.eval.seed,
+            states_theta=self.states_theta, balance_steps=cfg.eval.balance_steps, seed=cfg.eval.seed, step=step,
         )  # fmt: skip
 
     def steps_balanced(self, policy: Policy, batch_shape: tuple[int, ...] = ()) -> torch.Tensor:
