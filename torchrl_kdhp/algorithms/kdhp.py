@@ -129,6 +129,17 @@ class KDHP(OnlineAlgorithm):
     loss_class = KDHPLoss
     value_critic = False  # the critic learns the costate (n outputs), not the value (1)
 
+    def check(self, cfg: DictConfig) -> None:
+        super().check(cfg)
+        c = cfg.algo.critic
+        horizon = c.get("target_horizon", 1)
+        if horizon != 1 and self.value_critic:
+            raise ValueError(f"config key algo.critic.target_horizon must be 1 for {self.name} (a value critic's target), "
+                             f"got {horizon}")  # fmt: skip
+        if horizon != 1 and c.td_mode != "bootstrap":
+            raise ValueError(f"config key algo.critic.target_horizon = {horizon} needs algo.critic.td_mode=bootstrap "
+                             f"(LSTD's step needs the features of x_next), got {c.td_mode}")  # fmt: skip
+
     def settings(self, cfg: DictConfig) -> dict:
         return {"kernel": OmegaConf.to_container(cfg.kernel)}
 
