@@ -76,7 +76,8 @@ class CompiledFrozenStep:
 
     The compiled function keeps guards on the tensors it reads (the policy's parameters among them), not on the
     module itself: use one for policies of one kind, e.g. an experiment's actors (:class:`FrozenTest` tests its
-    fixed controllers eagerly). Rounding differs from the eager rollout's in the last bits (J to about 1e-15)."""
+    fixed controllers eagerly). Rounding differs from the eager rollout's in the last bits: J within 4e-16 relative
+    in Table III's KDHP runs, more where a rollout amplifies them (1.5e-4 in one of its DHP runs)."""
 
     def __init__(self, env: PendulumEnv) -> None:
         if hasattr(env, "true_plant"):
