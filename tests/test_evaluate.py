@@ -128,7 +128,7 @@ def test_the_compiled_frozen_step_gives_the_eager_record_for_any_number_of_runs(
     from torch._dynamo.utils import counters
 
     from torchrl_kdhp.actors import MLPActor
-    from torchrl_kdhp.training.evaluate import CompiledFrozenStep, test_states
+    from torchrl_kdhp.training.evaluate import CompiledFrozenStep, balances_all, per_run, steps_balanced, test_states
 
     env = make_env("cartpole", batch_size=[1], seed=0)
     states, theta = test_states(env, 6, seed=1), test_states(env, 6, seed=1, zero_cart=True)
@@ -139,14 +139,19 @@ def test_the_compiled_frozen_step_gives_the_eager_record_for_any_number_of_runs(
         actor.net.W2.mul_(8.0)
     step = CompiledFrozenStep(env)
     kw = dict(gamma=0.95, states=states, states_theta=theta, balance_steps=300)
-    graphs = counters["stats"]["unique_graphs"]
-    for runs in ([0, 1, 2], [0, 1, 2, 3, 4], [3, 1]):
+    graphs, lost = counters["stats"]["unique_graphs"], 0
+    for runs in ([0, 1, 2], [0, 1, 2, 3, 4], [3, 0]):
         policy = actor.select_runs(torch.tensor(runs))
         eager = evaluate_policy(env, policy, batch_shape=(len(runs),), **kw)
         compiled = evaluate_policy(env, policy, batch_shape=(len(runs),), step=step, **kw)
         assert step._compiled is not None  # compiled, no fallback
         for key in eager:
             torch.testing.assert_close(compiled[key], eager[key], rtol=1e-12, atol=0, msg=key)
+        x0 = per_run(states, (len(runs),))  # the baselines' check: the same steps to each state's first failure
+        assert torch.equal(steps_balanced(env, policy, x0, 300, step=step), steps_balanced(env, policy, x0, 300))
+        assert torch.equal(balances_all(env, policy, x0, 300, step=step), balances_all(env, policy, x0, 300))
+        lost += int((steps_balanced(env, policy, x0, 300) < 300).any()) + int(balances_all(env, policy, x0, 300).any())
+    assert lost == 6  # every batch has a state lost and a run keeping every state: both ends of the check compared
     assert counters["stats"]["unique_graphs"] - graphs <= 2  # the first sizes, then symbolic ones
     with pytest.raises(ValueError, match="nominal env"):
         CompiledFrozenStep(make_env("cartpole_real", batch_size=[1], seed=0))

@@ -93,17 +93,18 @@ class CompiledFrozenStep:
         return call_compiled(self, "_compiled", self._step, policy, x, key=tuple(x.shape))
 
 
-def _costed_steps(env: PendulumEnv, policy: Policy, x0: torch.Tensor, steps: int, seed: int, step: CompiledFrozenStep | None):
-    """:func:`frozen_steps` with each step's cost ``c(x, u)`` and whether ``x_next`` failed: ``(x, u, x_next, cost,
-    failed)``; through ``step`` on a nominal env where given."""
+def _costed_steps(env: PendulumEnv, policy: Policy, x0: torch.Tensor, steps: int, seed: int, step: CompiledFrozenStep | None,
+                  cost: bool = True):
+    """:func:`frozen_steps` with each step's cost ``c(x, u)`` (None without ``cost``, eagerly) and whether ``x_next``
+    failed: ``(x, u, x_next, cost, failed)``; through ``step`` on a nominal env where given."""
     if step is None or hasattr(env, "true_plant"):
         for x, u, x_next in frozen_steps(env, policy, x0, steps=steps, seed=seed):
-            yield x, u, x_next, env.plant.cost(x, u), env.failed(x_next)
+            yield x, u, x_next, env.plant.cost(x, u) if cost else None, env.failed(x_next)
         return
     x = x0.contiguous()  # the test states as a batch's rollout holds them (not an expanded view): one stride for every step
     for _ in range(steps):
-        u, x_next, cost, failed = step(policy, x)
-        yield x, u, x_next, cost, failed
+        u, x_next, c, failed = step(policy, x)
+        yield x, u, x_next, c, failed
         x = x_next
 
 
@@ -150,16 +151,17 @@ def rollout_cost(
 
 
 @torch.no_grad()
-def steps_balanced(env: PendulumEnv, policy: Policy, x0: torch.Tensor, steps: int, *, seed: int = 0) -> torch.Tensor:
+def steps_balanced(env: PendulumEnv, policy: Policy, x0: torch.Tensor, steps: int, *, seed: int = 0,
+                   step: CompiledFrozenStep | None = None) -> torch.Tensor:
     """Steps each of ``x0 (S, n)`` stays within ``env``'s limits under ``policy``, at most ``steps``: ``(S,)``.
 
-    The same frozen rollout as :func:`rollout_cost` (on a rig, its true state), stopped as soon as every
-    state has failed, so checking a policy that does not balance is cheap.
+    The same frozen rollout as :func:`rollout_cost` (on a rig, its true state; ``step``: its), stopped as soon as
+    every state has failed, so checking a policy that does not balance is cheap.
     """
     alive = torch.ones(x0.shape[:-1], dtype=torch.bool, device=x0.device)
     survived = torch.zeros(x0.shape[:-1], dtype=torch.int64, device=x0.device)
-    for _, _, x_next in frozen_steps(env, policy, x0, steps=steps, seed=seed):
-        alive &= ~env.failed(x_next)
+    for *_, failed in _costed_steps(env, policy, x0, steps, seed, step, cost=False):
+        alive &= ~failed
         if not bool(alive.any()):
             break
         survived += alive
@@ -167,14 +169,15 @@ def steps_balanced(env: PendulumEnv, policy: Policy, x0: torch.Tensor, steps: in
 
 
 @torch.no_grad()
-def balances_all(env: PendulumEnv, policy: Policy, x0: torch.Tensor, steps: int, *, seed: int = 0) -> torch.Tensor:
+def balances_all(env: PendulumEnv, policy: Policy, x0: torch.Tensor, steps: int, *, seed: int = 0,
+                 step: CompiledFrozenStep | None = None) -> torch.Tensor:
     """Whether ``policy`` keeps every one of the start states ``x0 (S, *B, n)`` within ``env``'s limits for
     ``steps`` steps, for each of ``B``: bool ``(*B,)``. The same frozen rollout as :func:`steps_balanced`
-    (``(steps_balanced(...) >= steps).all(0)``), stopped as soon as every run has lost a state, so checking
-    policies that do not meet it costs the steps to their first failures only."""
+    (``(steps_balanced(...) >= steps).all(0)``; ``step``: its), stopped as soon as every run has lost a state, so
+    checking policies that do not meet it costs the steps to their first failures only."""
     ok = torch.ones(x0.shape[1:-1], dtype=torch.bool, device=x0.device)
-    for _, _, x_next in frozen_steps(env, policy, x0, steps=steps, seed=seed):
-        ok &= ~env.failed(x_next).any(0)
+    for *_, failed in _costed_steps(env, policy, x0, steps, seed, step, cost=False):
+        ok &= ~failed.any(0)
         if not bool(ok.any()):
             break
     return ok

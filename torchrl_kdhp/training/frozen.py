@@ -23,8 +23,8 @@ class FrozenTest:
     (scheme 1: learn in simulation, deploy frozen) a policy is also tested on that env, and on the nominal
     model hit by random impulses (``eval.validate_impulses``, a condition the designer can simulate): it is
     accepted only if it balances every test state in both. With ``compile=true`` a batch of runs' policies is tested
-    through a :class:`~torchrl_kdhp.training.evaluate.CompiledFrozenStep` on a nominal env (LQR, a fixed controller
-    and the rigs eagerly).
+    (and checked on the baselines' criterion) through a :class:`~torchrl_kdhp.training.evaluate.CompiledFrozenStep` on
+    a nominal env (LQR, a fixed controller and the rigs eagerly).
     """
 
     def __init__(self, cfg: DictConfig, env: PendulumEnv) -> None:
@@ -60,14 +60,14 @@ class FrozenTest:
         test state ``s`` meets the noise stream seeded ``eval.seed + s`` (the same for every run and every
         check)."""
         return steps_balanced(self.env, policy, per_run(self.states, batch_shape), self.cfg.env.max_steps,
-                              seed=self.cfg.eval.seed)  # fmt: skip
+                              seed=self.cfg.eval.seed, step=self.step if len(batch_shape) else None)  # fmt: skip
 
     def meets_criterion(self, policy: Policy, batch_shape: tuple[int, ...] = ()) -> torch.Tensor:
         """Whether ``policy`` meets that criterion, bool ``batch_shape``: :meth:`steps_balanced` reaching
         ``env.max_steps`` from every test state (:func:`~torchrl_kdhp.training.evaluate.balances_all`: the same
         rollout, stopped once every run has lost a state)."""
         return balances_all(self.env, policy, per_run(self.states, batch_shape), self.cfg.env.max_steps,
-                            seed=self.cfg.eval.seed)  # fmt: skip
+                            seed=self.cfg.eval.seed, step=self.step if len(batch_shape) else None)  # fmt: skip
 
     def measure(self, policy: Policy, batch_shape: tuple[int, ...], runs: int, learned: torch.Tensor) -> list[dict]:
         """The test's fields of :class:`~torchrl_kdhp.training.results.RunRecord` for each of ``runs`` runs.
