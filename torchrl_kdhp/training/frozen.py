@@ -47,11 +47,15 @@ class FrozenTest:
         """:func:`evaluate_policy` of ``policy`` (batched over ``batch_shape`` runs) on this test's states (on ``env``,
         or ``on``); runs' policies on ``env`` through :attr:`step` where it is set."""
         cfg = self.cfg
-        step = self.step if on is None and len(batch_shape) else None
         return evaluate_policy(
             self.env if on is None else on, policy, batch_shape=batch_shape, gamma=cfg.gamma, states=self.states,
-            states_theta=self.states_theta, balance_steps=cfg.eval.balance_steps, seed=cfg.eval.seed, step=step,
+            states_theta=self.states_theta, balance_steps=cfg.eval.balance_steps, seed=cfg.eval.seed,
+            step=self._step_for(batch_shape, on),
         )  # fmt: skip
+
+    def _step_for(self, batch_shape: tuple[int, ...], on: PendulumEnv | None = None) -> CompiledFrozenStep | None:
+        """:attr:`step` for a batch of runs' policies on this test's own env (the step is the env's); else None."""
+        return self.step if on is None and len(batch_shape) else None
 
     def steps_balanced(self, policy: Policy, batch_shape: tuple[int, ...] = ()) -> torch.Tensor:
         """The off-policy baselines' success check (:mod:`~torchrl_kdhp.training.offpolicy`): the steps each
@@ -60,14 +64,14 @@ class FrozenTest:
         test state ``s`` meets the noise stream seeded ``eval.seed + s`` (the same for every run and every
         check)."""
         return steps_balanced(self.env, policy, per_run(self.states, batch_shape), self.cfg.env.max_steps,
-                              seed=self.cfg.eval.seed, step=self.step if len(batch_shape) else None)  # fmt: skip
+                              seed=self.cfg.eval.seed, step=self._step_for(batch_shape))  # fmt: skip
 
     def meets_criterion(self, policy: Policy, batch_shape: tuple[int, ...] = ()) -> torch.Tensor:
         """Whether ``policy`` meets that criterion, bool ``batch_shape``: :meth:`steps_balanced` reaching
         ``env.max_steps`` from every test state (:func:`~torchrl_kdhp.training.evaluate.balances_all`: the same
         rollout, stopped once every run has lost a state)."""
         return balances_all(self.env, policy, per_run(self.states, batch_shape), self.cfg.env.max_steps,
-                            seed=self.cfg.eval.seed, step=self.step if len(batch_shape) else None)  # fmt: skip
+                            seed=self.cfg.eval.seed, step=self._step_for(batch_shape))  # fmt: skip
 
     def measure(self, policy: Policy, batch_shape: tuple[int, ...], runs: int, learned: torch.Tensor) -> list[dict]:
         """The test's fields of :class:`~torchrl_kdhp.training.results.RunRecord` for each of ``runs`` runs.
