@@ -1,21 +1,17 @@
 """scripts/baselines_report.py: the comparison tables are read from run directories, not typed in."""
 from __future__ import annotations
 
-import importlib.util
 import json
 import statistics
-import sys
 from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "baselines_report.py"
-spec = importlib.util.spec_from_file_location("baselines_report", SCRIPT)
-report = importlib.util.module_from_spec(spec)
-sys.modules[spec.name] = report  # dataclasses look their module up
-spec.loader.exec_module(report)
+from script_loader import load_script
+
+report = load_script("baselines_report")
 
 
 def run_dir(root: Path, name: str, overrides: list[str], records: list[dict], commit: str) -> None:
@@ -187,9 +183,7 @@ def test_frozen_criterion_of_kdhp_runs_agrees_with_their_frozen_test(tmp_path):
     """scripts/frozen_criterion.py: with eval.balance_steps = env.max_steps the baselines' criterion (every test
     state within the limits for env.max_steps frozen steps) is the frozen test's ``balanced == 1``; the check
     loads the actors from the checkpoints, the frozen test used them in memory."""
-    spec = importlib.util.spec_from_file_location("frozen_criterion", SCRIPT.parent / "frozen_criterion.py")
-    criterion = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(criterion)
+    criterion = load_script("frozen_criterion")
     from torchrl_kdhp.experiment import run_experiment
     from torchrl_kdhp.training import ResultsFile
 

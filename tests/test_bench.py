@@ -1,26 +1,15 @@
 """scripts/bench.py's command line: its options are checked before any work, and the throughput part runs."""
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 import torch
 
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+from script_loader import load_script
 
 
 @pytest.fixture(scope="module")
 def bench():
-    sys.path.insert(0, str(SCRIPTS))  # bench.py imports its sibling realtime.py
-    try:
-        spec = importlib.util.spec_from_file_location("bench", SCRIPTS / "bench.py")
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        yield module
-    finally:
-        sys.path.remove(str(SCRIPTS))
+    return load_script("bench")
 
 
 @pytest.mark.parametrize("runs", ["0", "1,-3", "ten", ""])

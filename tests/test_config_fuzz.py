@@ -2,23 +2,14 @@
 each accepted, or rejected with a message naming the key; nothing else."""
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "config_fuzz.py"
+from script_loader import load_script
 
 
 @pytest.fixture(scope="module")
 def fuzz():
-    spec = importlib.util.spec_from_file_location("config_fuzz", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up there
-    spec.loader.exec_module(module)
-    yield module
-    del sys.modules[spec.name]
+    return load_script("config_fuzz")
 
 
 @pytest.mark.parametrize(("algo", "env"), [("kdhp", "cartpole_real")])  # the script does every pair

@@ -10,6 +10,8 @@ from omegaconf import OmegaConf
 
 from torchrl_kdhp.experiment import validate
 
+from script_loader import SCRIPTS, load_script
+
 EXPERIMENTS = sorted(p.name[:-5] for p in files("torchrl_kdhp.conf").joinpath("experiment").iterdir() if p.name.endswith(".yaml"))
 
 
@@ -63,17 +65,11 @@ def test_every_committed_table_row_is_found_under_its_settings():
     # scripts/reproduce_paper.py finds a row's records by a hash of its settings: a setting added to a config after
     # the rows were recorded must leave them out at its default (training.config.LATER_DEFAULTS), or the script
     # would find no records for the committed rows and run them all again
-    import importlib.util
-    from pathlib import Path
-
-    root = Path(__file__).parents[1]
-    spec = importlib.util.spec_from_file_location("reproduce_paper", root / "scripts" / "reproduce_paper.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script("reproduce_paper")
     missing = []
     for table in script.TABLES:
         for cell in script.experiment_spec(table).cells:
-            directory = script.run_dir(root / "docs" / "results" / "paper_runs", script.cell_config(table, list(cell.overrides), None))
+            directory = script.run_dir(SCRIPTS.parent / "docs" / "results" / "paper_runs", script.cell_config(table, list(cell.overrides), None))
             if not (directory / "results.jsonl").exists():
                 missing.append(f"{table}: {cell.name} ({directory.name})")
     assert not missing, missing

@@ -1,9 +1,6 @@
 """scripts/frozen_failures.py: how a frozen policy leaves the limits, and its linearized loop's spectral radius."""
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import torch
 from hydra import compose, initialize_config_module
 
@@ -11,10 +8,9 @@ from torchrl_kdhp.control import LQRPolicy
 from torchrl_kdhp.training import build_env
 from torchrl_kdhp.training.evaluate import test_states as draw_test_states
 
-SCRIPT = Path(__file__).parents[1] / "scripts" / "frozen_failures.py"
-spec = importlib.util.spec_from_file_location("frozen_failures", SCRIPT)
-script = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(script)
+from script_loader import load_script
+
+script = load_script("frozen_failures")
 
 
 class Gain(torch.nn.Module):

@@ -1,9 +1,7 @@
 """The real-time path: a learning step on plain tensors, and scripts/realtime.py's wall-clock loop."""
 from __future__ import annotations
 
-import importlib.util
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,11 +9,9 @@ import torch
 
 from torchrl_kdhp.training import OnlineLearner, run_protocol
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "realtime.py"
-spec = importlib.util.spec_from_file_location("realtime", SCRIPT)
-realtime = importlib.util.module_from_spec(spec)
-sys.modules[spec.name] = realtime
-spec.loader.exec_module(realtime)
+from script_loader import load_script
+
+realtime = load_script("realtime")
 
 SMALL = ["env.max_steps=100", "eval.states=2"]
 
@@ -96,9 +92,7 @@ def test_an_exported_policy_runs_without_the_package_and_acts_as_the_module(tmp_
     run_dir = tmp_path / "run"
     run_experiment(realtime_config(["env=cartpole", "runs=1", "max_trials=1", "env.max_steps=20", "eval.balance_steps=300",
                                     "eval.states=2", "progress=false"]), run_dir)  # fmt: skip
-    spec = importlib.util.spec_from_file_location("export_policy", SCRIPT.parent / "export_policy.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script("export_policy")
     path = script.main([str(run_dir), "--run", "0", "--out", str(tmp_path / "policy.pt2")])
     x = torch.randn(7, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(0)) * torch.tensor([0.5, 0.5, 0.2, 0.5])
     code = ("import json, sys, torch; m = torch.export.load(sys.argv[1]).module(); "

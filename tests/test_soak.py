@@ -3,24 +3,16 @@ learned value finite at each check. The default suite runs a short soak; ``pytho
 10^6-step one (about 20 min compiled on a 2-core machine)."""
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "soak.py"
+from script_loader import load_script
 
 
 @pytest.fixture(scope="module")
 def soak():
-    spec = importlib.util.spec_from_file_location("soak", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    yield module
-    del sys.modules[spec.name]
+    return load_script("soak")
 
 
 def test_a_short_soak_checks_as_it_goes(soak, tmp_path):

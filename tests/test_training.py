@@ -1,7 +1,6 @@
 """The online protocol and the experiment: learning, batching, frozen finished runs, records, config checks."""
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -22,6 +21,8 @@ from torchrl_kdhp.experiment import run_experiment, validate
 from torchrl_kdhp.training import ResultsFile, build_env, run_protocol, summarize
 from torchrl_kdhp.training.evaluate import steps_balanced
 from torchrl_kdhp.training.frozen import FrozenTest
+
+from script_loader import load_script
 
 
 def config(*overrides: str):
@@ -699,7 +700,6 @@ def test_the_same_command_again_resumes_in_its_own_directory(tmp_path):
     assert len((run_dir / "results.jsonl").read_text().splitlines()) == 2
 
 
-
 def test_a_sweep_runs_on_hydras_submitit_launcher_resumes_there_and_makes_its_table(tmp_path, monkeypatch):
     small = ["env.max_steps=100", "max_trials=1", "eval.balance_steps=300", "eval.states=2", "seed=0"]
     sweep = ["-m", "hydra/launcher=submitit_local", "+experiment=table3", "algo=lqr", "runs=1", *small, "progress=false",
@@ -713,9 +713,7 @@ def test_a_sweep_runs_on_hydras_submitit_launcher_resumes_there_and_makes_its_ta
         logs = [(job / "cli.log").read_text() for job in jobs]
         assert all(log.count("1 of 1 runs to do") == 1 and log.count("runs to do") == attempt + 1 for log in logs)
     # reproduce_paper.py writes Table III from the sweep's job (its LQR row; the others have not run) ...
-    spec = importlib.util.spec_from_file_location("reproduce_paper", Path(__file__).parents[1] / "scripts" / "reproduce_paper.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script("reproduce_paper")
     # J_opt (iLQR, a minute) is not what this checks: a stand-in value, printed in the table's J / J_opt column
     monkeypatch.setattr(script, "j_opt", lambda cfg, out: {"J_opt": 0.5, "plant": "CartPole", "iterations": 0, "J_warm_start": 1.0})
     found = script.find_run_dirs([tmp_path / "sweep"])

@@ -1,9 +1,6 @@
 """optimal_cost: J_opt against the discounted Riccati solution, and properties of the nonlinear optimum."""
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
@@ -12,6 +9,8 @@ from torchrl_kdhp import make_env, make_plant
 from torchrl_kdhp.control import LQRPolicy, discounted_cost, lqr_gain, optimal_cost, refine_optimal_control
 from torchrl_kdhp.plants import PlantModel
 from torchrl_kdhp.training.evaluate import test_states as draw_test_states
+
+from script_loader import load_script
 
 GAMMA = 0.95
 
@@ -54,9 +53,7 @@ def test_the_greedy_policy_of_the_lq_value_is_the_clipped_riccati_feedback():
     # scripts/greedy_costate.py's greedy policy zeroes dc/du + gamma lambda(x')^T G within the bound; on a linear
     # plant with the discounted Riccati value's costate 2 P x it must be the optimal feedback -K x, clipped (the
     # stage cost plus the value is a convex quadratic in u)
-    spec = importlib.util.spec_from_file_location("greedy_costate", Path(__file__).parents[1] / "scripts" / "greedy_costate.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script("greedy_costate")
     A, B = make_plant("cartpole").linearize()
     plant = LinearPlant(A, B, r=0.01)
     gamma = 0.9
@@ -108,11 +105,7 @@ def test_optimal_cost_bad_input():
 
 def _check_script():
     """scripts/check_optimal_cost.py, whose CasADi problem is the independent reference."""
-    path = Path(__file__).resolve().parents[1] / "scripts" / "check_optimal_cost.py"
-    spec = importlib.util.spec_from_file_location("check_optimal_cost", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("check_optimal_cost")
 
 
 def test_optimal_cost_is_ipopts_optimum_on_the_single_link():

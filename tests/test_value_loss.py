@@ -2,9 +2,6 @@
 critic inside TorchRL's own PPO on gymnasium's Pendulum-v1 (scripts/pendulum_ppo.py)."""
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 import torch
 from tensordict import TensorDict
@@ -14,7 +11,7 @@ from torchrl_kdhp.critics import KernelCritic
 from torchrl_kdhp.kernels import GaussianKernel
 from torchrl_kdhp.objectives import KernelValueLoss
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "pendulum_ppo.py"
+from script_loader import load_script
 
 
 def critic(B=(3,), capacity=60, **kw):
@@ -186,10 +183,7 @@ def test_a_trainable_kernel_value_loss_has_a_gradient():
 
 @pytest.fixture(scope="module")
 def ppo():
-    spec = importlib.util.spec_from_file_location("pendulum_ppo", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("pendulum_ppo")
 
 
 def test_the_kernel_critic_is_the_value_network_of_torchrls_ppo_unchanged(ppo):
