@@ -108,6 +108,8 @@ CRITIC = {
                                          ["algo=kdhp", f"algo.critic.actor_on_dictionary={w}"]) for w in (0.3, 1.0, 3.0)},
     **{f"kdhp_target_horizon_{h}": (f"our default (algo=kdhp) with the critic's target expanded {h - 1} steps through the model",
                                     ["algo=kdhp", f"algo.critic.target_horizon={h}"]) for h in (3, 5, 10, 20)},
+    **{f"kdhp_dictionary_sweep_{r}": (f"our default (algo=kdhp) with the critic's model-based sweep over its dictionary, step size {r}",
+                                      ["algo=kdhp", f"algo.critic.dictionary_sweep={r}"]) for r in (0.1, 0.25, 0.5, 1.0)},
     **{f"kdhp_today_exploration_0.5{s}": (f"our default (algo=kdhp) with exploration noise 0.5 m/s^2 while learning{w}",
                                           ["algo=kdhp", "algo.actor.exploration_std=0.5", *o])
        for s, w, o in (("", "", []), ("_success_trials_10", ", learning on to its tenth successful trial", ["success_trials=10"]))},

@@ -167,13 +167,14 @@ def test_the_family_runs_the_protocol(tmp_path, algo):
             assert compose(config_name="config", overrides=["algo=kdhp"]).kernel.name == "gaussian"
         with pytest.raises(ValueError, match="config key algo.critic.odd must be false for khdp"):
             validate(odd)
-        with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):  # no model expansion of V's target
-            expanded = compose(config_name="config", overrides=["algo=khdp", "+algo.critic.target_horizon=3"])
-            lstd = compose(config_name="config", overrides=["algo=kdhp", "algo.critic.td_mode=lstd", "algo.critic.target_horizon=3"])
-        with pytest.raises(ValueError, match="target_horizon must be 1 for khdp"):
-            validate(expanded)
-        with pytest.raises(ValueError, match="target_horizon = 3 needs algo.critic.td_mode=bootstrap"):
-            validate(lstd)
+        for key, value in (("target_horizon", 3), ("dictionary_sweep", 0.5)):  # no model expansion of V's target, nor a sweep
+            with initialize_config_module(config_module="torchrl_kdhp.conf", version_base=None):
+                value_critic = compose(config_name="config", overrides=["algo=khdp", f"+algo.critic.{key}={value}"])
+                lstd = compose(config_name="config", overrides=["algo=kdhp", "algo.critic.td_mode=lstd", f"algo.critic.{key}={value}"])
+            with pytest.raises(ValueError, match=f"{key} must be (1|0.0) for khdp"):
+                validate(value_critic)
+            with pytest.raises(ValueError, match=f"{key} = {value} needs algo.critic.td_mode=bootstrap"):
+                validate(lstd)
 
 
 def test_kernel_hdp_learns_the_discounted_lyapunov_value_in_closed_form():

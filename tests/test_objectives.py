@@ -11,8 +11,9 @@ from torch import nn
 from torchrl_kdhp import make_plant
 from torchrl_kdhp.actors import MLPActor
 from torchrl_kdhp.critics import KernelCritic, MLPCritic
-from torchrl_kdhp.kernels import GaussianKernel
+from torchrl_kdhp.kernels import GaussianKernel, LinearKernel
 from torchrl_kdhp.objectives import DHPLoss, KDHPLoss
+from torchrl_kdhp.plants import PlantModel
 
 F64 = torch.float64
 R = 5
@@ -30,6 +31,21 @@ class QuadraticCostate(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return 2 * x @ self.P
+
+
+class LinearPlantForSweep(PlantModel):
+    """``x' = A x + B u`` with cost ``x^T Q x`` (Q = diag(0.25, 0, 0.25, 0)) and no action cost."""
+
+    state_dim, action_dim, angle_indices, position_index, velocity_index = 4, 1, (2,), 0, 1
+
+    def __init__(self, A: torch.Tensor, B: torch.Tensor) -> None:
+        super().__init__(dt=0.02, state_cost=(0.25, 0.0, 0.25, 0.0), action_cost=(0.0,),
+                         init_low=(-0.1,) * 4, init_high=(0.1,) * 4)  # fmt: skip
+        self.register_buffer("A", A)
+        self.register_buffer("B", B)
+
+    def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return x @ self.A.mT + u @ self.B.mT
 
 
 def transition(plant, actor, seed=0):
@@ -232,6 +248,91 @@ def test_the_expanded_target_is_the_gradient_of_the_model_rollout(name):
     lstd = KernelCritic(kernel=GaussianKernel(sigma=1.5), in_dim=n, out_dim=n, capacity=20, batch_shape=(R,), td_mode="lstd")
     with pytest.raises(ValueError, match="td_mode='bootstrap'"):
         KDHPLoss(actor, lstd, plant, target_horizon=2)
+
+
+@pytest.mark.parametrize("name", ["cartpole", "double_cartpole"])
+def test_the_dictionary_sweep_is_a_step_towards_the_one_step_target_at_each_dictionary_state(name):
+    # dictionary_sweep = r: after the RLS-TD step each learning run's alpha_i moves by r / d (T_i - lambda(x_i)) at its
+    # d filled slots, T_i the gradient in x of c(x, u(x)) + gamma lambda(x_i')^T f(x, u(x)) at x_i (lambda(x_i') held
+    # fixed, x_i' = f(x_i, u(x_i))), written out here with autograd; unfilled slots and masked runs stay as they were
+    # (bitwise), and the fused step agrees with the two calls
+    plant, actor, critic = plant_actor_critic(name)
+    n, rate, gamma = plant.state_dim, 0.4, 0.9
+    gen = torch.Generator().manual_seed(12)
+    for j in range(6):  # dictionaries of 3 to 6 elements
+        critic.add_to_dictionary(0.3 * torch.randn(R, n, generator=gen, dtype=F64), mask=torch.arange(R) < 2 + j)
+    w = int(critic.count.max())
+    critic.alpha.data[..., :w, :] = torch.randn(R, w, n, generator=gen, dtype=F64)
+    critic.alpha.data *= critic._fill.unsqueeze(-1)
+    loss = KDHPLoss(actor, critic, plant, gamma=gamma, dictionary_sweep=rate, grow_dictionary=False)
+    X = critic.points[:, :w, :].movedim(1, 0)  # the states as samples, (w, R, n)
+    assert (actor(X).abs() < actor.action_bound).all()  # within the bound, where every actor derivative agrees
+    x = X.clone().requires_grad_(True)
+    u = actor(x)
+    x_next = plant.step(x, u)
+    S = (plant.cost(x, u) + gamma * (critic(x_next).detach() * x_next).sum(-1)).sum()
+    target = torch.autograd.grad(S, x)[0].movedim(0, 1)  # (R, w, n)
+    lam = critic(X).movedim(0, 1)
+    mask = torch.tensor([True, False, True, True, True])
+    fill = critic._fill[:, :w].unsqueeze(-1)
+    want = critic.alpha[:, :w].clone() + (rate / critic.count.to(F64)).view(R, 1, 1) * (target - lam) * fill * mask.view(R, 1, 1)
+    swept = copy.deepcopy(loss)
+    residual = swept.sweep_dictionary(w, mask)
+    torch.testing.assert_close(residual.movedim(0, 1), (target - lam) * fill, rtol=1e-12, atol=1e-13)
+    torch.testing.assert_close(swept.critic_network.alpha[:, :w], want, rtol=1e-12, atol=1e-13)
+    assert torch.equal(swept.critic_network.alpha[1], critic.alpha[1]) and (swept.critic_network.alpha[:, w:] == 0).all()
+    assert (swept.critic_network.alpha[:, :w] != critic.alpha[:, :w]).any(-1).sum(-1).tolist() == [
+        int(c) if m else 0 for c, m in zip(critic.count, mask)]
+    # in the learning step: after the TD step, in the two calls as in the fused step
+    td = transition(plant, actor, seed=5)
+    td["learn_mask"] = mask
+    two_calls, fused, by_hand = copy.deepcopy(loss), copy.deepcopy(loss), copy.deepcopy(loss)
+    two_calls.set_keys(mask="learn_mask")
+    terms = by_hand.transition_terms(td)  # the TD step, then the sweep
+    by_hand.critic_network.td_update(td["observation"], td["next", "observation"], terms.grad_cost, terms.D, gamma=gamma,
+                                     mask=mask)  # fmt: skip
+    by_hand.sweep_dictionary(by_hand.critic_network.width(), mask)
+    two_calls.update_critic(td)
+    torch.testing.assert_close(two_calls.critic_network.alpha, by_hand.critic_network.alpha, rtol=0, atol=0)
+    fused.fused_step(td["observation"], td["action"], td["next", "observation"], mask, fused.fused_width(),
+                     two_calls.trajectory_done(td))
+    torch.testing.assert_close(fused.critic_network.alpha, two_calls.critic_network.alpha, rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="dictionary_sweep must be"):
+        KDHPLoss(actor, critic, plant, dictionary_sweep=-0.1)
+    lstd = KernelCritic(kernel=GaussianKernel(sigma=1.5), in_dim=n, out_dim=n, capacity=20, batch_shape=(R,), td_mode="lstd")
+    with pytest.raises(ValueError, match="td_mode='bootstrap'"):
+        KDHPLoss(actor, lstd, plant, dictionary_sweep=0.5)
+
+
+def test_repeated_sweeps_reach_the_exact_costate_of_a_linear_closed_loop():
+    # on x' = A x (a stable linear plant, an actor whose output weights are 0: u = 0) with cost x^T Q x, the costate
+    # is 2 P x, P = Q + gamma A^T P A (scipy's discrete Lyapunov solver); a linear kernel critic over 6 states
+    # spanning R^4 represents it exactly, and sweeps alone (no TD step) converge to it at every state
+    from scipy.linalg import solve_discrete_lyapunov
+
+    gamma, n = 0.95, 4
+    gen = torch.Generator().manual_seed(2)
+    M = torch.randn(n, n, generator=gen, dtype=F64)
+    A = 0.9 * M / torch.linalg.eigvals(M).abs().max()  # spectral radius 0.9
+    plant = LinearPlantForSweep(A, torch.randn(n, 1, generator=gen, dtype=F64))
+    actor = MLPActor(in_dim=n, batch_shape=(2,), generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        actor.net.W2.zero_()
+        actor.net.b2.zero_()
+    critic = KernelCritic(kernel=LinearKernel(), in_dim=n, out_dim=n, capacity=10, batch_shape=(2,), ald_threshold=1e-3)
+    points = 0.5 * (torch.eye(n, dtype=F64) + 0.2 * torch.randn(2, n, n, generator=gen, dtype=F64))
+    for j in range(n):
+        critic.add_to_dictionary(points[:, j])
+    for _ in range(2):  # in their span: not added
+        critic.add_to_dictionary(torch.randn(2, n, generator=gen, dtype=F64))
+    assert critic.count.tolist() == [4, 4]  # a linear kernel's dictionary spans R^4 at 4 elements: ALD keeps no more
+    loss = KDHPLoss(actor, critic, plant, gamma=gamma, dictionary_sweep=1.0, grow_dictionary=False)
+    for _ in range(3000):
+        loss.sweep_dictionary(critic.width(), torch.ones(2, dtype=torch.bool))
+    Q = plant.Q.numpy()
+    P = torch.from_numpy(solve_discrete_lyapunov(gamma**0.5 * A.numpy().T, Q))
+    x = torch.randn(7, 2, n, generator=gen, dtype=F64)
+    torch.testing.assert_close(critic(x), 2 * x @ P, rtol=1e-9, atol=1e-12)
 
 
 def test_kdhp_critic_step_is_the_kernel_td_update():

@@ -106,8 +106,8 @@ def test_fused_step_equals_the_two_calls_with_every_critic_option():
     # RLS-TD(lambda) with its trace cleared at each trial's end (bounded or not), exact KRLS growth, the odd
     # linear + Gaussian kernel, bounded forgetting: the fused step runs the same critic arithmetic as update_critic;
     # the actor's second step on the dictionary's states the same actor arithmetic as forward; the target expanded
-    # through the model (target_horizon) the same model rollout
-    # (LSTD(lambda) with KRLS growth: its runs here are chaotic within 40 steps, so
+    # through the model (target_horizon) the same model rollout; the sweep over the dictionary (dictionary_sweep) the same
+    # sweep (LSTD(lambda) with KRLS growth: its runs here are chaotic within 40 steps, so
     # tests/test_kernel_critic.py compares its tensor-only calls with the checked ones on a stream instead)
     bounded = ("algo.critic.forgetting=0.995", "algo.critic.bounded_forgetting=true")
     for options in [("algo.critic.trace_decay=0.6", *bounded), ("algo.critic.growth=krls", *bounded),
@@ -117,7 +117,7 @@ def test_fused_step_equals_the_two_calls_with_every_critic_option():
                     ("env.action_bound=1.0", "algo.actor.bound_mode=projected", "algo.actor.jacobian_at_bound=zero",
                      "algo.critic.actor_after=6"),
                     ("algo.critic.actor_on_dictionary=1.0", "algo.actor.bound_mode=projected"),
-                    ("algo.critic.target_horizon=4",)]:
+                    ("algo.critic.target_horizon=4",), ("algo.critic.dictionary_sweep=0.5",)]:
         two_calls = fingerprint("kdhp", *options, steps=200)
         assert_matches_reference(fingerprint("kdhp", *options, fused=True, steps=200), "kdhp", ref=two_calls)
         if "algo.critic.trace_decay=0.6" in options and "algo.critic.odd=true" not in options:

@@ -23,4 +23,5 @@ critic:
   prebuilt_samples: 2000    # for `prebuilt`: states drawn uniformly in +-env.kernel_scale
   actor_after: 0            # dictionary elements a run's critic holds before its actor learns (0: from the first step)
   actor_on_dictionary: 0.0  # weight of a second actor step, eq. (19) through the model at every dictionary state (mean over them); 0: off (the paper)
+  dictionary_sweep: 0.0     # step size of a model-based sweep over the dictionary after each RLS-TD step: alpha_i += rate / d (T_i - lambda(x_i)) with T_i the one-step target at x_i through the model; 0: off (the paper)
   target_horizon: 1         # model steps in the critic's target: 1 bootstraps on lambda(x_{t+1}) (the paper's eq. 13); H > 1 expands it H - 1 steps through the model under the actor

@@ -42,6 +42,7 @@ class KernelCriticConfig:
     actor_after: int = setting(0, rule=NON_NEGATIVE_INT)  # dictionary elements before a run's actor learns
     actor_on_dictionary: float = setting(0.0, rule=NON_NEGATIVE)  # weight of the actor's model-based step at the dictionary's states
     target_horizon: int = setting(1, rule=POSITIVE_INT)  # model steps in the critic's target (1: the paper's eq. 13)
+    dictionary_sweep: float = setting(0.0, rule=NON_NEGATIVE)  # step size of the critic's model-based sweep over its dictionary (0: off)
 
 
 @dataclass
@@ -132,13 +133,16 @@ class KDHP(OnlineAlgorithm):
     def check(self, cfg: DictConfig) -> None:
         super().check(cfg)
         c = cfg.algo.critic
-        horizon = c.get("target_horizon", 1)
-        if horizon != 1 and self.value_critic:
-            raise ValueError(f"config key algo.critic.target_horizon must be 1 for {self.name} (a value critic's target), "
-                             f"got {horizon}")  # fmt: skip
-        if horizon != 1 and c.td_mode != "bootstrap":
-            raise ValueError(f"config key algo.critic.target_horizon = {horizon} needs algo.critic.td_mode=bootstrap "
-                             f"(LSTD's step needs the features of x_next), got {c.td_mode}")  # fmt: skip
+        # options whose target is a costate's, through the model, on the bootstrap RLS-TD step: (key, off, why not LSTD)
+        for key, off, lstd in (("target_horizon", 1, "LSTD's step needs the features of x_next"),
+                               ("dictionary_sweep", 0.0, "LSTD's weights are its statistics' solution")):
+            value = c.get(key, off)
+            if value != off and self.value_critic:
+                raise ValueError(f"config key algo.critic.{key} must be {off} for {self.name} (a value critic's target), "
+                                 f"got {value}")  # fmt: skip
+            if value != off and c.td_mode != "bootstrap":
+                raise ValueError(f"config key algo.critic.{key} = {value} needs algo.critic.td_mode=bootstrap ({lstd}), "
+                                 f"got {c.td_mode}")  # fmt: skip
 
     def settings(self, cfg: DictConfig) -> dict:
         return {"kernel": OmegaConf.to_container(cfg.kernel)}
@@ -163,7 +167,7 @@ class KDHP(OnlineAlgorithm):
         plant = learner_plant(cfg, env, seeds)
         loss = self.loss_class(actor, critic, plant, gamma=cfg.gamma, grow_dictionary=not prebuilt,
                                actor_after=c.get("actor_after", 0), actor_on_dictionary=c.get("actor_on_dictionary", 0.0),
-                               target_horizon=c.get("target_horizon", 1))  # fmt: skip
+                               target_horizon=c.get("target_horizon", 1), dictionary_sweep=c.get("dictionary_sweep", 0.0))  # fmt: skip
         learner = OnlineLearner(loss, torch.optim.SGD(actor.parameters(), lr=a.actor_lr), compile=compiled,
                                 actor_max_grad_norm=a.actor.get("max_grad_norm"), actor_lr_warmup=a.actor.get("lr_warmup", 0))  # fmt: skip
         return Agent(policy=model_acting_policy(cfg, actor, seeds, compiled), learner=learner, actor=actor, critic=critic,

@@ -145,7 +145,7 @@ class KHDPLoss(KDHPLoss):
     is eq. (19) with ``lambda(x_{t+1}) = dV/dx (x_{t+1})`` by autograd through the kernel. No fused step (the
     learner runs the two calls; ``compile=true`` compiles the model's derivatives and the env's dynamics).
 
-    Args and keyword args: :class:`KDHPLoss`'s, with ``critic_network`` a ``KernelCritic`` of ``out_dim = 1`` (and ``target_horizon`` 1).
+    Args and keyword args: :class:`KDHPLoss`'s, with ``critic_network`` a ``KernelCritic`` of ``out_dim = 1`` (``target_horizon`` 1 and ``dictionary_sweep`` 0).
     """
 
     fused_step = None
@@ -156,6 +156,8 @@ class KHDPLoss(KDHPLoss):
             raise ValueError(f"KHDPLoss needs a value critic, KernelCritic(out_dim=1), got out_dim={critic_network.out_dim}")
         if self.target_horizon != 1:  # its target is the cost's, not a costate's: no model expansion of it
             raise ValueError(f"KHDPLoss takes target_horizon = 1 (a value critic's target), got {self.target_horizon}")
+        if self.dictionary_sweep != 0:  # the sweep's target is a costate's
+            raise ValueError(f"KHDPLoss takes dictionary_sweep = 0 (a value critic's target), got {self.dictionary_sweep}")
 
     def td_terms(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The RLS-TD step's ``(grad_cost, D)``: the applied action's cost ``c(x_t, u_t)`` ``(*S, *B, 1)`` and the

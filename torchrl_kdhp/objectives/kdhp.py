@@ -51,6 +51,14 @@ class KDHPLoss(DualHeuristicLoss):
             an untrained actor's on the double link) the expansion amplifies the critic's error by it, step after
             step (docs/results/critic_trace.md). The critic's ``td_mode`` must be ``"bootstrap"``; the actor's step
             (eq. 19) still reads ``lambda(x_{t+1})``.
+        dictionary_sweep (float): the step size of a model-based sweep of the critic over its own dictionary after
+            each RLS-TD step: at every filled slot's state ``x_i`` the one-step target ``T_i = dc/dx_i + gamma D_i^T
+            lambda(f(x_i, u(x_i)))`` through the model under the current actor (``dc/dx_i`` and ``D_i`` through the
+            actor, as at ``x_t``), and ``alpha_i += dictionary_sweep / d * (T_i - lambda(x_i))`` with ``d`` the run's
+            fill (:meth:`sweep_dictionary`): one functional-gradient step on the squared TD residual at the
+            dictionary's states, so that the costate goes on learning over the whole region the run has visited
+            while its trials stay near the origin. It bootstraps at every state (the model's next states carry no
+            failure signal). 0, the default (the paper's): off. The critic's ``td_mode`` must be ``"bootstrap"``.
         runs_first, bootstrap_terminal: the batch layout and the treatment of ``terminated``, as
             :class:`~torchrl_kdhp.objectives.DualHeuristicLoss` has them.
 
@@ -86,6 +94,7 @@ class KDHPLoss(DualHeuristicLoss):
         actor_after: int = 0,
         actor_on_dictionary: float = 0.0,
         target_horizon: int = 1,
+        dictionary_sweep: float = 0.0,
         runs_first: bool = False,
         bootstrap_terminal: bool = True,
     ) -> None:
@@ -100,6 +109,11 @@ class KDHPLoss(DualHeuristicLoss):
         if self.target_horizon > 1 and critic_network.td_mode != "bootstrap":
             raise ValueError(f"target_horizon = {self.target_horizon} needs the critic's td_mode='bootstrap' (LSTD's step "
                              f"needs the features of x_next), got td_mode={critic_network.td_mode!r}")  # fmt: skip
+        self.dictionary_sweep = float(check("dictionary_sweep", dictionary_sweep, NON_NEGATIVE))
+        self._sweeps = self.dictionary_sweep > 0  # a bool for the compiled step (as _on_dictionary)
+        if self._sweeps and critic_network.td_mode != "bootstrap":
+            raise ValueError(f"dictionary_sweep = {self.dictionary_sweep} needs the critic's td_mode='bootstrap' (LSTD's "
+                             f"weights are its statistics' solution), got td_mode={critic_network.td_mode!r}")  # fmt: skip
 
     @property
     def actor_on_dictionary(self) -> float:
@@ -141,8 +155,11 @@ class KDHPLoss(DualHeuristicLoss):
             if self.grow_dictionary:
                 critic.add_to_dictionary(x, mask=mask)  # eqs. (9)-(12)
             lam_next = self.target_costate(x_next, critic.width()) if self.target_horizon > 1 else None
-            return critic.td_update(x, x_next, grad_cost, D, gamma=self.gamma, mask=mask, done=done, terminal=terminal,
-                                    lam_next=lam_next)  # eqs. (13)-(17)
+            residual = critic.td_update(x, x_next, grad_cost, D, gamma=self.gamma, mask=mask, done=done, terminal=terminal,
+                                        lam_next=lam_next)  # eqs. (13)-(17)
+            if self._sweeps:
+                self.sweep_dictionary(critic.width(), mask)
+            return residual
 
         samples = td.batch_size[: td.batch_dims - len(self.actor_network.batch_shape)]
         residual = in_order(samples, step, x, x_next, *self.td_terms(td), mask, self.trajectory_done(td), self.terminal(td))
@@ -238,6 +255,27 @@ class KDHPLoss(DualHeuristicLoss):
         dJdu = pullback((self.gamma * lam_next, torch.ones_like(cost)))[0]
         return self.actor_network.step_cotangent(u, dJdu) * torch.where(mask, weight, 0.0).unsqueeze(-1)
 
+    @torch.no_grad()
+    def sweep_dictionary(self, width: int, mask: torch.Tensor) -> torch.Tensor:
+        """``dictionary_sweep``'s step over the critic's leading ``width`` slots for the runs in ``mask (*B,)``, in
+        place on ``alpha``: ``T_i = dc/dx_i + gamma D_i^T lambda(x_i')`` at each filled slot's state ``x_i``, with
+        ``x_i' = f(x_i, u(x_i))`` and ``dc/dx_i``, ``D_i`` through the actor (:meth:`fused_transition`, at the
+        actor's acting value ``u(x_i)``), then ``alpha_i += dictionary_sweep / d (T_i - lambda(x_i))`` (``d`` the
+        run's fill); unfilled slots stay 0. Returns the residual ``T - lambda`` at the slots, ``(width, *B, n)`` (0
+        at unfilled slots). Tensor operations only, for a compiled step as for the eager one."""
+        critic, actor = self.critic_network, self.actor_network
+        nb = len(critic.batch_shape)
+        X = critic.points[..., :width, :].movedim(nb, 0)  # (width, *B, n)
+        u = actor.act(X)
+        terms, _ = self.fused_transition(X, u)
+        lam_next = critic.evaluate(self.plant.step(X, u), width)
+        target = terms.grad_cost + self.gamma * (lam_next.unsqueeze(-2) @ terms.D).squeeze(-2)
+        fill = critic._fill[..., :width].movedim(nb, 0).unsqueeze(-1)  # (width, *B, 1)
+        residual = (target - critic.evaluate(X, width)) * fill
+        rate = torch.where(mask, self.dictionary_sweep / critic.count.clamp_min(1).to(residual.dtype), 0.0)
+        critic.alpha[..., :width, :] += (rate.unsqueeze(-1) * residual).movedim(0, nb)
+        return residual
+
     def fused_width(self, full: bool = False) -> int:
         """The critic's filled block plus the one slot the ALD test may fill (the ``width`` of :meth:`fused_step`),
         at least 2 (an empty dictionary's width of 1 would give a compiled step a graph of its own: dynamo
@@ -290,6 +328,8 @@ class KDHPLoss(DualHeuristicLoss):
         residual = critic.td_step(x, x_next, terms.grad_cost, terms.D, self.gamma, mask, width, done, terminal, target)  # eqs. (13)-(17)
         if defer and critic.applies_pending_in_step():  # the deferred K^-1 update here, after the TD step
             critic.apply_deferred()
+        if self._sweeps:
+            self.sweep_dictionary(width, mask)
         lam_next = critic.evaluate(x_next, width)
         if terminal is not None:
             lam_next = torch.where(terminal.unsqueeze(-1), 0.0, lam_next)

@@ -55,6 +55,7 @@ NEUTRAL_KEYS = ("runs", "threads", "progress", "resume", "log_every", "logger", 
 # a run's settings at that default (dotted keys are nested ones)
 LATER_DEFAULTS = {"model": {"name": "nominal"}, "algo.actor.max_grad_norm": None, "algo.actor.exploration_std": None,
                   "algo.actor.jacobian_at_bound": "straight_through", "algo.critic.actor_after": 0, "algo.critic.actor_on_dictionary": 0.0, "algo.critic.target_horizon": 1,
+                  "algo.critic.dictionary_sweep": 0.0,
                   "algo.actor.lr_warmup": 0, "eval.deploy_estimator": None, "env.estimator.actuator_tau": None,
                   "success_trials": 1}
 
