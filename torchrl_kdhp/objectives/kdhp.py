@@ -58,7 +58,9 @@ class KDHPLoss(DualHeuristicLoss):
             fill (:meth:`sweep_dictionary`): one functional-gradient step on the squared TD residual at the
             dictionary's states, so that the costate goes on learning over the whole region the run has visited
             while its trials stay near the origin. It bootstraps at every state (the model's next states carry no
-            failure signal). 0, the default (the paper's): off. The critic's ``td_mode`` must be ``"bootstrap"``.
+            failure signal). 0, the default (the paper's): off. The critic's ``td_mode`` must be ``"bootstrap"``. On
+            the double link its targets, through the untrained actor's unstable closed loop, break learning, and
+            it costs about ten times the learning step (docs/results/critic_trace.md).
         runs_first, bootstrap_terminal: the batch layout and the treatment of ``terminated``, as
             :class:`~torchrl_kdhp.objectives.DualHeuristicLoss` has them.
 
@@ -109,8 +111,7 @@ class KDHPLoss(DualHeuristicLoss):
         if self.target_horizon > 1 and critic_network.td_mode != "bootstrap":
             raise ValueError(f"target_horizon = {self.target_horizon} needs the critic's td_mode='bootstrap' (LSTD's step "
                              f"needs the features of x_next), got td_mode={critic_network.td_mode!r}")  # fmt: skip
-        self.dictionary_sweep = float(check("dictionary_sweep", dictionary_sweep, NON_NEGATIVE))
-        self._sweeps = self.dictionary_sweep > 0  # a bool for the compiled step (as _on_dictionary)
+        self.dictionary_sweep = dictionary_sweep
         if self._sweeps and critic_network.td_mode != "bootstrap":
             raise ValueError(f"dictionary_sweep = {self.dictionary_sweep} needs the critic's td_mode='bootstrap' (LSTD's "
                              f"weights are its statistics' solution), got td_mode={critic_network.td_mode!r}")  # fmt: skip
@@ -126,6 +127,16 @@ class KDHPLoss(DualHeuristicLoss):
         # whether the term is on, a bool: a compiled step traces a float attribute as a symbolic float, and one that only
         # meets a Python comparison restarts the step's analysis to specialize it (seconds more compiling)
         self._on_dictionary = self._actor_on_dictionary > 0
+
+    @property
+    def dictionary_sweep(self) -> float:
+        """The step size of the critic's sweep over its dictionary (the constructor's ``dictionary_sweep``)."""
+        return self._dictionary_sweep
+
+    @dictionary_sweep.setter
+    def dictionary_sweep(self, value: float) -> None:
+        self._dictionary_sweep = float(check("dictionary_sweep", value, NON_NEGATIVE))
+        self._sweeps = self._dictionary_sweep > 0  # a bool for the compiled step, as ``_on_dictionary``
 
     def actor_mask(self, mask: torch.Tensor) -> torch.Tensor:
         """The runs whose actor steps: ``mask`` and, with ``actor_after``, a dictionary of at least that many elements."""
