@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -23,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import reproduce_paper  # noqa: E402  (scripts/ is not a package)
 
 from torchrl_kdhp.experiment import run_experiment  # noqa: E402
-from torchrl_kdhp.training import ResultsFile  # noqa: E402
+from torchrl_kdhp.training import ResultsFile, summarize  # noqa: E402
 
 EXACT = ("success", "trials", "steps", "dict_size", "trial_lengths")
 
@@ -60,9 +59,10 @@ def compare(old: list[dict], new: list[dict]) -> dict:
 
 
 def summary(records: list[dict]) -> str:
-    ok = [r for r in records if r["success"]]
-    trials = f"{statistics.mean(r['trials'] for r in ok):.2f}" if ok else "-"
-    return f"{len(ok) / len(records):.0%}, {trials} trials"
+    """A row's success rate and average trials over its successful runs (:func:`~torchrl_kdhp.training.summarize`'s)."""
+    s = summarize(records)
+    trials = "-" if math.isnan(s["trials_mean"]) else f"{s['trials_mean']:.2f}"  # no successful run
+    return f"{s['success_rate']:.0%}, {trials} trials"
 
 
 def main(argv: list[str] | None = None) -> int:
