@@ -133,6 +133,26 @@ def test_a_model_narrowed_to_some_runs_learns_on_as_those_runs_of_the_whole_batc
             assert torch.equal(t, expected[name]), name
 
 
+@pytest.mark.parametrize("network", ["linear", "mlp"])
+def test_the_shared_buffers_are_not_taken_for_runs_when_the_runs_are_as_many_as_the_states(network):
+    # the per-run tensors are told from the shared ones (cost, initial box, input scale) by name: with as many runs
+    # as state components, the initial box's (n,) has the runs' shape, and was once taken for a run's tensor (the
+    # divergence check then failed to flatten it, and narrowing the batch indexed it by runs)
+    plant = make_plant("cartpole")
+    R, scale = plant.state_dim, [0.2, 0.2, 0.1, 0.5, 10.0]
+    if network == "linear":
+        model = RLSModel(plant, input_scale=scale, batch_shape=(R,), degree=2)
+    else:
+        model = MLPModel(plant, input_scale=scale, batch_shape=(R,), generator=[torch.Generator().manual_seed(s) for s in range(R)])
+    shared = {"Q", "R", "init_low", "init_high", "input_scale"}
+    per_run = [name for name, _ in model._per_run_tensors()]
+    assert per_run and not shared & set(per_run) and "updates" in per_run
+    assert all(t.shape[0] == R and t.ndim >= 1 for t in model.learned_tensors())
+    low, high = model.init_low.clone(), model.init_high.clone()
+    model.keep_runs_(torch.tensor([1, 3]))
+    assert model.batch_shape == (2,) and torch.equal(model.init_low, low) and torch.equal(model.init_high, high)
+
+
 def test_bounded_forgetting_keeps_P_finite_and_bounded_without_excitation():
     # 6,000 transitions at one state and action (no excitation at all): with forgetting 0.95, P grows by 1/0.95
     # a step along the directions the data never visits (1e134 by the end); the constant-trace variant keeps it

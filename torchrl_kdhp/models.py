@@ -61,6 +61,9 @@ class LearnedModel(PlantModel):
         q = self.state_dim + self.action_dim
         scale = check("input_scale", list(input_scale), sequence(POSITIVE, q))
         self.register_buffer("input_scale", torch.tensor(scale, dtype=dtype))
+        # the buffers every run shares (the cost, the initial box, the input scale): named, not told by their shape,
+        # which may equal the runs' (an initial box of n entries beside n runs)
+        self._shared_names = frozenset(name for name, _ in self.named_buffers())
         self.register_buffer("updates", torch.zeros(self.batch_shape, dtype=torch.long))  # transitions learned per run
 
     def inputs(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -152,7 +155,7 @@ class LearnedModel(PlantModel):
     def _per_run_tensors(self):
         nb = len(self.batch_shape)
         for name, t in [*self.named_parameters(), *self.named_buffers()]:
-            if t.ndim >= nb and t.shape[:nb] == self.batch_shape and name.split(".")[-1] not in ("Q", "R", "input_scale"):
+            if t.ndim >= nb and t.shape[:nb] == self.batch_shape and name not in self._shared_names:
                 yield name, t
 
     def _owner(self, name: str) -> tuple[nn.Module, str]:
