@@ -10,7 +10,9 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_module
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch._dynamo.eval_frame import _debug_get_cache_entry_list
+from torchrl.envs import TransformedEnv
 
 import torchrl_kdhp.training.online as online
 from torchrl_kdhp import make_env
@@ -171,6 +173,55 @@ def test_finished_runs_leave_the_batch_and_the_others_learn_as_in_the_whole_batc
                 torch.testing.assert_close(a, b, rtol=0, atol=1e-6 * max(float(b.abs().max()), 1.0))
             else:  # counts, masks
                 assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("overrides, shrink", [
+    (("algo=kdhp", "compile=true"), 0.5), (("algo=dhp", "compile=true"), None),
+    (("algo=kdhp", "compile=true", "env=cartpole_real"), None), (("algo=kdhp", "compile=true", "model=learned"), None),
+    (("algo=lqr",), None),
+])  # fmt: skip
+def test_the_tensor_loop_learns_bitwise_as_torchrls_step(overrides, shrink):
+    # run_protocol's tensor_loop (the default wherever it applies) steps the env, acts and learns on plain tensors:
+    # the same dynamics, draws, resets and fused step as TorchRL's step_and_maybe_reset and learn(td), so every
+    # trial, metric, learned tensor and the env's final state and generators must be bitwise the same
+    cfg = config(*overrides, "env.max_steps=120")
+    seeds = [3, 4, 5, 6]
+
+    def learn(tensor_loop):
+        env = build_env(cfg, seeds)
+        agent = build_agent(cfg, env, seeds)
+        metrics = []
+        state = run_protocol(env, agent.policy, agent.learner, max_trials=200, max_total_steps=700, shrink=shrink,
+                             tensor_loop=tensor_loop, on_step=lambda t, m, s: metrics.append(dict(m)))  # fmt: skip
+        modules = [m for m in (agent.actor, agent.critic, agent.model) if m is not None]
+        tensors = [t for m in modules for t in m.state_dict().values() if torch.is_tensor(t)]
+        return state, metrics, tensors, env
+
+    torchrl, tensors = learn(False), learn(True)
+    (a, ma, ta, ea), (b, mb, tb, eb) = torchrl, tensors
+    assert a.trial_lengths == b.trial_lengths
+    assert "algo=lqr" in overrides or len(a.trial_lengths[0]) > 1  # a learner's trials failed and the env reset
+    assert torch.equal(a.steps, b.steps) and torch.equal(a.success, b.success) and torch.equal(a.diverged_step, b.diverged_step)
+    assert len(ma) == len(mb) and all(ma[i].keys() == mb[i].keys() for i in range(len(ma)))
+    assert all(torch.equal(ma[i][k], mb[i][k]) for i in range(len(ma)) for k in ma[i])
+    assert len(ta) == len(tb) and all(torch.equal(x, y) for x, y in zip(ta, tb))
+    assert torch.equal(ea.state, eb.state) and torch.equal(ea.observation, eb.observation)
+    assert all(torch.equal(x, y) for x, y in zip(ea.rng_state(), eb.rng_state()))
+
+
+def test_the_tensor_loop_says_what_it_needs():
+    cfg = config("algo=kdhp", "env.max_steps=50")  # compile=false: the learner has no fused step
+    env = build_env(cfg, [0, 1])
+    agent = build_agent(cfg, env, [0, 1])
+    with pytest.raises(ValueError, match="tensor_loop=True needs .*OnlineLearner with a fused step"):
+        run_protocol(env, agent.policy, agent.learner, max_total_steps=5, tensor_loop=True)
+    with pytest.raises(ValueError, match="the env is a TransformedEnv"):
+        run_protocol(TransformedEnv(env), agent.policy, None, max_total_steps=5, tensor_loop=True)
+    clipped = TensorDictSequential(agent.policy, TensorDictModule(lambda u: u.clamp(-1, 1), in_keys=["action"], out_keys=["action"]))
+    with pytest.raises(ValueError, match="not GaussianExploration on 'action'"):
+        run_protocol(env, clipped, None, max_total_steps=5, tensor_loop=True)
+    state = run_protocol(env, clipped, agent.learner, max_total_steps=5)  # None: TorchRL's step, quietly
+    assert int(state.steps.sum()) == 10
 
 
 def test_the_compiled_step_compiles_once_for_every_batch_width_and_allocation(monkeypatch):

@@ -312,11 +312,15 @@ class GaussianExploration(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         key = self.in_keys[0]
-        u = tensordict.get(key)
+        return tensordict.set(key, self.perturb(tensordict.get(key)))
+
+    def perturb(self, u: torch.Tensor) -> torch.Tensor:
+        """The noisy, clamped action for the action tensor ``u (R, m)`` (what :meth:`forward` writes), drawing
+        this step's noise."""
         if u.shape != (len(self.generators), self.out_dim):
             raise ValueError(f"GaussianExploration acts on one action per run, shape ({len(self.generators)}, {self.out_dim}), got {tuple(u.shape)}")
         u = u + self.std * self._draw().to(u)
-        return tensordict.set(key, u if self.bound is None else u.clamp(-self.bound, self.bound))
+        return u if self.bound is None else u.clamp(-self.bound, self.bound)
 
 
 def exploring_policy(actor: MLPActor, std: float, generators: Sequence[torch.Generator], *, compile: bool = False) -> TensorDictSequential:

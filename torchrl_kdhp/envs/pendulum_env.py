@@ -159,12 +159,45 @@ class PendulumEnv(EnvBase):
         expected = (*self.batch_size, self.plant.action_dim)
         if u.shape != expected:
             raise ValueError(f"action must have shape {expected}, got {tuple(u.shape)}")
-        if self._compiled_dynamics is not None and not (torch.is_grad_enabled() and (x.requires_grad or u.requires_grad)):
-            x_next, cost, failed = call_compiled(self, "_compiled_dynamics", self._dynamics, x, u)
-        else:  # differentiable: a model-based learner may differentiate the transition
-            x_next, cost, failed = self._dynamics(x, u)
-        self._state = x_next.detach()
+        x_next, _, cost, failed = self._advance(x, u)
         return self._transition(tensordict, observation=x_next, cost=cost, true_next=x_next, failed=failed)
+
+    def _advance(self, obs: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Run :meth:`_dynamics` from the observation ``obs`` (here the state itself; compiled after
+        :meth:`compile_dynamics`, unless a gradient is asked for) and keep the next state. Returns ``(x_next,
+        observation, cost, failed)``, the next true state and what the next observation is (here the same)."""
+        if self._compiled_dynamics is not None and not (torch.is_grad_enabled() and (obs.requires_grad or u.requires_grad)):
+            x_next, cost, failed = call_compiled(self, "_compiled_dynamics", self._dynamics, obs, u)
+        else:  # differentiable: a model-based learner may differentiate the transition
+            x_next, cost, failed = self._dynamics(obs, u)
+        self._state = x_next.detach()
+        return x_next, x_next, cost, failed
+
+    @property
+    def observation(self) -> torch.Tensor:
+        """The latest observation, ``(*batch_size, n)``: what the last step or reset returned as ``"observation"``
+        (here the plant's state; on an emulated rig its measurement)."""
+        return self._state
+
+    @torch.no_grad()
+    def step_tensors(self, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One step under the action ``u (*B, m)`` from the latest observation, as :meth:`step` takes it but on
+        plain tensors, for a loop that holds no TensorDict (:func:`~torchrl_kdhp.training.run_protocol`'s):
+        the same dynamics (compiled after :meth:`compile_dynamics`), step count and done flags, without TorchRL's
+        bookkeeping and without gradients. Returns ``(observation, cost, terminated, truncated)``, ``(*B, n)``,
+        ``(*B,)`` and bool ``(*B,)`` twice; an element that is done is not reset here (:meth:`reset_tensors`)."""
+        expected = (*self.batch_size, self.plant.action_dim)
+        if u.shape != expected:
+            raise ValueError(f"action must have shape {expected}, got {tuple(u.shape)}")
+        x_next, observation, cost, failed = self._advance(self.observation, u)
+        terminated, truncated = self._count_step(self._step_count, x_next, failed)
+        return observation, cost, terminated.squeeze(-1), truncated.squeeze(-1)
+
+    def reset_tensors(self, mask: torch.Tensor) -> torch.Tensor:
+        """Reset the elements ``mask`` (bool ``(*B,)``) as :meth:`reset` with ``"_reset"`` does (the same draws);
+        returns the observation of every element, ``(*B, n)``."""
+        reset = TensorDict(_reset=mask.reshape(*self.batch_size, 1), batch_size=self.batch_size, device=self.device)
+        return self._reset(reset)["observation"]
 
     def _dynamics(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``x_{t+1}``, ``c(x_t, u_t)`` and the failure of ``x_{t+1}``, with ``u`` clipped to the bound."""
@@ -187,9 +220,7 @@ class PendulumEnv(EnvBase):
     ) -> TensorDictBase:
         """The step's output: counts the step, judges failure on ``true_next`` (unless given as ``failed``)
         and truncation on the count."""
-        self._step_count = tensordict.get("step_count", self._step_count) + 1
-        terminated = (self.failed(true_next) if failed is None else failed).unsqueeze(-1)
-        truncated = (self._step_count >= self.max_steps) & ~terminated
+        terminated, truncated = self._count_step(tensordict.get("step_count", self._step_count), true_next, failed)
         return TensorDict(
             observation=observation,
             step_count=self._step_count.clone(),
@@ -201,6 +232,13 @@ class PendulumEnv(EnvBase):
             batch_size=self.batch_size,
             device=self.device,
         )
+
+    def _count_step(self, count: torch.Tensor, true_next: torch.Tensor, failed: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Count a step after the elements' ``count`` (``(*B, 1)``); judge failure on ``true_next`` (unless given as
+        ``failed``) and truncation on the count. Returns ``terminated`` and ``truncated``, bool ``(*B, 1)``."""
+        self._step_count = count + 1
+        terminated = (self.failed(true_next) if failed is None else failed).unsqueeze(-1)
+        return terminated, (self._step_count >= self.max_steps) & ~terminated
 
     @property
     def state(self) -> torch.Tensor:

@@ -643,6 +643,12 @@ class RealPendulumEnv(PendulumEnv):
         self._state, self._obs = x_next.detach(), measured.detach()
         return x_next, measured, cost, failed
 
+    @property
+    def observation(self) -> torch.Tensor:
+        """The latest measurement (or, with an estimator, estimate), ``(*batch_size, n)``: what the last step or reset
+        returned as ``"observation"``, and what the next period's command is computed from."""
+        return self._obs
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs, u = tensordict["observation"], tensordict["action"]
         expected = (*self.batch_size, self.plant.action_dim)
@@ -664,7 +670,7 @@ class RealPendulumEnv(PendulumEnv):
         expected = (*self.batch_size, self.plant.action_dim)
         if u.shape != expected:
             raise ValueError(f"action must have shape {expected}, got {tuple(u.shape)}")
-        x_next, measured, _, _ = self._advance(self._obs, u)
+        x_next, measured, _, _ = self._advance(self.observation, u)
         return x_next, measured
 
     def replica(self, batch_size: Sequence[int], *, max_steps: int | None = None) -> RealPendulumEnv:

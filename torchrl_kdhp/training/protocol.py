@@ -1,6 +1,7 @@
 """The paper's online protocol (Sec. IV): trials and runs, batched over independent runs."""
 from __future__ import annotations
 
+import functools
 import inspect
 import time
 from collections.abc import Callable
@@ -8,10 +9,11 @@ from dataclasses import dataclass, field
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 
+from torchrl_kdhp.actors import GaussianExploration
 from torchrl_kdhp._compile import call_compiled, compile_step, declared_sizes, mark_sizes
-from torchrl_kdhp.envs import PendulumEnv
+from torchrl_kdhp.envs import PendulumEnv, RealPendulumEnv
 from torchrl_kdhp.objectives import DualHeuristicLoss
 from torchrl_kdhp.models import LearnedModel
 from torchrl_kdhp.nets import any_part, diverged, keep_optimizer_runs_, keep_runs_
@@ -304,6 +306,7 @@ def run_protocol(
     on_step: Callable[[int, dict[str, torch.Tensor], ProtocolState], None] | None = None,
     shrink: float | None = None,
     on_shrink: Callable[[ProtocolState], None] | None = None,
+    tensor_loop: bool | None = None,
 ) -> ProtocolState:
     """Learn online on all ``R = env.batch_size[0]`` runs at once until every run has finished.
 
@@ -340,6 +343,17 @@ def run_protocol(
             The runs that stay learn exactly as in the whole batch (tests/test_training.py). None: never.
         on_shrink: called with the state just before the batch shrinks, while the finished runs' modules
             are still in it (e.g. to test the runs waiting for their frozen test).
+        tensor_loop: step on plain tensors instead of TensorDicts: the policy's module on the observation tensor,
+            the library's env through :meth:`~torchrl_kdhp.envs.PendulumEnv.step_tensors` (its resets through
+            :meth:`~torchrl_kdhp.envs.PendulumEnv.reset_tensors`, once a trial) and the learner through
+            :meth:`OnlineLearner.learn_tensors`: the same dynamics, draws and fused step, without TorchRL's
+            per-step bookkeeping (about 0.3 ms a step on one run here, docs/benchmarks.md), so the same numbers
+            bitwise (tests/test_training.py). It needs the library's env (a :class:`~torchrl_kdhp.envs.PendulumEnv`
+            or :class:`~torchrl_kdhp.envs.RealPendulumEnv`, untransformed), a ``TensorDictModule`` policy from
+            ``"observation"`` to ``"action"`` (:func:`~torchrl_kdhp.actors.make_actor_policy`'s, a fixed
+            controller's) and no learner or an :class:`OnlineLearner` with a fused step and the loss's default keys.
+            None (default): wherever those hold, else TorchRL's step; False: always TorchRL's step; True: a
+            ``ValueError`` saying which does not hold.
 
     Returns:
         The final :class:`ProtocolState`.
@@ -373,8 +387,12 @@ def run_protocol(
     )
     # a learner other than OnlineLearner: its loss's diverged_parts, if it has one; else nothing is checked
     diverged_parts = getattr(learner, "diverged_parts", None) or getattr(getattr(learner, "loss", None), "diverged_parts", None)
+    act = _tensor_policy(policy)
+    why_not = _why_not_tensors(env, act, learner) if tensor_loop is not False else "tensor_loop=False"
+    if tensor_loop and why_not is not None:
+        raise ValueError(f"tensor_loop=True needs the library's env, policy and learner: {why_not}")
+    steps = _TensorDictSteps(env, policy, learner) if why_not is not None else _TensorSteps(env, act, learner)
     start = time.perf_counter()
-    td = env.reset()
     t = 0
     while not bool(state.finished.all()):
         if max_total_steps is not None and t >= max_total_steps:
@@ -394,16 +412,9 @@ def run_protocol(
                 rows = state.rows = keep if rows is None else rows[keep]
         acting = time.perf_counter()
         with torch.no_grad():
-            td = policy(td) if rows is None else _act_on(policy, td, rows)
+            steps.act(rows)
         state.act_s += active * (time.perf_counter() - acting)
-        td.set("learn_mask", active)
-        td, td_next = env.step_and_maybe_reset(td)
-        if learner is None:
-            metrics = {}
-        else:
-            metrics = learner.learn(td if rows is None else td[rows])
-        terminated = td.get(("next", "terminated")).reshape(R)
-        truncated = td.get(("next", "truncated")).reshape(R)
+        metrics, terminated, truncated = steps.advance(active, rows)
         state.steps += active
         state.trial_length += active
         if diverged_parts is not None:  # a run whose learned tensors diverged stops here, unsuccessful
@@ -440,7 +451,6 @@ def run_protocol(
                     on_finished(newly.nonzero().flatten(), state)
         if on_step is not None:
             on_step(t, metrics, state)
-        td = td_next
         t += 1
     left = ~state.finished
     if bool(left.any()):  # stopped by max_total_steps: these runs end unsuccessful
@@ -449,6 +459,95 @@ def run_protocol(
         if on_finished is not None:
             on_finished(left.nonzero().flatten(), state)
     return state
+
+
+class _TensorDictSteps:
+    """The protocol's step through TorchRL: the policy on the step's TensorDict, ``env.step_and_maybe_reset``, the
+    learner's ``learn`` on the transition's TensorDict (the learning runs' in ``"learn_mask"``)."""
+
+    def __init__(self, env: PendulumEnv, policy: TensorDictModuleBase, learner) -> None:
+        self.env, self.policy, self.learner = env, policy, learner
+        self.td = env.reset()
+
+    def act(self, rows: torch.Tensor | None) -> None:
+        self.td = self.policy(self.td) if rows is None else _act_on(self.policy, self.td, rows)
+
+    def advance(self, active: torch.Tensor, rows: torch.Tensor | None) -> tuple[dict, torch.Tensor, torch.Tensor]:
+        """Step every run (resetting those done), learn; returns the metrics, ``terminated`` and ``truncated``."""
+        td = self.td.set("learn_mask", active)
+        td, self.td = self.env.step_and_maybe_reset(td)
+        metrics = {} if self.learner is None else self.learner.learn(td if rows is None else td[rows])
+        R = self.env.batch_size[0]
+        return metrics, td.get(("next", "terminated")).reshape(R), td.get(("next", "truncated")).reshape(R)
+
+
+class _TensorSteps:
+    """The same step on plain tensors (``run_protocol``'s ``tensor_loop``): the policy's module on the observation,
+    :meth:`~torchrl_kdhp.envs.PendulumEnv.step_tensors` and, for the runs done, ``reset_tensors`` (the draws of
+    ``step_and_maybe_reset``, in the same order), then :meth:`OnlineLearner.learn_tensors`."""
+
+    def __init__(self, env: PendulumEnv, act: Callable[[torch.Tensor], torch.Tensor], learner: OnlineLearner | None) -> None:
+        self.env, self.module, self.learner = env, act, learner
+        self.terminal = learner is not None and not learner.loss.bootstrap_terminal  # loss.terminal's test
+        self.obs = env.reset()["observation"]
+        self.u = None
+
+    def act(self, rows: torch.Tensor | None) -> None:
+        if rows is None:
+            self.u = self.module(self.obs)
+        else:  # the runs left in the policy's batch; zeros for the others (finished: their steps are not read)
+            self.u = _scatter(self.module(self.obs[rows]), rows, self.env.batch_size[0])
+
+    def advance(self, active: torch.Tensor, rows: torch.Tensor | None) -> tuple[dict, torch.Tensor, torch.Tensor]:
+        x, u = self.obs, self.u
+        x_next, _, terminated, truncated = self.env.step_tensors(u)
+        done = terminated | truncated
+        self.obs = self.env.reset_tensors(done) if bool(done.any()) else x_next
+        if self.learner is None:
+            return {}, terminated, truncated
+        terminal = terminated if self.terminal else None
+        if rows is not None:
+            x, u, x_next, active, done = x[rows], u[rows], x_next[rows], active[rows], done[rows]
+            terminal = None if terminal is None else terminal[rows]
+        metrics = self.learner.learn_tensors(x, u, x_next, mask=active, done=done, terminal=terminal)
+        return metrics, terminated, truncated
+
+
+def _tensor_policy(policy) -> Callable[[torch.Tensor], torch.Tensor] | str:
+    """``policy`` as a function of the observation tensor, or why it is not one: a ``TensorDictModule`` from
+    ``"observation"`` to ``"action"`` with TensorDictModule's own ``forward`` (its module is then the function:
+    :func:`~torchrl_kdhp.actors.make_actor_policy`'s, a fixed controller's), alone or followed by
+    :class:`~torchrl_kdhp.actors.GaussianExploration` on ``"action"`` (:func:`~torchrl_kdhp.actors.exploring_policy`)."""
+    parts = list(policy.module) if type(policy) is TensorDictSequential else [policy]
+    first, noise = parts[0], parts[1:]
+    if not (isinstance(first, TensorDictModule) and type(first).forward is TensorDictModule.forward
+            and list(first.in_keys) == ["observation"] and list(first.out_keys) == ["action"]):  # fmt: skip
+        return f"the policy is a {type(policy).__name__}, not a TensorDictModule from 'observation' to 'action'"
+    if not all(type(n) is GaussianExploration and list(n.in_keys) == ["action"] for n in noise):
+        return "the policy's modules after its first are not GaussianExploration on 'action'"
+    module = first.module
+    if not noise:
+        return module
+    return lambda x: functools.reduce(lambda u, n: n.perturb(u), noise, module(x))
+
+
+def _why_not_tensors(env, act, learner) -> str | None:
+    """Why ``run_protocol`` cannot step on plain tensors (``tensor_loop``) with the policy's function ``act`` (or
+    why the policy is none, a string), or None if it can."""
+    if type(env) not in (PendulumEnv, RealPendulumEnv):
+        return f"the env is a {type(env).__name__}, not the library's PendulumEnv or RealPendulumEnv"
+    if isinstance(act, str):
+        return act
+    if learner is None:
+        return None
+    if not isinstance(learner, OnlineLearner) or learner.fused_step is None:
+        return "the learner is not an OnlineLearner with a fused step (compile=true or fused=true)"
+    keys = learner.loss.tensor_keys
+    wanted = {"observation": "observation", "action": "action", "mask": "learn_mask", "done": "done", "terminated": "terminated"}
+    remapped = {k: getattr(keys, k) for k in wanted if getattr(keys, k) != wanted[k]}
+    if remapped:
+        return f"the loss reads remapped keys {remapped}"
+    return None
 
 
 def _act_on(policy: TensorDictModuleBase, td: TensorDictBase, rows: torch.Tensor) -> TensorDictBase:
