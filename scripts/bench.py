@@ -246,9 +246,11 @@ def build_learner(R: int, *, algo: str = KDHP, dtype: str = "float64", capacity:
     return env, agent
 
 
-def time_protocol(env, agent, steps: int, after_step=None) -> np.ndarray:
-    """Seconds of each complete protocol step (policy, env.step_and_maybe_reset, learn, trial bookkeeping);
-    ``after_step()``, if given, runs after each step's time stamp (its cost falls in the next step's interval)."""
+def time_protocol(env, agent, steps: int, after_step=None, tensor_loop: bool | None = None) -> np.ndarray:
+    """Seconds of each complete protocol step as ``run_protocol`` runs it (policy, env step and resets, learn, trial
+    bookkeeping; on plain tensors where it can, ``tensor_loop``: False for TorchRL's ``step_and_maybe_reset`` and
+    ``learn(td)``); ``after_step()``, if given, runs after each step's time stamp (its cost falls in the next
+    step's interval)."""
     stamps = [time.perf_counter()]
 
     def on_step(t, metrics, state):
@@ -256,7 +258,7 @@ def time_protocol(env, agent, steps: int, after_step=None) -> np.ndarray:
         if after_step is not None:
             after_step()
 
-    run_protocol(env, agent.policy, agent.learner, max_total_steps=steps, on_step=on_step)
+    run_protocol(env, agent.policy, agent.learner, max_total_steps=steps, on_step=on_step, tensor_loop=tensor_loop)
     return np.diff(np.asarray(stamps))[1:]  # the first interval includes the reset
 
 
@@ -280,13 +282,20 @@ def bench_step(args: argparse.Namespace) -> str:
         "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |"
     )
     rows, results = [], {}
-    for path in ("protocol", "real-time"):
+    timers = {  # (env, agent, steps, acting) -> seconds of each step
+        "protocol": lambda e, a, n, acting: time_protocol(e, a, n),
+        "protocol, TorchRL step": lambda e, a, n, acting: time_protocol(e, a, n, tensor_loop=False),
+        "real-time": lambda e, a, n, acting: time_realtime(e, a, n, acting),
+    }
+    for path, time_path in timers.items():
         for dtype in dtypes:
             for compiled in modes:
+                if path == "protocol, TorchRL step" and not compiled:
+                    continue  # compile=false has no fused step: its protocol steps through TorchRL anyway
                 for d in sizes:
                     env, agent = build_learner(1, dtype=dtype, capacity=d, compiled=compiled)
                     acting = acting_function(agent.actor, compile=compiled)  # the real-time path's, as realtime.py's
-                    timer = time_protocol if path == "protocol" else lambda e, a, n: time_realtime(e, a, n, acting)
+                    timer = lambda e, a, n: time_path(e, a, n, acting)  # noqa: E731
                     timer(env, agent, 30)  # warm-up (and compilation)
                     dts = timer(env, agent, steps) * 1e3
                     p10, med, p99 = (float(v) for v in np.percentile(dts, [10, 50, 99]))
@@ -298,13 +307,15 @@ def bench_step(args: argparse.Namespace) -> str:
     args.results["step"] = results
     body = "\n".join([
         "path = protocol: one complete online learning step of one run (R = 1), as `run_protocol` runs it: the policy, "
-        "`env.step_and_maybe_reset` (resets included), the plant's Jacobians and cost gradient, the ALD test, "
+        "the env's step (resets included; with compile = true on plain tensors, `run_protocol`'s `tensor_loop`, "
+        "else TorchRL's `env.step_and_maybe_reset`), the plant's Jacobians and cost gradient, the ALD test, "
         "the kernel RLS-TD step, the actor's forward/backward and SGD step, the trial bookkeeping. KDHP, default "
         "config of its time (`algo=kdhp_v0`: Gaussian sigma 1.8, bootstrap RLS-TD(0) critic, odd 4-5-1 actor) with the dictionary "
         "prefilled by ALD to its capacity d (so every step runs the full ALD test, without insertion). "
         "compile = true: the same step with `compile=true` (the critic's step and the actor's gradient fused "
         "in `KDHPLoss.fused_step` through `torch.compile`, the acting policy and the env's dynamics compiled; "
-        "TorchRL's step bookkeeping and the SGD step eager). "
+        "the SGD step eager). path = protocol, TorchRL step: the same with `tensor_loop=False` (TorchRL's "
+        "`step_and_maybe_reset` and `learn(td)`, TensorDicts each step). "
         "Wall time between consecutive protocol steps after 30 warm-up steps. path = real-time: the controller's "
         "part of a step on `scripts/realtime.py`'s path (the actor on the state tensor, then "
         "`OnlineLearner.learn_tensors`: no TensorDict inside; the env's step between them not timed). "
@@ -334,6 +345,14 @@ def state_bytes(env, agent) -> int:
     return sum(t.numel() * t.element_size() for t in tensors)
 
 
+def time_batched(env, agent, R: int, steps: int, tensor_loop: bool | None = None) -> tuple[float, np.ndarray]:
+    """The median seconds of a batched protocol step of R runs over steps 100 to 100 + n (n = ``steps``, fewer for
+    R = 1000), and the timed steps' seconds; the first 100 (warm-up, compilation) untimed."""
+    n = max(50, steps // max(1, R // 100))
+    dts = time_protocol(env, agent, n + 100, tensor_loop=tensor_loop)[100:]
+    return float(np.median(dts)), dts
+
+
 def bench_throughput(args: argparse.Namespace) -> str:
     host = machine()
     Rs = (1, 100) if args.quick else args.runs
@@ -353,9 +372,7 @@ def bench_throughput(args: argparse.Namespace) -> str:
             for R in Rs:
                 env, agent = build_learner(R, algo=algo, compiled=compiled, fill=TABLE3_DICT if algo == kdhp else None,
                                            extra=tuple(args.set) if algo == kdhp else ())
-                n = max(50, steps // max(1, R // 100))  # fewer steps for R = 1000
-                dts = time_protocol(env, agent, n + 100)[100:]  # skip 100 steps: warm-up, compilation
-                med = float(np.median(dts))
+                med, dts = time_batched(env, agent, R, steps)
                 rate = R / med
                 results[(algo, compiled, R)] = rate
                 size = f"{float(agent.critic.size.double().mean()):.0f}" if algo == kdhp else "-"
@@ -373,6 +390,14 @@ def bench_throughput(args: argparse.Namespace) -> str:
                        f"| {size} | {state_bytes(env, agent) / 1e6:.2f} | {len(dts)} {bound}")
                 print(row if rows else header + "\n" + row, flush=True)
                 rows.append(row)
+    if args.quick:  # dictionaries of Table III's size that stay there (full: every step's ALD test, no insertion);
+        # and the R = 100 row's learner stepped through TorchRL (tensor_loop=False), for the ratio
+        for name, capacity, fill, loop in (("full54", TABLE3_DICT, None, None), ("torchrl", None, TABLE3_DICT, False)):
+            env, agent = build_learner(100, compiled=True, capacity=capacity, fill=fill)
+            med, _ = time_batched(env, agent, 100, steps, tensor_loop=loop)
+            args.results[f"R100_{name}"] = 100 / med
+            what = f"dictionaries full at {TABLE3_DICT}" if name == "full54" else "TorchRL's step (tensor_loop=false)"
+            print(f"{KDHP}, compile=true, R = 100, {what}: {med * 1e3:.3f} ms, {100 / med:,.0f} learner-steps/s", flush=True)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     args.results["throughput"] = results
     body = "\n".join([
@@ -780,6 +805,9 @@ def main(argv: list[str] | None = None) -> None:
                 f"batched_steps_per_s_R1{suffix}": round(thr[(KDHP, compiled, 1)], 1),
                 f"batched_steps_per_s_R100{suffix}": round(thr[(KDHP, compiled, 100)], 1),
             }
+        out["step_p99_ms_d100_protocol_torchrl"] = round(step[("protocol, TorchRL step", "float64", True, 100)][1], 4)
+        out["batched_steps_per_s_R100_full54"] = round(args.results["R100_full54"], 1)  # compiled, as the rest below
+        out["batched_steps_per_s_R100_torchrl"] = round(args.results["R100_torchrl"], 1)
         size = args.results.get("dict_R100")
         print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}; mean dictionary at R = 100: {size}")
         extra = {"bound_steps_per_s_R100": args.results.get("bound_R100"), "mean_dict_R100": size}
