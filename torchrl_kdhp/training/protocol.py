@@ -347,11 +347,12 @@ def run_protocol(
             the library's env through :meth:`~torchrl_kdhp.envs.PendulumEnv.step_tensors` (its resets through
             :meth:`~torchrl_kdhp.envs.PendulumEnv.reset_tensors`, once a trial) and the learner through
             :meth:`OnlineLearner.learn_tensors`: the same dynamics, draws and fused step, without TorchRL's
-            per-step bookkeeping (about 0.3 ms a step on one run here, docs/benchmarks.md), so the same numbers
-            bitwise (tests/test_training.py). It needs the library's env (a :class:`~torchrl_kdhp.envs.PendulumEnv`
-            or :class:`~torchrl_kdhp.envs.RealPendulumEnv`, untransformed), a ``TensorDictModule`` policy from
-            ``"observation"`` to ``"action"`` (:func:`~torchrl_kdhp.actors.make_actor_policy`'s, a fixed
-            controller's) and no learner or an :class:`OnlineLearner` with a fused step and the loss's default keys.
+            per-step bookkeeping (0.14 to 0.24 ms a step for one run, 0.3 to 0.6 ms for 100: docs/benchmarks.md),
+            so the same numbers bitwise (tests/test_training.py). It needs the library's env (a
+            :class:`~torchrl_kdhp.envs.PendulumEnv` or :class:`~torchrl_kdhp.envs.RealPendulumEnv`, untransformed),
+            a ``TensorDictModule`` policy from ``"observation"`` to ``"action"`` (:func:`~torchrl_kdhp.actors.make_actor_policy`'s,
+            a fixed controller's), alone or followed by :class:`~torchrl_kdhp.actors.GaussianExploration`, and no
+            learner or an :class:`OnlineLearner` with a fused step and the loss's default keys.
             None (default): wherever those hold, else TorchRL's step; False: always TorchRL's step; True: a
             ``ValueError`` saying which does not hold.
 
