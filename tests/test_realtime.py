@@ -193,7 +193,7 @@ def test_export_learner_step_refuses_what_it_cannot_export(tmp_path):
     env = build_env(cfg, [0])
     agent = build_agent(cfg, env, [0])
     adam = OnlineLearner(agent.learner.loss, torch.optim.Adam(agent.actor.parameters(), lr=0.1))
-    with pytest.raises(ValueError, match="plain SGD steps, got the optimizer Adam"):
+    with pytest.raises(ValueError, match="plain SGD steps .*got the optimizer Adam"):
         export_learner_step(adam, tmp_path / "a.pt2")
     momentum = OnlineLearner(agent.learner.loss, torch.optim.SGD(agent.actor.parameters(), lr=0.1, momentum=0.9))
     with pytest.raises(ValueError, match=r"no momentum.*got \{'momentum': 0.9\}"):

@@ -23,6 +23,7 @@ from torchrl_kdhp.experiment import run_experiment, validate
 from torchrl_kdhp.training import ResultsFile, build_env, run_protocol, summarize
 from torchrl_kdhp.training.evaluate import steps_balanced
 from torchrl_kdhp.training.frozen import FrozenTest
+from torchrl_kdhp.training.protocol import plain_sgd_problem
 
 from script_loader import load_script
 
@@ -183,18 +184,27 @@ def test_finished_runs_leave_the_batch_and_the_others_learn_as_in_the_whole_batc
 def test_the_tensor_loop_learns_bitwise_as_torchrls_step(overrides, shrink):
     # run_protocol's tensor_loop (the default wherever it applies) steps the env, acts and learns on plain tensors:
     # the same dynamics, draws, resets and fused step as TorchRL's step_and_maybe_reset and learn(td), so every
-    # trial, metric, learned tensor and the env's final state and generators must be bitwise the same
+    # trial, metric, learned tensor and the env's final state and generators must be bitwise the same. And the
+    # learner's plain SGD step (its arithmetic alone, without optimizer.step()'s wrappers) must be the optimizer's:
+    # TorchRL's run has a step hook, which makes the learner call optimizer.step() itself
     cfg = config(*overrides, "env.max_steps=120")
     seeds = [3, 4, 5, 6]
 
     def learn(tensor_loop):
         env = build_env(cfg, seeds)
         agent = build_agent(cfg, env, seeds)
+        calls = []
+        if agent.learner is not None:
+            assert plain_sgd_problem(agent.learner.optimizer) is None
+            if not tensor_loop:
+                agent.learner.optimizer.register_step_pre_hook(lambda opt, args, kwargs: calls.append(1))
         metrics = []
         state = run_protocol(env, agent.policy, agent.learner, max_trials=200, max_total_steps=700, shrink=shrink,
                              tensor_loop=tensor_loop, on_step=lambda t, m, s: metrics.append(dict(m)))  # fmt: skip
         modules = [m for m in (agent.actor, agent.critic, agent.model) if m is not None]
         tensors = [t for m in modules for t in m.state_dict().values() if torch.is_tensor(t)]
+        hooked = agent.learner is not None and not tensor_loop
+        assert len(calls) == (int(state.steps.max()) if hooked else 0)  # optimizer.step() each period, or never
         return state, metrics, tensors, env
 
     torchrl, tensors = learn(False), learn(True)
@@ -207,6 +217,15 @@ def test_the_tensor_loop_learns_bitwise_as_torchrls_step(overrides, shrink):
     assert len(ta) == len(tb) and all(torch.equal(x, y) for x, y in zip(ta, tb))
     assert torch.equal(ea.state, eb.state) and torch.equal(ea.observation, eb.observation)
     assert all(torch.equal(x, y) for x, y in zip(ea.rng_state(), eb.rng_state()))
+
+
+def test_plain_sgd_problem_names_what_is_not_plain():
+    w = [torch.nn.Parameter(torch.zeros(3))]
+    assert plain_sgd_problem(torch.optim.SGD(w, lr=0.1)) is None
+    assert plain_sgd_problem(torch.optim.Adam(w, lr=0.1)) == "the optimizer Adam"
+    assert plain_sgd_problem(torch.optim.SGD(w, lr=0.1, momentum=0.9)) == "{'momentum': 0.9}"
+    assert plain_sgd_problem(torch.optim.SGD(w, lr=0.1, foreach=True)) == "{'foreach': True}"
+    assert "lr" in plain_sgd_problem(torch.optim.SGD(w, lr=torch.tensor(0.1)))
 
 
 def test_the_tensor_loop_says_what_it_needs():

@@ -34,7 +34,7 @@ import torch
 from torch.fx.experimental.proxy_tensor import make_fx
 
 from torchrl_kdhp.critics import blocks
-from torchrl_kdhp.training.protocol import OnlineLearner
+from torchrl_kdhp.training.protocol import OnlineLearner, plain_sgd_problem
 
 __all__ = ["compile_learner_step", "export_learner_step", "load_state_names"]
 
@@ -87,16 +87,11 @@ def _rates(learner: OnlineLearner) -> dict[int, float]:
     if getattr(learner, "scheduler", None) is not None:
         raise ValueError(f"export_learner_step exports constant SGD rates, got a learner whose actor's rate changes each "
                          f"step (actor_lr_warmup={learner.actor_lr_warmup})")
-    if type(opt) is not torch.optim.SGD:
-        raise ValueError(f"export_learner_step exports plain SGD steps, got the optimizer {type(opt).__name__}")
-    rates = {}
-    for group in opt.param_groups:
-        extra = {k: group[k] for k in ("momentum", "weight_decay", "dampening") if group[k]}
-        if extra or group["nesterov"] or group["maximize"]:
-            raise ValueError(f"export_learner_step exports plain SGD steps (no momentum, weight decay, dampening, "
-                             f"nesterov or maximize), got {extra or {k: group[k] for k in ('nesterov', 'maximize')}}")
-        rates.update((id(p), float(group["lr"])) for p in group["params"])
-    return rates
+    problem = plain_sgd_problem(opt)
+    if problem is not None:
+        raise ValueError(f"export_learner_step exports plain SGD steps (no momentum, weight decay, dampening, nesterov, "
+                         f"maximize or tensor rate), got {problem}")
+    return {id(p): float(group["lr"]) for group in opt.param_groups for p in group["params"]}
 
 
 def _trace(learner: OnlineLearner) -> tuple[torch.fx.GraphModule, dict[str, torch.Tensor], tuple[torch.Tensor, ...]]:

@@ -20,6 +20,39 @@ from torchrl_kdhp.nets import any_part, diverged, keep_optimizer_runs_, keep_run
 from torchrl_kdhp.validation import NON_NEGATIVE_INT, check, positive
 
 
+def plain_sgd_problem(optimizer: torch.optim.Optimizer) -> str | None:
+    """Why ``optimizer``'s step is not plain SGD, ``p -= lr * p.grad`` for each parameter with a gradient, or None if
+    it is: a ``torch.optim.SGD`` without momentum, weight decay, dampening, nesterov, maximize, a tensor rate or
+    the foreach / fused kernels (on the CPU its step is then ``p.add_(p.grad, alpha=-lr)``, parameter by parameter)."""
+    if type(optimizer) is not torch.optim.SGD:
+        return f"the optimizer {type(optimizer).__name__}"
+    for group in optimizer.param_groups:
+        extra = {k: group[k] for k in ("momentum", "weight_decay", "dampening") if group[k]}
+        extra |= {k: group[k] for k in ("nesterov", "maximize", "foreach", "fused", "differentiable") if group.get(k)}
+        if extra or isinstance(group["lr"], torch.Tensor):
+            return f"{extra or {'lr': group['lr']}}"
+    return None
+
+
+def _sgd_step(optimizer: torch.optim.SGD) -> None:
+    """``optimizer.step()`` for plain SGD (:func:`plain_sgd_problem`) without its wrappers (about 20 us a call
+    here): the same ``p.add_(p.grad, alpha=-lr)`` per parameter, so the same numbers bitwise."""
+    with torch.no_grad():
+        for group in optimizer.param_groups:
+            lr = group["lr"]
+            for p in group["params"]:
+                if p.grad is not None:
+                    p.add_(p.grad, alpha=-lr)
+
+
+def _step_hooks(optimizer: torch.optim.Optimizer) -> bool:
+    """Whether any step hook (the optimizer's own or a global one) would run around ``optimizer.step()``."""
+    from torch.optim import optimizer as module
+
+    return bool(optimizer._optimizer_step_pre_hooks or optimizer._optimizer_step_post_hooks
+                or module._global_optimizer_pre_hooks or module._global_optimizer_post_hooks)  # fmt: skip
+
+
 class OnlineLearner:
     """One learning step per control period: the critic's closed-form step, then one optimizer step.
 
@@ -90,9 +123,15 @@ class OnlineLearner:
         return torch.optim.lr_scheduler.LambdaLR(self.optimizer, [ramp if g else (lambda t: 1.0) for g in groups])
 
     def _optimizer_step(self) -> None:
-        self.optimizer.step()
-        if self.scheduler is not None:
-            self.scheduler.step()
+        """The optimizer's step (plain SGD without hooks or a schedule: its arithmetic alone, :func:`_sgd_step`),
+        then the schedule's."""
+        opt = self.optimizer
+        if self.scheduler is None and plain_sgd_problem(opt) is None and not _step_hooks(opt):
+            _sgd_step(opt)
+        else:
+            opt.step()
+            if self.scheduler is not None:
+                self.scheduler.step()
 
     def _fused_step_bounded(self, x, u_applied, x_next, mask, width, done=None, terminal=None, *, defer: bool = True):
         """The loss's ``fused_step`` (a kernel critic's with ``defer_kinv=True`` unless not ``defer``:
