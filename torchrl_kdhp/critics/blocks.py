@@ -219,12 +219,20 @@ def enabled() -> bool:
 
 
 def _flat(t: torch.Tensor, trailing: int, name: str) -> torch.Tensor:
-    """``t`` as ``(R, *trailing dims)`` without a copy, its last dim contiguous; a ``ValueError`` otherwise."""
-    lead = t.shape[: t.ndim - trailing]
-    flat = t.view(lead.numel(), *t.shape[t.ndim - trailing :])
+    """``t`` as ``(R, *trailing dims)`` without a copy, its last dim contiguous; a ``ValueError`` otherwise. A tensor
+    with one batch dim is that already (no view: a view costs about 2 us, a good part of these calls' overhead)."""
+    if t.ndim == trailing + 1:
+        flat = t
+    else:
+        flat = t.view(t.shape[: t.ndim - trailing].numel(), *t.shape[t.ndim - trailing :])
     if flat.shape[-1] > 1 and flat.stride(-1) != 1:
         raise ValueError(f"{name} needs a contiguous last dim, got strides {tuple(t.stride())}")
     return flat
+
+
+def _sizes(n: torch.Tensor) -> torch.Tensor:
+    """The sizes ``n`` as a contiguous 1-D tensor (``n`` itself when it is one)."""
+    return n if n.ndim == 1 and n.is_contiguous() else n.contiguous().view(-1)
 
 
 def _check(M: torch.Tensor, x: torch.Tensor, n: torch.Tensor) -> None:
@@ -239,7 +247,7 @@ def _check(M: torch.Tensor, x: torch.Tensor, n: torch.Tensor) -> None:
 def _block_symv(M: torch.Tensor, x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
     _check(M, x, n)
     Mf, xf = _flat(M, 2, "M"), _flat(x.contiguous(), 1, "x")
-    nf = n.contiguous().view(-1)
+    nf = _sizes(n)
     y = torch.empty_like(xf)
     _library().block_symv(Mf.shape[0], xf.shape[-1], Mf.data_ptr(), Mf.stride(0), Mf.stride(1), xf.data_ptr(),
                           xf.stride(0), nf.data_ptr(), y.data_ptr(), y.stride(0))  # fmt: skip
@@ -253,7 +261,7 @@ def _block_rank1_scale(P: torch.Tensor, v: torch.Tensor, rows: torch.Tensor, shr
                          f"float64, got {tuple(rows.shape)} and {tuple(shrink.shape)}")  # fmt: skip
     Pf = _flat(P, 2, "P")
     vf, rf = _flat(v.contiguous(), 1, "v"), _flat(rows.contiguous(), 1, "rows")
-    sf, nf = shrink.contiguous().view(-1), n.contiguous().view(-1)
+    sf, nf = _sizes(shrink), _sizes(n)
     _library().block_rank1_scale(Pf.shape[0], vf.shape[-1], Pf.data_ptr(), Pf.stride(0), Pf.stride(1), vf.data_ptr(),
                                  vf.stride(0), rf.data_ptr(), rf.stride(0), sf.data_ptr(), nf.data_ptr())  # fmt: skip
 
@@ -264,7 +272,7 @@ def _block_rls(P: torch.Tensor, x: torch.Tensor, n: torch.Tensor, scalars: torch
     if not mu > 0 or not bound > 0:
         raise ValueError(f"block_rls_ needs a forgetting factor mu > 0 and a trace bound > 0 (inf: none), got {mu} and {bound}")
     Pf, xf = _flat(P, 2, "P"), _flat(x.contiguous(), 1, "x")
-    nf = n.contiguous().view(-1)
+    nf = _sizes(n)
     g = torch.empty_like(xf)
     scratch = torch.empty(xf.shape[-1], dtype=xf.dtype)
     _library().block_rls(Pf.shape[0], xf.shape[-1], Pf.data_ptr(), Pf.stride(0), Pf.stride(1), xf.data_ptr(),
@@ -274,9 +282,9 @@ def _block_rls(P: torch.Tensor, x: torch.Tensor, n: torch.Tensor, scalars: torch
 
 def _block_add_pending(K: torch.Tensor, v: torch.Tensor, n: torch.Tensor) -> None:
     _check(K, v, n)
-    if v.stride(-1) != 1 or (v.ndim > 1 and v.view(-1, v.shape[-1]).stride(0) != v.shape[-1]):
+    if not v.is_contiguous():
         raise ValueError(f"block_add_pending_ updates v in place: it needs v contiguous, got strides {tuple(v.stride())}")
-    Kf, vf, nf = _flat(K, 2, "K"), v.view(-1, v.shape[-1]), n.contiguous().view(-1)
+    Kf, vf, nf = _flat(K, 2, "K"), (v if v.ndim == 2 else v.view(-1, v.shape[-1])), _sizes(n)
     _library().block_add_pending(Kf.shape[0], vf.shape[-1], Kf.data_ptr(), Kf.stride(0), Kf.stride(1), vf.data_ptr(),
                                  vf.stride(0), nf.data_ptr())  # fmt: skip
 
