@@ -178,7 +178,7 @@ def test_finished_runs_leave_the_batch_and_the_others_learn_as_in_the_whole_batc
 
 @pytest.mark.parametrize("overrides, shrink", [
     (("algo=kdhp", "compile=true"), 0.5), (("algo=dhp", "compile=true"), None),
-    (("algo=kdhp", "compile=true", "env=cartpole_real"), None), (("algo=kdhp", "compile=true", "model=learned"), None),
+    (("algo=kdhp", "compile=true", "env=cartpole_real"), None), (("algo=kdhp", "compile=true", "model=learned"), 0.5),
     (("algo=lqr",), None),
 ])  # fmt: skip
 def test_the_tensor_loop_learns_bitwise_as_torchrls_step(overrides, shrink):

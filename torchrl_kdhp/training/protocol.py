@@ -387,7 +387,8 @@ def run_protocol(
             :meth:`~torchrl_kdhp.envs.PendulumEnv.reset_tensors`, once a trial) and the learner through
             :meth:`OnlineLearner.learn_tensors`: the same dynamics, draws and fused step, without TorchRL's
             per-step bookkeeping (0.14 to 0.24 ms a step for one run, 0.3 to 0.6 ms for 100: docs/benchmarks.md),
-            so the same numbers bitwise (tests/test_training.py). It needs the library's env (a
+            so the same numbers bitwise (tests/test_training.py; should compiling fail, the eager fused step's,
+            which are the two calls' of TorchRL's path to rounding). It needs the library's env (a
             :class:`~torchrl_kdhp.envs.PendulumEnv` or :class:`~torchrl_kdhp.envs.RealPendulumEnv`, untransformed),
             a ``TensorDictModule`` policy from ``"observation"`` to ``"action"`` (:func:`~torchrl_kdhp.actors.make_actor_policy`'s,
             a fixed controller's), alone or followed by :class:`~torchrl_kdhp.actors.GaussianExploration`, and no
@@ -431,8 +432,8 @@ def run_protocol(
     why_not = _why_not_tensors(env, act, learner) if tensor_loop is not False else "tensor_loop=False"
     if tensor_loop and why_not is not None:
         raise ValueError(f"tensor_loop=True needs the library's env, policy and learner: {why_not}")
+    start = time.perf_counter()  # the runs' wall time counts from the first reset, which the steps' constructor makes
     steps = _TensorDictSteps(env, policy, learner) if why_not is not None else _TensorSteps(env, act, learner)
-    start = time.perf_counter()
     t = 0
     while not bool(state.finished.all()):
         if max_total_steps is not None and t >= max_total_steps:
@@ -581,7 +582,7 @@ def _why_not_tensors(env, act, learner) -> str | None:
     if learner is None:
         return None
     if not isinstance(learner, OnlineLearner) or learner.fused_step is None:
-        return "the learner is not an OnlineLearner with a fused step (compile=true or fused=true)"
+        return "the learner is not an OnlineLearner with a fused step (kdhp-train's compile=true; OnlineLearner(fused=True))"
     keys = learner.loss.tensor_keys
     wanted = {"observation": "observation", "action": "action", "mask": "learn_mask", "done": "done", "terminated": "terminated"}
     remapped = {k: getattr(keys, k) for k in wanted if getattr(keys, k) != wanted[k]}
