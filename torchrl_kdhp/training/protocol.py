@@ -8,6 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
+import torch.optim.optimizer as _optim
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 
@@ -46,11 +47,11 @@ def _sgd_step(optimizer: torch.optim.SGD) -> None:
 
 
 def _step_hooks(optimizer: torch.optim.Optimizer) -> bool:
-    """Whether any step hook (the optimizer's own or a global one) would run around ``optimizer.step()``."""
-    from torch.optim import optimizer as module
-
-    return bool(optimizer._optimizer_step_pre_hooks or optimizer._optimizer_step_post_hooks
-                or module._global_optimizer_pre_hooks or module._global_optimizer_post_hooks)  # fmt: skip
+    """Whether any step hook (the optimizer's own or a global one) would run around ``optimizer.step()``; True too
+    where this torch keeps them under other names than torch 2.13's (then the learner calls ``step()`` itself)."""
+    hooks = [getattr(optimizer, "_optimizer_step_pre_hooks", None), getattr(optimizer, "_optimizer_step_post_hooks", None),
+             getattr(_optim, "_global_optimizer_pre_hooks", None), getattr(_optim, "_global_optimizer_post_hooks", None)]
+    return any(h is None or len(h) > 0 for h in hooks)
 
 
 class OnlineLearner:
